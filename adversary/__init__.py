@@ -1,0 +1,1 @@
+"""Phalanx adversary process package."""

@@ -1,0 +1,1 @@
+"""Phalanx agents process package."""

@@ -1,0 +1,1 @@
+"""Phalanx dashboard process package."""

@@ -1,0 +1,1 @@
+"""Phalanx leader process package."""

@@ -1,0 +1,1 @@
+"""Phalanx netem process package."""

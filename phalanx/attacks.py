@@ -1,0 +1,88 @@
+"""FDI attack signals y^a_i(t) (SensorFDIModel): ramp, bias, sine, polynomial, random walk.
+
+A signal is evaluated at time since its start; an :class:`AttackSchedule` sums every attack on an
+agent that is in force at t (start_s <= t < stop_s). Everything is a pure function of t, so the
+simulator and the adversary process compute the same injection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from phalanx.scenario import Attack
+
+
+@dataclass
+class SignalEval:
+    """Evaluates one attack signal at τ = t − start (τ >= 0)."""
+
+    spec: Any
+    p: int
+    _rates: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def __call__(self, tau: np.ndarray) -> np.ndarray:
+        tau = np.asarray(tau, dtype=float)
+        s = self.spec
+        k = s.kind
+        t = tau[..., None]
+        if k == "ramp":
+            off = np.array(s.offset) if s.offset is not None else 0.0
+            return off + np.array(s.slope) * t
+        if k == "bias":
+            return np.broadcast_to(np.array(s.value), tau.shape + (self.p,)).copy()
+        if k == "sine":
+            ph = np.array(s.phase) if s.phase is not None else 0.0
+            return np.array(s.amplitude) * np.sin(2 * np.pi * s.frequency_hz * t + ph)
+        if k == "polynomial":
+            out = np.zeros(tau.shape + (self.p,))
+            for c in reversed(s.coefficients):  # Horner
+                out = out * t + np.array(c)
+            return out
+        if k == "random_walk":
+            return self._random_walk(tau)
+        return np.zeros(tau.shape + (self.p,))
+
+    def _random_walk(self, tau: np.ndarray) -> np.ndarray:
+        s = self.spec
+        hold = s.hold_s
+        need = int(np.max(tau, initial=0.0) // hold) + 2
+        if self._rates.shape[0] < need:
+            rng = np.random.default_rng(s.seed)
+            n = max(need, 2 * self._rates.shape[0], 64)
+            self._rates = rng.uniform(-1.0, 1.0, size=(n, self.p)) * np.array(s.max_rate)
+        cum = np.vstack([np.zeros((1, self.p)), np.cumsum(self._rates * hold, axis=0)])
+        idx = np.floor(tau / hold).astype(int)
+        return cum[idx] + self._rates[idx] * (tau - idx * hold)[..., None]
+
+
+@dataclass
+class AttackSchedule:
+    """All attacks on one agent; ``value(t)`` is y^a_i(t) (zero when none is in force)."""
+
+    p: int
+    attacks: list[tuple[float, float, SignalEval]] = field(default_factory=list)
+
+    @classmethod
+    def from_attacks(cls, attacks: list[Attack], p: int) -> "AttackSchedule":
+        out = cls(p)
+        for a in attacks:
+            out.add(a.signal, a.start_s, a.stop_s)
+        return out
+
+    def add(self, signal: Any, start_s: float, stop_s: float | None) -> None:
+        self.attacks.append((start_s, np.inf if stop_s is None else stop_s, SignalEval(signal, self.p)))
+
+    def value(self, t: np.ndarray | float) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        out = np.zeros(t.shape + (self.p,))
+        for start, stop, sig in self.attacks:
+            active = (t >= start - 1e-12) & (t < stop - 1e-12)
+            if np.any(active):
+                out = out + np.where(active[..., None], sig(np.maximum(t - start, 0.0)), 0.0)
+        return out
+
+    def active(self, t: float) -> bool:
+        return any(start - 1e-12 <= t < stop - 1e-12 for start, stop, _ in self.attacks)

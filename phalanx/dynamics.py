@@ -1,0 +1,303 @@
+"""Per-agent step functions: plant, leader estimator, observer, attack estimator, controller.
+
+One follower's local state is the vector
+
+    z = [x (n) | x̂ (n) | ŷ^a (p) | r̂_1..r̂_d (d·p) | ε̂ (p) | ζ (r) | h (n_h)]
+
+(plant, observer, attack estimate, internal-model rates, adaptive gain, leader estimate,
+formation generator). Over one tick the inputs that cross the network are held (zero-order
+hold): the corrupted measurement y^c_i(t_k), and the neighbour sum s_i = Σ_j a_ij ζ_j + Σ_k a_ik x_k
+with in-degree d_i, so that ξ_i = d_i ζ_i − s_i (ConsensusTrackingError). The local state
+integrates with classical RK4:
+
+    ż = F z + J y^c + E s − d (K0 C0 ζ in the ζ block) + g(t, z, y^c)
+
+where g is the paper's nonlinear compensation f^a and ε̂ update (SensorCompensationSignal), zero
+for the other methods. For the linear methods the RK4 step is evaluated in its closed form
+z+ = Φ_d z + Γ_d (J y^c + E s), with Φ_d = Σ_{k<=4} (hF_d)^k/k! and Γ_d = h Σ_{k<=3} (hF_d)^k/(k+1)!,
+which is algebraically the same as the four RK4 stages; Φ_d is cached per in-degree pattern.
+
+A :class:`Swarm` is a batch of followers padded to common block sizes (padded entries have zero
+dynamics and stay zero), so the reference simulator steps the whole swarm with a few batched
+products, and an agent process steps a batch of one. Both call :meth:`Swarm.step`: the control law
+exists once.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from phalanx.design import AgentDesign, Design
+from phalanx.scenario import Follower
+
+METHODS = ("resilient", "paper", "no-compensation", "standard")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Block sizes of the local state, common to a batch (padded to the largest agent)."""
+
+    n: int
+    p: int
+    d: int
+    r: int
+    nh: int
+    m: int
+
+    @property
+    def slices(self) -> dict[str, slice]:
+        n, p, d, r, nh = self.n, self.p, self.d, self.r, self.nh
+        sizes = [("x", n), ("xhat", n), ("ya_hat", p), ("rate", d * p), ("eps_hat", p), ("zeta", r), ("h", nh)]
+        out, k = {}, 0
+        for name, s in sizes:
+            out[name] = slice(k, k + s)
+            k += s
+        return out
+
+    @property
+    def nz(self) -> int:
+        return 2 * self.n + self.p * (2 + self.d) + self.r + self.nh
+
+
+def _agent_blocks(a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: np.ndarray, A0: np.ndarray):
+    """F, J, E, Dz, readouts for one agent, padded to the layout."""
+    sl = lay.slices
+    nz = lay.nz
+    n, p, nh, r = a.n, a.p, a.nh, lay.r
+    F = np.zeros((nz, nz))
+    J = np.zeros((nz, p))
+    E = np.zeros((nz, r))
+    Dz = np.zeros((nz, nz))
+    x, xh, ya, rt, ep, ze, hh = (sl[k] for k in ("x", "xhat", "ya_hat", "rate", "eps_hat", "zeta", "h"))
+    xs = slice(x.start, x.start + n)
+    xhs = slice(xh.start, xh.start + n)
+    hs = slice(hh.start, hh.start + nh)
+    BK1, BK2, BK3 = a.B @ a.K1, a.B @ a.K2, a.B @ a.K3
+    # plant: ẋ = A x + B u, u = K1 x̂ + K2 ζ + K3 h
+    F[xs, xs] = a.A
+    F[xs, xhs] = BK1
+    F[xs, ze] = BK2
+    F[xs, hs] = BK3
+    # observer: x̂̇ = A x̂ + B u + Lo ỹ
+    F[xhs, xhs] = a.A + BK1
+    F[xhs, ze] = BK2
+    F[xhs, hs] = BK3
+    if method == "resilient":
+        Lo, Mo, N = a.L_im, a.M_im, a.N
+    elif method == "standard":
+        Lo, Mo, N = a.L_std, np.zeros((p, p)), np.zeros_like(a.N)
+    else:
+        Lo, Mo, N = a.L, a.M, np.zeros_like(a.N)
+    # innovation ỹ = y^c − C x̂ − ŷ^a injected through inj
+    inj = np.zeros((nz, p))
+    inj[xhs] = Lo
+    inj[ya] = Mo
+    for k in range(lay.d):
+        inj[rt.start + k * p : rt.start + (k + 1) * p] = N[k] if k < N.shape[0] else 0.0
+    Y = np.zeros((p, nz))
+    Y[:, xhs] = a.C
+    if method != "standard":
+        Y[:, ya] = np.eye(p)
+    F -= inj @ Y
+    J += inj
+    if method == "resilient":
+        # ŷ̇^a += r̂_1, ṙ̂_k += r̂_{k+1}
+        F[ya, rt.start : rt.start + p] += np.eye(p)
+        for k in range(lay.d - 1):
+            F[rt.start + k * p : rt.start + (k + 1) * p, rt.start + (k + 1) * p : rt.start + (k + 2) * p] += np.eye(p)
+    # leader estimator: ζ̇ = A0 ζ − K0 C0 (d ζ − s)
+    KC = K0 @ C0
+    F[ze, ze] = A0
+    E[ze] = K0 @ C0
+    Dz[ze, ze] = KC
+    F[hs, hs] = a.Ah
+    # readouts
+    Cy = np.zeros((p, nz))
+    Cy[:, xs] = a.C
+    Ch = np.zeros((p, nz))
+    Ch[:, hs] = a.Ch
+    Ku = np.zeros((lay.m, nz))
+    Ku[: a.m, xhs] = a.K1
+    Ku[: a.m, ze] = a.K2
+    Ku[: a.m, hs] = a.K3
+    return F, J, E, Dz, Y, Cy, Ch, Ku
+
+
+def initial_state(f: Follower, a: AgentDesign, lay: Layout, method: str) -> np.ndarray:
+    sl = lay.slices
+    z = np.zeros(lay.nz)
+
+    def put(name: str, v, size: int) -> None:
+        if v is not None:
+            s = sl[name]
+            z[s.start : s.start + size] = np.asarray(v, float)
+
+    put("x", f.x0, a.n)
+    put("xhat", f.xhat0, a.n)
+    if method != "standard":
+        put("ya_hat", f.ya_hat0, a.p)
+    if method == "paper":
+        put("eps_hat", f.eps_hat0, a.p)
+    put("zeta", f.zeta0, lay.r)
+    put("h", f.h0, a.nh)
+    return z
+
+
+class Swarm:
+    """A batch of followers under one method, stepped together.
+
+    Parameters
+    ----------
+    design
+        The scenario's design.
+    method
+        ``resilient``, ``paper``, ``no-compensation`` or ``standard``.
+    ids
+        The follower ids in the batch (all by default; one for an agent process).
+    """
+
+    def __init__(
+        self, design: Design, method: str, ids: list[int] | None = None, *, dt: float | None = None, cache_size: int = 64
+    ):
+        if method not in METHODS:
+            raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+        sc = design.scenario
+        ids = list(sc.follower_ids) if ids is None else list(ids)
+        self.design = design
+        self.method = method
+        self.ids = ids
+        agents = [design.agent(i) for i in ids]
+        followers = [sc.follower(i) for i in ids]
+        A0 = np.array(sc.leader_dynamics.A0, float)
+        C0 = np.array(sc.leader_dynamics.C0, float)
+        self.A0, self.C0 = A0, C0
+        self.dt = float(dt if dt is not None else sc.timing.dt)
+        lay = Layout(
+            n=max(a.n for a in agents),
+            p=agents[0].p,
+            d=sc.controller.internal_model_degree,
+            r=A0.shape[0],
+            nh=max(a.nh for a in agents),
+            m=max(a.m for a in agents),
+        )
+        self.layout = lay
+        blocks = [_agent_blocks(a, lay, method, design.K0, C0, A0) for a in agents]
+        self.F, self.J, self.E, self.Dz, self.Y, self.Cy, self.Ch, self.Ku = (
+            np.stack([b[k] for b in blocks]) for k in range(8)
+        )
+        self.z0 = np.stack([initial_state(f, a, lay, method) for f, a in zip(followers, agents)])
+        self.nonlinear = method == "paper"
+        self.paper_G = np.stack([a.paper_G for a in agents])
+        self.theta0 = float(sc.controller.theta0)
+        self._cache: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._cache_size = cache_size
+        sl = lay.slices
+        self._ya, self._eps = sl["ya_hat"], sl["eps_hat"]
+
+    # ---- linear closed form ----------------------------------------------------------------
+    def _discretization(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = d.tobytes()
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        h = self.dt
+        Fd = self.F - d[:, None, None] * self.Dz
+        hF = h * Fd
+        eye = np.broadcast_to(np.eye(hF.shape[-1]), hF.shape)
+        hF2 = hF @ hF
+        hF3 = hF2 @ hF
+        hF4 = hF3 @ hF
+        Phi = eye + hF + hF2 / 2.0 + hF3 / 6.0 + hF4 / 24.0
+        Gam = h * (eye + hF / 2.0 + hF2 / 6.0 + hF3 / 24.0)
+        out = (np.ascontiguousarray(Phi), np.ascontiguousarray(Gam))
+        self._cache[key] = out
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return out
+
+    # ---- nonlinear (paper) -----------------------------------------------------------------
+    def _deriv(self, t: float, z: np.ndarray, c: np.ndarray, d: np.ndarray, yc: np.ndarray) -> np.ndarray:
+        dz = np.einsum("gij,gj->gi", self.F, z) + c
+        dz -= d[:, None] * np.einsum("gij,gj->gi", self.Dz, z)
+        if self.nonlinear:
+            y_tilde = yc - np.einsum("gij,gj->gi", self.Y, z)
+            rho = np.einsum("gij,gj->gi", self.paper_G, y_tilde)
+            vt = np.exp(-self.theta0 * t)
+            den = np.sqrt(rho * rho + vt * vt)
+            den = np.where(den > 0, den, np.inf)
+            eps = z[:, self._eps]
+            dz[:, self._ya] += rho / den * eps
+            dz[:, self._eps] += rho * rho / den
+        return dz
+
+    def step(self, t: float, z: np.ndarray, yc: np.ndarray, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Advance the batch's local states by one tick from t with held inputs.
+
+        Parameters
+        ----------
+        t
+            Time of the tick, s.
+        z
+            (G, nz) local states.
+        yc
+            (G, p) corrupted measurements y^c_i(t_k).
+        s
+            (G, r) neighbour sums Σ_j a_ij ζ_j + Σ_k a_ik x_k under σ(t_k).
+        d
+            (G,) in-degrees of the delivered links.
+        """
+        c = np.einsum("gij,gj->gi", self.J, yc) + np.einsum("gij,gj->gi", self.E, s)
+        if not self.nonlinear:
+            Phi, Gam = self._discretization(np.asarray(d, float))
+            return np.einsum("gij,gj->gi", Phi, z) + np.einsum("gij,gj->gi", Gam, c)
+        h = self.dt
+        k1 = self._deriv(t, z, c, d, yc)
+        k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, d, yc)
+        k3 = self._deriv(t + h / 2, z + h / 2 * k2, c, d, yc)
+        k4 = self._deriv(t + h, z + h * k3, c, d, yc)
+        return z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    # ---- readouts --------------------------------------------------------------------------
+    def output(self, z: np.ndarray) -> np.ndarray:
+        """True plant outputs y_i = C_i x_i, (G, p)."""
+        return np.einsum("gij,gj->gi", self.Cy, z)
+
+    def formation_output(self, z: np.ndarray) -> np.ndarray:
+        """y_hi = C_hi h_i, (G, p)."""
+        return np.einsum("gij,gj->gi", self.Ch, z)
+
+    def control(self, z: np.ndarray) -> np.ndarray:
+        return np.einsum("gij,gj->gi", self.Ku, z)
+
+    def zeta(self, z: np.ndarray) -> np.ndarray:
+        return z[:, self.layout.slices["zeta"]]
+
+    def attack_estimate(self, z: np.ndarray) -> np.ndarray:
+        return z[:, self.layout.slices["ya_hat"]]
+
+    def block(self, z: np.ndarray, name: str, index: int = 0) -> np.ndarray:
+        """A named block of one agent's state, unpadded (for telemetry)."""
+        a = self.design.agent(self.ids[index])
+        sl = self.layout.slices[name]
+        size = {"x": a.n, "xhat": a.n, "h": a.nh}.get(name, sl.stop - sl.start)
+        return z[index, sl.start : sl.start + size]
+
+
+class LeaderExosystem:
+    """Leaders x_k(t_{k+1}) = expm(A0 dt) x_k(t_k) (LeaderDynamics), exact at the ticks."""
+
+    def __init__(self, A0: np.ndarray, C0: np.ndarray, dt: float):
+        self.Phi = sla.expm(np.asarray(A0, float) * dt)
+        self.C0 = np.asarray(C0, float)
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        """(M, r) -> (M, r)."""
+        return x @ self.Phi.T
+
+    def output(self, x: np.ndarray) -> np.ndarray:
+        return x @ self.C0.T

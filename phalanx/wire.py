@@ -1,0 +1,362 @@
+"""Key expressions and message schemas, defined once for every process, the recorder, the
+dashboard and the tests.
+
+Every key lives under ``phalanx/<run id>/``, so two swarms, or a replay and a live run, never mix.
+Payloads are JSON (orjson: compact, fast, and what MCAP viewers plot); each message kind is a
+pydantic model, which gives the validation of received messages, the FastAPI response models and
+the MCAP channel schemas (``jsonschema`` encoding) from one definition.
+
+Data path of one tick k (lockstep and realtime alike)::
+
+    agent i  --sensor/i (y_i)-->  adversary  --measured/i (y^c_i)-->  agent i
+    agent j  --estimate/j (ζ_j)-->  netem  --net/i (the ζ_j and x_k i may hear under σ)-->  agent i
+    leader k --leader/k (x_k)-->    netem
+    agent i  --telemetry/i-->  recorder, dashboard, `phalanx up --json`
+    netem    --netem/topology--> (active graph, per-edge counters; in lockstep also "tick k done")
+    adversary --attack/i--> (the true injected y^a_i, for evaluation)
+
+Control: ``ctl/<role>`` are Zenoh queryables taking a JSON command and replying with JSON.
+Liveliness tokens: ``alive/<role>/<id>``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, TypeVar
+
+import orjson
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+ROOT = "phalanx"
+DEFAULT_RUN = "default"
+MAX_PAYLOAD_BYTES = 64 * 1024
+
+
+def _check_run(run: str) -> str:
+    if not run or any(c in run for c in "/*$?#") or run != run.strip():
+        raise ValueError(f"run id {run!r} must be non-empty and contain none of / * $ ? # or spaces")
+    return run
+
+
+def key(run: str, *parts: Any) -> str:
+    """``phalanx/<run>/<part>/...``; the only place key expressions are built."""
+    return "/".join([ROOT, _check_run(run), *(str(p) for p in parts)])
+
+
+def sensor_key(run: str, agent: int | str) -> str:
+    return key(run, "sensor", agent)
+
+
+def measured_key(run: str, agent: int | str) -> str:
+    return key(run, "measured", agent)
+
+
+def estimate_key(run: str, agent: int | str) -> str:
+    return key(run, "estimate", agent)
+
+
+def leader_key(run: str, leader: int | str) -> str:
+    return key(run, "leader", leader)
+
+
+def delivery_key(run: str, agent: int | str) -> str:
+    return key(run, "net", agent)
+
+
+def telemetry_key(run: str, agent: int | str) -> str:
+    return key(run, "telemetry", agent)
+
+
+def attack_key(run: str, agent: int | str) -> str:
+    return key(run, "attack", agent)
+
+
+def topology_key(run: str) -> str:
+    return key(run, "netem", "topology")
+
+
+def control_key(run: str, role: str) -> str:
+    return key(run, "ctl", role)
+
+
+def alive_key(run: str, role: str, ident: int | str = 0) -> str:
+    return key(run, "alive", role, ident)
+
+
+def status_key(run: str, role: str, ident: int | str = 0) -> str:
+    return key(run, "status", role, ident)
+
+
+def all_keys(run: str) -> str:
+    return key(run, "**")
+
+
+# --------------------------------------------------------------------------------------------
+# Messages
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SensorMsg(Message):
+    """The plant's true output y_i(t_k), published by agent i (the "hardware")."""
+
+    kind: Literal["sensor"] = "sensor"
+    agent: int
+    tick: int = Field(ge=0)
+    t: float
+    y: list[float]
+
+
+class MeasuredMsg(Message):
+    """y^c_i = y_i + φ_i y^a_i, republished by the adversary (SensorFDIModel)."""
+
+    kind: Literal["measured"] = "measured"
+    agent: int
+    tick: int = Field(ge=0)
+    t: float
+    yc: list[float]
+    attacked: bool = False
+
+
+class EstimateMsg(Message):
+    """ζ_i(t_k), the leader estimate agent i shares with its out-neighbours."""
+
+    kind: Literal["estimate"] = "estimate"
+    agent: int
+    tick: int = Field(ge=0)
+    t: float
+    zeta: list[float]
+
+
+class LeaderMsg(Message):
+    """x_k(t_k) and y_k(t_k) of leader k."""
+
+    kind: Literal["leader"] = "leader"
+    leader: int
+    tick: int = Field(ge=0)
+    t: float
+    x: list[float]
+    y: list[float]
+
+
+class LinkInput(Message):
+    src: int
+    weight: float
+    state: list[float]
+    leader: bool = False
+
+
+class DeliveryMsg(Message):
+    """What netem delivers to agent i for tick k: every in-neighbour's state on an active link."""
+
+    kind: Literal["delivery"] = "delivery"
+    agent: int
+    tick: int = Field(ge=0)
+    t: float
+    topology: str
+    inputs: list[LinkInput]
+
+
+class TopologyMsg(Message):
+    """netem's active topology and per-edge counters ("j->i": count)."""
+
+    kind: Literal["topology"] = "topology"
+    tick: int = Field(ge=0)
+    t: float
+    topology: str
+    mode: Literal["schedule", "forced", "partition"] = "schedule"
+    edges: list[list[float]]
+    delivered: dict[str, int] = Field(default_factory=dict)
+    dropped: dict[str, int] = Field(default_factory=dict)
+    loss: dict[str, float] = Field(default_factory=dict)
+
+
+class AttackMsg(Message):
+    """The true injected y^a_i(t_k) (for evaluation only; agents never read it)."""
+
+    kind: Literal["attack"] = "attack"
+    agent: int
+    tick: int = Field(ge=0)
+    t: float
+    ya: list[float]
+    active: list[str] = Field(default_factory=list)
+
+
+class TelemetryMsg(Message):
+    """Agent i's evaluation record of tick k."""
+
+    kind: Literal["telemetry"] = "telemetry"
+    agent: int
+    tick: int = Field(ge=0)
+    t: float
+    method: str
+    y: list[float]
+    yh: list[float]
+    e: list[float] | None = None
+    zeta: list[float]
+    zeta_error: float | None = None
+    xhat: list[float]
+    ya_hat: list[float]
+    eps_hat: list[float]
+    u: list[float]
+    topology: str = ""
+    fallback: bool = False
+    counters: dict[str, int] = Field(default_factory=dict)
+
+
+class StatusMsg(Message):
+    """A process's periodic status line: tick, counters, latencies."""
+
+    kind: Literal["status"] = "status"
+    role: str
+    ident: int = 0
+    tick: int = 0
+    t: float = 0.0
+    counters: dict[str, int] = Field(default_factory=dict)
+    stats: dict[str, float] = Field(default_factory=dict)
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    m.model_fields["kind"].default: m
+    for m in (SensorMsg, MeasuredMsg, EstimateMsg, LeaderMsg, DeliveryMsg, TopologyMsg, AttackMsg, TelemetryMsg, StatusMsg)
+}
+
+CHANNEL_KINDS = {
+    "sensor": SensorMsg,
+    "measured": MeasuredMsg,
+    "estimate": EstimateMsg,
+    "leader": LeaderMsg,
+    "net": DeliveryMsg,
+    "telemetry": TelemetryMsg,
+    "attack": AttackMsg,
+    "netem": TopologyMsg,
+    "status": StatusMsg,
+}
+
+
+def model_for_key(keyexpr: str) -> type[Message] | None:
+    """The message model of a data key (``phalanx/<run>/<kind>/...``), None for ctl/alive."""
+    parts = str(keyexpr).split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    return CHANNEL_KINDS.get(parts[2])
+
+
+def run_of_key(keyexpr: str) -> str | None:
+    parts = str(keyexpr).split("/")
+    return parts[1] if len(parts) >= 2 and parts[0] == ROOT else None
+
+
+# --------------------------------------------------------------------------------------------
+# Encoding
+
+
+def _finite(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, list):
+        return [_finite(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    return v
+
+
+def encode(msg: Message) -> bytes:
+    """Compact JSON bytes of a message (NaN/inf become null, which fails validation on receipt)."""
+    return orjson.dumps(msg.model_dump(mode="python"), option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def encode_dict(d: dict[str, Any]) -> bytes:
+    return orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+class BadMessage(ValueError):
+    """A received payload that is not a valid message of the expected kind."""
+
+
+M = TypeVar("M", bound=Message)
+
+
+def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
+    """Parse and validate a payload; raises :class:`BadMessage` (never anything else)."""
+    data = bytes(payload)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise BadMessage(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        obj = orjson.loads(data)
+    except orjson.JSONDecodeError as err:
+        raise BadMessage(f"not JSON: {err}") from None
+    if not isinstance(obj, dict):
+        raise BadMessage("not a JSON object")
+    try:
+        msg = model.model_validate(obj)
+    except ValidationError as err:
+        e = err.errors()[0]
+        raise BadMessage(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}") from None
+    for name, value in obj.items():
+        if isinstance(value, list) and not _all_finite(value):
+            raise BadMessage(f"{name}: contains NaN, inf or null")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise BadMessage(f"{name}: not finite")
+    return msg
+
+
+def _all_finite(v: list[Any]) -> bool:
+    for x in v:
+        if isinstance(x, list):
+            if not _all_finite(x):
+                return False
+        elif isinstance(x, dict):
+            continue
+        elif x is None or (isinstance(x, float) and not math.isfinite(x)):
+            return False
+    return True
+
+
+def json_schema(model: type[Message]) -> dict[str, Any]:
+    """The JSON Schema of a message model (MCAP ``jsonschema`` channel schema)."""
+    return model.model_json_schema()
+
+
+# --------------------------------------------------------------------------------------------
+# Control commands (queryables ctl/adversary and ctl/netem; the dashboard's REST calls map 1:1)
+
+
+class AttackSpec(Message):
+    """An attack started at run time: the scenario's signal kinds on a set of agents."""
+
+    agents: list[int] = Field(min_length=1)
+    signal: dict[str, Any] = Field(description="an attack signal as in the scenario, e.g. {kind: ramp, slope: [..]}")
+    start_s: float | None = Field(None, ge=0, description="run time to start; null = now")
+    duration_s: float | None = Field(None, gt=0, description="reverts by itself after this long")
+
+
+class AdversaryCommand(Message):
+    """op: start (attack), stop (id), clear, list."""
+
+    op: Literal["start", "stop", "clear", "list"]
+    attack: AttackSpec | None = None
+    id: str | None = None
+
+
+class NetemCommand(Message):
+    """op: topology (name), resume, partition (groups), loss (edges, p, model...), heal, state."""
+
+    op: Literal["topology", "resume", "partition", "loss", "heal", "state"]
+    name: str | None = None
+    groups: list[list[int]] | None = None
+    edges: Literal["all"] | list[list[int]] | None = None
+    p: float | None = Field(None, ge=0, le=1)
+    model: Literal["bernoulli", "gilbert"] = "bernoulli"
+    p_good_bad: float | None = Field(None, ge=0, le=1)
+    p_bad_good: float | None = Field(None, ge=0, le=1)
+    delay_ms: float | None = Field(None, ge=0)
+    jitter_ms: float | None = Field(None, ge=0)
+
+
+class CommandReply(Message):
+    ok: bool
+    error: str | None = None
+    data: dict[str, Any] = Field(default_factory=dict)

@@ -1,0 +1,1 @@
+"""Phalanx recorder process package."""
