@@ -1,0 +1,338 @@
+"""The recorder process: every message of a run into one MCAP file (``phalanx record``).
+
+Subscribes to ``phalanx/<run>/**`` (every data key; ``ctl/`` and ``alive/`` are skipped) and to
+the liveliness tokens ``phalanx/<run>/alive/**`` (recorded on the ``phalanx/<run>/alive``
+channel). Publishes nothing; declares the liveliness token ``phalanx/<run>/alive/recorder/0``
+once it is subscribed, so ``phalanx up --record`` can wait for it before starting the run.
+
+The Zenoh callbacks only enqueue ``(key, payload bytes, receive time)``; a writer thread owns the
+:class:`~recorder.mcapio.RecordingWriter`, flushes it every ``--flush-s`` (≤ 1 s of data at
+risk on SIGKILL) and, on SIGTERM/SIGINT, drains the queue and finishes the file (summary, counts).
+This is the only file of the recorder that touches Zenoh for recording; :mod:`recorder.replay`
+shares its session helpers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from phalanx import __version__, wire
+from phalanx.errors import PhalanxError
+from recorder import mcapio
+
+log = logging.getLogger("phalanx.recorder")
+
+_STOP = object()
+
+
+class RecorderError(PhalanxError):
+    pass
+
+
+# --------------------------------------------------------------------------------------------
+# Zenoh session helpers (local until phalanx/runtime.py provides them)
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", default=None, help="run id (env PHALANX_RUN, default 'default')")
+    parser.add_argument("--connect", default=None, metavar="EP[,EP]", help="Zenoh endpoints to connect to (env PHALANX_ZENOH_CONNECT)")
+    parser.add_argument("--listen", default=None, metavar="EP[,EP]", help="Zenoh endpoints to listen on (env PHALANX_ZENOH_LISTEN)")
+    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None, help="Zenoh mode (default peer)")
+    parser.add_argument("--heartbeat", default=None, metavar="FILE", help="rewrite FILE with a JSON status line every second")
+
+
+def _split(v: str | None) -> list[str]:
+    return [e.strip() for e in (v or "").split(",") if e.strip()]
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    run: str
+    mode: str
+    connect: list[str]
+    listen: list[str]
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, *, run: str | None = None) -> ZenohSettings:
+        env = os.environ
+        r = run if run is not None else (getattr(args, "run", None) or env.get("PHALANX_RUN") or wire.DEFAULT_RUN)
+        try:
+            wire.key(r)
+        except ValueError as err:
+            raise RecorderError(str(err)) from None
+        return cls(
+            run=r,
+            mode=getattr(args, "zenoh_mode", None) or env.get("PHALANX_ZENOH_MODE") or "peer",
+            connect=_split(getattr(args, "connect", None) or env.get("PHALANX_ZENOH_CONNECT")),
+            listen=_split(getattr(args, "listen", None) or env.get("PHALANX_ZENOH_LISTEN")),
+        )
+
+
+def zenoh_config(s: ZenohSettings):
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(s.mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if s.connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(s.connect))
+    if s.listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(s.listen))
+    if s.mode == "peer":
+        cfg.insert_json5("open/return_conditions/declares", "false")
+    return cfg
+
+
+def open_session(s: ZenohSettings):
+    import zenoh
+
+    zenoh.init_log_from_env_or("error")
+    try:
+        return zenoh.open(zenoh_config(s))
+    except Exception as err:  # zenoh raises ZError for bad endpoints
+        raise RecorderError(f"cannot open a Zenoh session ({err})") from None
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    def handler(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def write_heartbeat(path: str | None, status: dict[str, Any]) -> None:
+    if not path:
+        return
+    tmp = f"{path}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            f.write(orjson.dumps(status) + b"\n")
+        os.replace(tmp, path)
+    except OSError as err:
+        log.warning("heartbeat %s: %s", path, err)
+
+
+# --------------------------------------------------------------------------------------------
+# Scenario and design for the file's self-description
+
+
+def effective_scenario(ref: str, *, dt: float | None = None, duration_s: float | None = None,
+                       sample_s: float | None = None):
+    from phalanx.scenario import load_scenario
+
+    sc = load_scenario(ref)
+    upd = {k: v for k, v in (("dt", dt), ("duration_s", duration_s), ("sample_s", sample_s)) if v is not None}
+    if upd:
+        sc = sc.model_copy(update={"timing": sc.timing.model_copy(update=upd)})
+    return sc
+
+
+# --------------------------------------------------------------------------------------------
+# The recorder
+
+
+class Recorder:
+    """Queue + writer thread around a RecordingWriter; feed it with :meth:`on_sample`."""
+
+    def __init__(self, out: str | Path, run: str, *, flush_s: float = 0.5, chunk_size: int = 1 << 20,
+                 heartbeat: str | None = None):
+        self.out = Path(out)
+        self.run = run
+        self.flush_s = flush_s
+        self.heartbeat = heartbeat
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.writer = mcapio.RecordingWriter(self.out, chunk_size=chunk_size)
+        self.skipped: Counter[str] = Counter()
+        self.errors: list[str] = []
+        self.max_queue = 0
+        self.started_ns = time.time_ns()
+        self._thread = threading.Thread(target=self._loop, name="mcap-writer", daemon=True)
+        self._pending = 0
+
+    # ---- called from Zenoh callbacks: enqueue only ----
+    def on_sample(self, sample) -> None:
+        self.q.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def on_liveliness(self, sample) -> None:
+        import zenoh
+
+        self.q.put(("__alive__", (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT), time.time_ns()))
+
+    def attach_later(self, name: str, data: bytes) -> None:
+        self.q.put(("__attach__", (name, data), time.time_ns()))
+
+    # ---- lifecycle ----
+    def start(self, meta: dict[str, Any]) -> None:
+        self.writer.metadata(mcapio.META_RECORDING, meta)
+        self.writer.flush()  # the header reaches the disk at once
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.q.put(_STOP)
+        self._thread.join()
+        stats = {
+            "queue_max": self.max_queue,
+            "skipped": dict(self.skipped),
+            "errors": self.errors[:20],
+            "started_ns": self.started_ns,
+            "finished_ns": time.time_ns(),
+        }
+        self.writer.finish(stats)
+        self._beat(final=True)
+
+    def _beat(self, final: bool = False) -> None:
+        write_heartbeat(self.heartbeat, {
+            "role": "recorder",
+            "run": self.run,
+            "t_ns": time.time_ns(),
+            "messages": sum(self.writer.counts.values()),
+            "keys": len(self.writer.counts),
+            "queue": self.q.qsize(),
+            "finished": final,
+        })
+
+    def _handle(self, item) -> None:
+        key, payload, t_ns = item
+        if key == "__alive__":
+            token, alive = payload
+            self.writer.write_liveliness(self.run, token, alive, t_ns)
+        elif key == "__attach__":
+            name, data = payload
+            self.writer.attach(name, data, t_ns)
+        elif mcapio.is_recorded_key(key):
+            self.writer.write(key, payload, t_ns)
+        else:
+            self.skipped[key] += 1
+            return
+        self._pending += 1
+
+    def _loop(self) -> None:
+        q = self.q
+        next_flush = time.monotonic() + self.flush_s
+        while True:
+            timeout = max(0.0, next_flush - time.monotonic())
+            try:
+                item = q.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            stop = item is _STOP
+            if item is not None and not stop:
+                self.max_queue = max(self.max_queue, q.qsize() + 1)
+                try:
+                    self._handle(item)
+                    # drain what is there without re-arming the timer each time
+                    for _ in range(10000):
+                        item = q.get_nowait()
+                        if item is _STOP:
+                            stop = True
+                            break
+                        self._handle(item)
+                except queue.Empty:
+                    pass
+                except Exception as err:  # noqa: BLE001 - the writer never dies of one message
+                    if len(self.errors) < 100:
+                        self.errors.append(f"{err.__class__.__name__}: {err}")
+                    log.warning("write failed: %s", err)
+            if stop:
+                return
+            if time.monotonic() >= next_flush:
+                if self._pending:
+                    self.writer.flush()
+                    self._pending = 0
+                self._beat()
+                next_flush = time.monotonic() + self.flush_s
+
+
+def _design_attachment(rec: Recorder, sc) -> None:
+    """Compute the design certificate off the hot path and attach it when ready."""
+    try:
+        from phalanx.design import design
+
+        rec.attach_later(mcapio.ATT_DESIGN, orjson.dumps(design(sc).to_json(), option=orjson.OPT_SERIALIZE_NUMPY))
+    except Exception as err:  # noqa: BLE001 - a design failure must not stop the recording
+        rec.errors.append(f"design: {err}")
+        log.warning("design certificate not attached: %s", err)
+
+
+def record(args: argparse.Namespace) -> int:
+    zs = ZenohSettings.from_args(args)
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        raise RecorderError(f"{out}: directory {out.parent} does not exist")
+    if not (0 < args.flush_s <= 1.0):
+        raise RecorderError(f"--flush-s must be in (0, 1], got {args.flush_s}")
+    sc = None
+    if args.scenario:
+        sc = effective_scenario(args.scenario, dt=args.dt, duration_s=args.duration, sample_s=args.sample)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    rec = Recorder(out, zs.run, flush_s=args.flush_s, chunk_size=args.chunk_size, heartbeat=args.heartbeat)
+    meta = {
+        "run": zs.run,
+        "version": __version__,
+        "recorder": mcapio.LIBRARY,
+        "started_ns": str(rec.started_ns),
+        "scenario": sc.name if sc is not None else "",
+        "command": " ".join(sys.argv),
+    }
+    rec.start(meta)
+    if sc is not None:
+        rec.attach_later(mcapio.ATT_SCENARIO, orjson.dumps(sc.model_dump(mode="json")))
+    try:
+        with open_session(zs) as session:
+            sub = session.declare_subscriber(wire.all_keys(zs.run), rec.on_sample)
+            live = None
+            if not args.no_liveliness:
+                live = session.liveliness().declare_subscriber(wire.key(zs.run, "alive", "**"), rec.on_liveliness,
+                                                               history=True)
+            token = session.liveliness().declare_token(wire.alive_key(zs.run, "recorder"))
+            log.info("recording %s to %s", wire.all_keys(zs.run), out)
+            if not args.quiet:
+                print(f"recorder: recording {wire.all_keys(zs.run)} to {out}", file=sys.stderr, flush=True)
+            if sc is not None:
+                threading.Thread(target=_design_attachment, args=(rec, sc), daemon=True).start()
+            while not stop.wait(0.2):
+                pass
+            token.undeclare()
+            if live is not None:
+                live.undeclare()
+            sub.undeclare()
+    finally:
+        rec.stop()
+    n = sum(rec.writer.counts.values())
+    if not args.quiet:
+        print(f"recorder: wrote {n} messages on {len(rec.writer.counts)} keys to {out}", file=sys.stderr)
+    return 0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", help="the MCAP file to write")
+    add_zenoh_args(parser)
+    parser.add_argument("--scenario", default=None, metavar="NAME_OR_FILE",
+                        help="store this scenario and its design certificate in the file (needed by report)")
+    parser.add_argument("--dt", type=float, default=None, help="the run's dt if it overrides the scenario's")
+    parser.add_argument("--duration", type=float, default=None, help="the run's duration if it overrides the scenario's")
+    parser.add_argument("--sample", type=float, default=None, help="the run's sample period if it overrides the scenario's")
+    parser.add_argument("--flush-s", type=float, default=0.5, help="flush period, at most 1 s (default 0.5)")
+    parser.add_argument("--chunk-size", type=int, default=1 << 20, help="MCAP chunk size in bytes (default 1 MiB)")
+    parser.add_argument("--no-liveliness", action="store_true", help="do not record liveliness changes")
+    parser.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    return record(args)
