@@ -1,0 +1,220 @@
+"""The dashboard's Zenoh side: the only file of the package that touches Zenoh.
+
+Subscribes to (under ``phalanx/<run>/``) ``telemetry/*``, ``leader/*``, ``attack/*``,
+``netem/topology``, ``status/**`` and the liveliness tokens ``alive/**``; publishes nothing.
+Sends control commands to the queryables ``ctl/adversary``, ``ctl/netem`` and ``ctl/replay``.
+
+Zenoh callbacks only append ``(kind, bytes, receive time)`` to a bounded deque (a slow reader
+never stalls the session: the oldest message is dropped and counted); one worker thread decodes
+and feeds the :class:`dashboard.store.Store`; a second thread polls the adversary's attack list
+every second, so neither a slow HTTP client nor a command timeout can block a callback.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from dashboard.store import Source, SourceUnavailable, Store
+from phalanx.wire import (
+    AdversaryCommand,
+    AttackMsg,
+    BadMessage,
+    CommandReply,
+    LeaderMsg,
+    StatusMsg,
+    TelemetryMsg,
+    TopologyMsg,
+    alive_key,
+    attack_key,
+    control_key,
+    decode,
+    encode,
+    key,
+    leader_key,
+    telemetry_key,
+    topology_key,
+)
+
+QUEUE_LEN = 200_000
+
+
+def _endpoints(v: str | list[str] | None) -> list[str]:
+    if not v:
+        return []
+    if isinstance(v, str):
+        v = v.split(",")
+    return [e.strip() for e in v if e.strip()]
+
+
+def zenoh_config(
+    *, connect: str | list[str] | None = None, listen: str | list[str] | None = None, mode: str | None = None, config_file: str | None = None
+) -> zenoh.Config:
+    """Config file, then flags, then the overrides every Phalanx process uses (NOTES-zenoh-mcap):
+    multicast scouting off and no 500 ms wait for declarations at open.
+
+    With neither connect nor listen given, the session listens on nothing and connects to the
+    default local router/peer endpoint tcp/127.0.0.1:7447.
+    """
+    try:
+        from phalanx import runtime  # the shared helper, when present
+
+        if hasattr(runtime, "zenoh_config"):
+            return runtime.zenoh_config(connect=connect, listen=listen, mode=mode, config_file=config_file)
+    except ImportError:
+        pass
+    import json
+
+    cfg = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    if mode:
+        cfg.insert_json5("mode", json.dumps(mode))
+    c, lst = _endpoints(connect), _endpoints(listen)
+    if not c and not lst:
+        c = ["tcp/127.0.0.1:7447"]
+    if c:
+        cfg.insert_json5("connect/endpoints", json.dumps(c))
+    if lst:
+        cfg.insert_json5("listen/endpoints", json.dumps(lst))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("open/return_conditions/declares", "false")
+    return cfg
+
+
+class DashboardNode(Source):
+    """A Zenoh session feeding a Store; use as a context manager (closes the session)."""
+
+    def __init__(self, store: Store, cfg: zenoh.Config, *, run: str, mode: str | None = None, poll_s: float = 1.0):
+        self.store = store
+        self.cfg = cfg
+        self.run = run
+        self.mode = mode
+        self.poll_s = poll_s
+        self.connected = False
+        self.dropped = 0
+        self._q: collections.deque[tuple[str, bytes, int]] = collections.deque(maxlen=QUEUE_LEN)
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._handles: list[Any] = []
+        self.session: zenoh.Session | None = None
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> DashboardNode:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def start(self) -> None:
+        zenoh.init_log_from_env_or("error")
+        self.session = s = zenoh.open(self.cfg)
+        self.connected = True
+        run = self.run
+        for kind, ke in (
+            ("telemetry", telemetry_key(run, "*")),
+            ("leader", leader_key(run, "*")),
+            ("attack", attack_key(run, "*")),
+            ("topology", topology_key(run)),
+            ("status", key(run, "status", "**")),
+        ):
+            self._handles.append(s.declare_subscriber(ke, self._enqueuer(kind)))
+        prefix = alive_key(run, "x", 0).rsplit("/", 2)[0] + "/"
+        self._alive_prefix = prefix
+        self._handles.append(s.liveliness().declare_subscriber(prefix + "**", self._on_alive, history=True))
+        for target, name in ((self._work, "dashboard-decode"), (self._poll, "dashboard-poll")):
+            th = threading.Thread(target=target, name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        for th in self._threads:
+            th.join(timeout=3)
+        for h in self._handles:
+            try:
+                h.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        self._handles.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self.connected = False
+
+    # ---- callbacks: enqueue only -------------------------------------------------------------
+    def _enqueuer(self, kind: str):
+        q, wake = self._q, self._wake
+
+        def cb(sample: zenoh.Sample) -> None:
+            if len(q) == q.maxlen:
+                self.dropped += 1
+            q.append((kind, sample.payload.to_bytes(), time.time_ns()))
+            wake.set()
+
+        return cb
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr)[len(self._alive_prefix) :]
+        self._q.append(("alive:" + name, b"1" if sample.kind == zenoh.SampleKind.PUT else b"0", 0))
+        self._wake.set()
+
+    # ---- worker ------------------------------------------------------------------------------
+    def _work(self) -> None:
+        q, st = self._q, self.store
+        models = {"telemetry": TelemetryMsg, "leader": LeaderMsg, "attack": AttackMsg, "topology": TopologyMsg, "status": StatusMsg}
+        sinks = {
+            "telemetry": st.add_telemetry,
+            "leader": st.add_leader,
+            "attack": st.add_attack,
+            "topology": st.add_topology,
+            "status": st.add_status,
+        }
+        while not self._stop.is_set():
+            self._wake.wait(0.1)
+            self._wake.clear()
+            while q:
+                kind, payload, recv_ns = q.popleft()
+                if kind.startswith("alive:"):
+                    st.set_alive(kind[6:], payload == b"1")
+                    continue
+                try:
+                    msg = decode(payload, models[kind])
+                except BadMessage:
+                    st.count_bad()
+                    continue
+                if kind == "telemetry":
+                    st.add_telemetry(msg, recv_ns)  # type: ignore[arg-type]
+                else:
+                    sinks[kind](msg)  # type: ignore[operator]
+
+    def _poll(self) -> None:
+        payload = encode(AdversaryCommand(op="list"))
+        while not self._stop.wait(self.poll_s):
+            try:
+                reply = self.command("adversary", payload, timeout_s=min(1.0, self.poll_s))
+            except SourceUnavailable:
+                continue
+            if reply.get("ok"):
+                self.store.set_attacks(list(reply.get("data", {}).get("attacks", [])))
+
+    # ---- commands ----------------------------------------------------------------------------
+    def command(self, role: str, payload: bytes, timeout_s: float = 2.0) -> dict[str, Any]:
+        s = self.session
+        if s is None:
+            raise SourceUnavailable("the dashboard's Zenoh session is closed")
+        ke = control_key(self.run, role)
+        for reply in s.get(ke, payload=payload, timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    return decode(reply.ok.payload.to_bytes(), CommandReply).model_dump()
+                except BadMessage as err:
+                    return {"ok": False, "error": f"malformed reply from {role}: {err}", "data": {}}
+            err_payload = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err is not None else "error"
+            return {"ok": False, "error": err_payload, "data": {}}
+        raise SourceUnavailable(f"{role} did not answer on {ke} within {timeout_s:g} s")

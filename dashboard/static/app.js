@@ -1,0 +1,341 @@
+// Phalanx dashboard page: history from /api/series once, then frames from /api/stream (SSE).
+// Rendering is coalesced to one pass per animation frame; charts use Plotly.extendTraces with a
+// bounded window so many agents stay smooth. window.phxStats exposes counters for the tests and
+// the benchmark (frames received, renders, per-frame receive times and agent ticks).
+"use strict";
+
+const WINDOW_S = 60;          // seconds of history on the time charts
+const MAX_POINTS = 1500;      // per trace kept in the browser
+const TRAIL_FRAMES = 40;      // formation trails: last positions, one per frame
+const $ = (id) => document.getElementById(id);
+
+const stats = { frames: 0, renders: 0, log: [], renderTimes: [], errors: 0 };
+window.phxStats = stats;
+
+let cfg = null;
+let cursor = null;            // run time of the last sample received
+let latest = null;            // the latest frame
+let dirty = false;
+let trails = [];              // per agent: [[x, y], ...]
+let selected = null;          // agent whose attack chart is shown
+let attHistory = null;        // {t: [], ya: [[...]], yah: [[...]]} for the selected agent
+const pendingSeries = [];     // series chunks not yet drawn
+
+// ---- token: from #token=..., kept in sessionStorage ---------------------------------------
+(function initToken() {
+  const m = location.hash.match(/token=([^&]+)/);
+  if (m) { sessionStorage.setItem("phx-token", decodeURIComponent(m[1])); history.replaceState(null, "", location.pathname); }
+  $("token").value = sessionStorage.getItem("phx-token") || "";
+  $("token").addEventListener("change", () => sessionStorage.setItem("phx-token", $("token").value.trim()));
+})();
+
+async function api(method, path, body) {
+  const headers = { "Content-Type": "application/json" };
+  const tok = ($("token").value || "").trim();
+  if (tok) headers["Authorization"] = "Bearer " + tok;
+  const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  let data = null;
+  try { data = await r.json(); } catch (e) { data = null; }
+  if (!r.ok) throw new Error((data && data.detail) ? `${r.status}: ${data.detail}` : `HTTP ${r.status}`);
+  return data;
+}
+
+function say(el, text, ok) { el.textContent = text; el.className = "msg " + (ok ? "ok" : "err"); }
+const fmt = (v, d = 3) => (v === null || v === undefined || !isFinite(v)) ? "–" : Number(v).toPrecision(d);
+const vec = (v) => v ? "[" + v.map((x) => fmt(x)).join(", ") + "]" : "–";
+const pos = (v) => (v === null || v === undefined) ? null : Math.max(v, 1e-9); // log axes
+
+// ---- charts --------------------------------------------------------------------------------
+const layoutBase = (ytitle, logy) => ({
+  margin: { l: 50, r: 10, t: 6, b: 30 }, xaxis: { title: { text: "t (s)" } },
+  yaxis: { title: { text: ytitle }, type: logy ? "log" : "linear", exponentformat: "power" },
+  showlegend: true, legend: { orientation: "h", y: 1.12, font: { size: 10 } }, uirevision: "keep",
+});
+const plotCfg = { displayModeBar: false, responsive: true, staticPlot: false };
+
+function initCharts() {
+  const ids = cfg.followers;
+  Plotly.newPlot("chart-E", [
+    { x: [], y: [], name: "E(t)", mode: "lines", line: { width: 2 } },
+    { x: [], y: [], name: "max ‖ζ_i − x‖", mode: "lines", line: { width: 1, dash: "dot" } },
+  ], layoutBase("log scale", true), plotCfg);
+  const many = ids.length > 12;
+  const agentTraces = () => ids.map((a) => ({ x: [], y: [], name: `agent ${a}`, mode: "lines", line: { width: 1 }, showlegend: !many }));
+  Plotly.newPlot("chart-err", agentTraces(), layoutBase("‖e_i‖", true), plotCfg);
+  Plotly.newPlot("chart-zerr", agentTraces(), layoutBase("‖ζ_i − x‖", true), plotCfg);
+  Plotly.newPlot("chart-form", formationTraces(), {
+    margin: { l: 40, r: 10, t: 6, b: 30 }, xaxis: { title: { text: "y₁" } },
+    yaxis: { title: { text: "y₂" }, scaleanchor: "x" }, showlegend: true,
+    legend: { orientation: "h", y: 1.1, font: { size: 10 } }, uirevision: "keep",
+  }, plotCfg);
+  resetAttackChart();
+  const sel = $("att-agent");
+  sel.innerHTML = ids.map((a) => `<option value="${a}">${a}</option>`).join("");
+  selected = ids.includes(2) ? 2 : ids[0];
+  sel.value = String(selected);
+  sel.addEventListener("change", () => { selected = Number(sel.value); loadAttackHistory(); });
+  $("net-topo").innerHTML = Object.keys(cfg.topologies).map((n) => `<option>${n}</option>`).join("");
+  trails = ids.map(() => []);
+}
+
+function resetAttackChart() {
+  const p = cfg.p, tr = [];
+  for (let c = 0; c < p; c++) tr.push({ x: [], y: [], name: `y^a[${c + 1}] (true)`, mode: "lines", line: { width: 2 } });
+  for (let c = 0; c < p; c++) tr.push({ x: [], y: [], name: `ŷ^a[${c + 1}] (estimate)`, mode: "lines", line: { width: 2, dash: "dash" } });
+  Plotly.react("chart-att", tr, layoutBase("attack", false), plotCfg);
+}
+
+async function loadAttackHistory() {
+  resetAttackChart();
+  const since = cursor === null ? "" : `&since=${cursor - WINDOW_S}`;
+  const s = await api("GET", `/api/series?agents=${selected}&attack=true&max_points=600${since}`);
+  const a = s.attack && s.attack[String(selected)];
+  if (a) extendAttack(s.t, a);
+}
+
+function extendAttack(t, a) {
+  const p = cfg.p, xs = [], ys = [], idx = [];
+  for (let c = 0; c < p; c++) { xs.push(t); ys.push(a.true.map((v) => v ? v[c] : null)); idx.push(c); }
+  for (let c = 0; c < p; c++) { xs.push(t); ys.push(a.estimated.map((v) => v ? v[c] : null)); idx.push(p + c); }
+  if (t.length) Plotly.extendTraces("chart-att", { x: xs, y: ys }, idx, MAX_POINTS);
+}
+
+function formationTraces() {
+  return [
+    { x: [], y: [], name: "trails", mode: "lines", line: { width: 1, color: "#9aa5b1" }, hoverinfo: "skip" },
+    { x: [], y: [], name: "desired", mode: "markers", marker: { symbol: "circle-open", size: 11, color: "#1a9850" } },
+    { x: [], y: [], name: "agents", mode: "markers+text", text: [], textposition: "top center", marker: { size: 8, color: "#2166ac" } },
+    { x: [], y: [], name: "leaders", mode: "markers", marker: { symbol: "star", size: 13, color: "#d73027" } },
+    { x: [], y: [], name: "leaders' hull", mode: "lines", line: { width: 1, color: "#d73027", dash: "dot" }, hoverinfo: "skip" },
+  ];
+}
+
+function hull(pts) { // Andrew's monotone chain; closed polygon
+  const P = pts.filter((q) => q[0] !== null && q[1] !== null).slice().sort((a, b) => a[0] - b[0] || a[1] - b[1]);
+  if (P.length < 3) return P;
+  const cross = (o, a, b) => (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+  const lo = [], up = [];
+  for (const q of P) { while (lo.length >= 2 && cross(lo[lo.length - 2], lo[lo.length - 1], q) <= 0) lo.pop(); lo.push(q); }
+  for (const q of P.slice().reverse()) { while (up.length >= 2 && cross(up[up.length - 2], up[up.length - 1], q) <= 0) up.pop(); up.push(q); }
+  const h = lo.slice(0, -1).concat(up.slice(0, -1));
+  h.push(h[0]);
+  return h;
+}
+
+// ---- applying data ------------------------------------------------------------------------
+function extendTime(s) {
+  if (!s.t.length) return;
+  Plotly.extendTraces("chart-E", { x: [s.t, s.t], y: [s.E.map(pos), s.estimator_error.map(pos)] }, [0, 1], MAX_POINTS);
+  const ids = cfg.followers, idx = ids.map((_, k) => k);
+  Plotly.extendTraces("chart-err", { x: ids.map(() => s.t), y: ids.map((a) => (s.errors[a] || []).map(pos)) }, idx, MAX_POINTS);
+  Plotly.extendTraces("chart-zerr", { x: ids.map(() => s.t), y: ids.map((a) => (s.zeta_errors[a] || []).map(pos)) }, idx, MAX_POINTS);
+  const a = s.attack && s.attack[String(selected)];
+  if (a) extendAttack(s.t, a);
+  const tmax = s.t[s.t.length - 1];
+  if (tmax !== null) for (const id of ["chart-E", "chart-err", "chart-zerr", "chart-att"]) {
+    Plotly.relayout(id, { "xaxis.range": [Math.max(0, tmax - WINDOW_S), tmax + 0.5] });
+  }
+}
+
+function drawFormation(ag) {
+  const c0 = 0, c1 = cfg.p > 1 ? 1 : 0;
+  const tx = [], ty = [];
+  ag.y.forEach((y, k) => {
+    if (y && y[c0] !== null) { trails[k].push([y[c0], cfg.p > 1 ? y[c1] : 0]); if (trails[k].length > TRAIL_FRAMES) trails[k].shift(); }
+    for (const q of trails[k]) { tx.push(q[0]); ty.push(q[1]); }
+    tx.push(null); ty.push(null);
+  });
+  const g = (rows, c) => rows.map((v) => (v ? v[c] : null));
+  const ly = ag.leader_y.map((v) => [v ? v[c0] : null, v ? (cfg.p > 1 ? v[c1] : 0) : null]);
+  const h = hull(ly);
+  Plotly.react("chart-form", [
+    Object.assign(formationTraces()[0], { x: tx, y: ty }),
+    Object.assign(formationTraces()[1], { x: g(ag.desired, c0), y: g(ag.desired, c1) }),
+    Object.assign(formationTraces()[2], { x: g(ag.y, c0), y: g(ag.y, c1), text: ag.ids.map(String) }),
+    Object.assign(formationTraces()[3], { x: ly.map((q) => q[0]), y: ly.map((q) => q[1]) }),
+    Object.assign(formationTraces()[4], { x: h.map((q) => q[0]), y: h.map((q) => q[1]) }),
+  ], document.getElementById("chart-form").layout, plotCfg);
+}
+
+function nodePos() {
+  const ids = cfg.followers, L = cfg.leaders, P = {};
+  ids.forEach((a, k) => { const th = 2 * Math.PI * k / ids.length - Math.PI / 2; P[a] = [Math.cos(th), Math.sin(th)]; });
+  L.forEach((a, k) => { const th = 2 * Math.PI * k / Math.max(L.length, 1); P[a] = L.length === 1 ? [0, 0] : [0.3 * Math.cos(th), 0.3 * Math.sin(th)]; });
+  return P;
+}
+
+function drawTopology(tp) {
+  const P = nodePos(), svg = $("topo");
+  const active = new Set((tp.edges || []).map((e) => `${e[0]}->${e[1]}`));
+  const all = new Map();
+  for (const edges of Object.values(cfg.topologies)) for (const e of edges) all.set(`${e[0]}->${e[1]}`, e);
+  for (const e of tp.edges || []) all.set(`${e[0]}->${e[1]}`, e);
+  let s = '<defs><marker id="ar" viewBox="0 0 10 10" refX="10" refY="5" markerWidth="5" markerHeight="5" orient="auto"><path d="M0,0L10,5L0,10z" fill="#555"/></marker></defs>';
+  for (const [k, e] of all) {
+    const a = P[e[0]], b = P[e[1]]; if (!a || !b) continue;
+    const dx = b[0] - a[0], dy = b[1] - a[1], d = Math.hypot(dx, dy) || 1, r = 0.09;
+    const x1 = a[0] + dx / d * r, y1 = a[1] + dy / d * r, x2 = b[0] - dx / d * r, y2 = b[1] - dy / d * r;
+    const on = active.has(k), dropped = (tp.dropped || {})[k] || 0;
+    const loss = (tp.loss || {})[k];
+    const style = on ? `stroke="#555" stroke-width="0.02"` : `stroke="#d73027" stroke-width="0.012" stroke-dasharray="0.04 0.03"`;
+    s += `<line x1="${x1}" y1="${y1}" x2="${x2}" y2="${y2}" ${style} marker-end="url(#ar)"><title>${k} delivered ${(tp.delivered || {})[k] || 0}, dropped ${dropped}${loss ? ", loss " + loss : ""}</title></line>`;
+  }
+  for (const [a, q] of Object.entries(P)) {
+    const leader = cfg.leaders.includes(Number(a));
+    s += `<circle cx="${q[0]}" cy="${q[1]}" r="0.085" fill="${leader ? "#d73027" : "#2166ac"}"/><text x="${q[0]}" y="${q[1] + 0.03}" font-size="0.09" text-anchor="middle" fill="#fff">${a}</text>`;
+  }
+  svg.innerHTML = s;
+  const keys = Array.from(new Set([...Object.keys(tp.delivered || {}), ...Object.keys(tp.dropped || {})])).sort();
+  $("edges").querySelector("tbody").innerHTML = keys.map((k) =>
+    `<tr><td>${k}</td><td>${(tp.delivered || {})[k] || 0}</td><td>${(tp.dropped || {})[k] || 0}</td><td>${(tp.loss || {})[k] ?? ""}</td></tr>`).join("");
+}
+
+function describeSignal(sg) {
+  if (!sg) return "";
+  return Object.entries(sg).map(([k, v]) => k === "kind" ? v : `${k}=${JSON.stringify(v)}`).join(" ");
+}
+
+function drawTables(f) {
+  const ag = f.agents;
+  $("att-table").querySelector("tbody").innerHTML = ag.ids.map((a, k) => {
+    const ya = ag.ya[k], yh = ag.ya_hat[k];
+    const d = ya && yh ? Math.hypot(...ya.map((v, c) => (v ?? 0) - (yh[c] ?? 0))) : null;
+    return `<tr${ag.attacked[k] ? ' style="font-weight:bold"' : ""}><td>${a}</td><td>${vec(ya)}</td><td>${vec(yh)}</td><td>${fmt(d)}</td></tr>`;
+  }).join("");
+  $("attacks").querySelector("tbody").innerHTML = (f.attacks || []).map((x) => {
+    const id = String(x.id ?? "");
+    const until = x.stop_s ?? x.until_s ?? (x.duration_s ? `+${x.duration_s}` : "∞");
+    return `<tr><td>${id}</td><td>${(x.agents || [x.agent]).join(", ")}</td><td>${describeSignal(x.signal)}</td><td>${fmt(x.start_s, 4)}</td><td>${typeof until === "number" ? fmt(until, 4) : until}</td>` +
+      `<td><button data-stop="${encodeURIComponent(id)}">stop</button></td></tr>`;
+  }).join("");
+  $("procs").innerHTML = Object.entries(f.processes || {}).sort().map(([n, ok]) => `<li class="${ok ? "alive" : ""}">${n}</li>`).join("");
+  $("counters").textContent = Object.entries(f.counters || {}).map(([k, v]) => `${k} ${v}`).join(", ");
+  $("history").innerHTML = (f.history || []).slice().reverse().map((h) => `<li>t=${fmt(h.t, 4)} ${h.topology} (${h.mode})</li>`).join("");
+}
+
+function drawHeader(f) {
+  $("time").textContent = fmt(f.t, 5);
+  $("tick").textContent = f.tick >= 0 ? f.tick : "–";
+  $("mode").textContent = f.mode || "?";
+  const tp = f.topology || {};
+  $("topology").textContent = tp.name || "–";
+  $("topomode").textContent = tp.mode && tp.mode !== "schedule" ? `(${tp.mode})` : "";
+  const E = f.series.E.filter((v) => v !== null);
+  if (E.length) $("E").textContent = fmt(E[E.length - 1]);
+}
+
+function render() {
+  dirty = false;
+  if (!latest) return;
+  const t0 = performance.now();
+  while (pendingSeries.length) extendTime(pendingSeries.shift());
+  drawHeader(latest);
+  drawFormation(latest.agents);
+  drawTopology(latest.topology || {});
+  drawTables(latest);
+  stats.renders++;
+  stats.renderTimes.push(performance.timeOrigin + performance.now());
+  if (stats.renderTimes.length > 2000) stats.renderTimes.splice(0, 1000);
+  stats.lastRenderMs = performance.now() - t0;
+}
+
+function onFrame(f) {
+  const now = performance.timeOrigin + performance.now();
+  stats.frames++;
+  stats.log.push([now, f.tick, f.agents.tick.slice(0, 1)[0], f.server_ns / 1e6]);
+  if (stats.log.length > 20000) stats.log.splice(0, 10000);
+  latest = f;
+  if (f.series.t.length) { pendingSeries.push(f.series); const t = f.series.t[f.series.t.length - 1]; if (t !== null) cursor = t; }
+  $("method").textContent = latest.method || $("method").textContent;
+  if (!dirty) { dirty = true; requestAnimationFrame(render); }
+}
+
+function connect() {
+  const url = "/api/stream" + (cursor === null ? "" : `?since=${cursor}`);
+  const es = new EventSource(url);
+  es.onopen = () => { $("conn").textContent = "live"; $("conn").className = "chip ok"; };
+  es.onerror = () => { $("conn").textContent = "reconnecting"; $("conn").className = "chip bad"; stats.errors++; es.close(); setTimeout(connect, 1000); };
+  es.onmessage = (ev) => { try { onFrame(JSON.parse(ev.data)); } catch (e) { console.error(e); } };
+}
+
+setInterval(() => { // the page's update rate, shown in the header
+  const now = performance.timeOrigin + performance.now();
+  $("fps").textContent = stats.renderTimes.filter((t) => t > now - 2000).length / 2;
+}, 1000);
+
+// ---- controls -----------------------------------------------------------------------------
+const PARAMS = {
+  ramp: [["slope", "vector", "0.1, 0.2"], ["offset", "vector", ""]],
+  bias: [["value", "vector", "1, -1"]],
+  sine: [["amplitude", "vector", "1, 1"], ["frequency_hz", "number", "0.5"], ["phase", "vector", ""]],
+  polynomial: [["coefficients", "vectors", "0, 0 | 0.1, 0.1"]],
+  random_walk: [["max_rate", "vector", "0.5, 0.5"], ["hold_s", "number", "0.5"], ["seed", "integer", "0"]],
+};
+
+function paramFields() {
+  const kind = $("att-form").kind.value;
+  $("att-params").innerHTML = PARAMS[kind].map(([n, t, v]) =>
+    `<label>${n} <input data-param="${n}" data-type="${t}" value="${v}" size="12" title="${t === "vectors" ? "vectors separated by |" : t}"></label>`).join("");
+}
+
+function parseVector(s) { return s.split(/[\s,]+/).filter((x) => x !== "").map(Number); }
+
+function attackBody() {
+  const f = $("att-form");
+  const signal = { kind: f.kind.value };
+  for (const inp of $("att-params").querySelectorAll("input")) {
+    const v = inp.value.trim(); if (v === "") continue;
+    const t = inp.dataset.type, n = inp.dataset.param;
+    signal[n] = t === "vector" ? parseVector(v) : t === "vectors" ? v.split("|").map(parseVector) : Number(v);
+  }
+  const num = (s) => (s.trim() === "" ? null : Number(s));
+  return { agents: parseVector(f.agents.value), signal, start_s: num(f.start_s.value), duration_s: num(f.duration_s.value) };
+}
+
+function initControls() {
+  $("att-form").kind.addEventListener("change", paramFields);
+  paramFields();
+  $("att-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    try { const r = await api("POST", "/api/attacks", attackBody()); say($("att-msg"), `started attack ${r.id} on ${r.agents.join(", ")}`, true); refreshAttacks(); }
+    catch (e) { say($("att-msg"), e.message, false); }
+  });
+  $("attacks").addEventListener("click", async (ev) => {
+    const id = ev.target.dataset && ev.target.dataset.stop; if (id === undefined) return;
+    try { await api("DELETE", `/api/attacks/${id}`); say($("att-msg"), `stopped ${decodeURIComponent(id)}`, true); refreshAttacks(); }
+    catch (e) { say($("att-msg"), e.message, false); }
+  });
+  $("att-clear").addEventListener("click", async () => {
+    try { await api("DELETE", "/api/attacks"); say($("att-msg"), "stopped all attacks", true); refreshAttacks(); }
+    catch (e) { say($("att-msg"), e.message, false); }
+  });
+  const net = async (body, what) => {
+    try { await api("POST", "/api/network", body); say($("net-msg"), what, true); } catch (e) { say($("net-msg"), e.message, false); }
+  };
+  $("net-force").addEventListener("click", () => net({ topology: $("net-topo").value }, `forced ${$("net-topo").value}`));
+  $("net-resume").addEventListener("click", () => net({ schedule: "resume" }, "schedule resumed"));
+  $("net-partition").addEventListener("click", () => net({ partition: $("net-part").value.split("|").map(parseVector) }, "partitioned"));
+  $("net-loss").addEventListener("click", () => net({ loss: { edges: "all", p: Number($("net-p").value) } }, "loss set"));
+  $("net-heal").addEventListener("click", () => net({ heal: true }, "healed"));
+}
+
+async function refreshAttacks() {
+  try { const r = await api("GET", "/api/attacks"); if (latest) { latest.attacks = r.attacks; drawTables(latest); } } catch (e) { /* shown by the next frame */ }
+}
+
+async function main() {
+  cfg = await api("GET", "/api/config");
+  $("scenario").textContent = cfg.scenario; $("run").textContent = cfg.run;
+  initCharts();
+  initControls();
+  const s = await api("GET", "/api/series?max_points=800&attack=false");
+  if (s.t.length) {
+    const last = s.t[s.t.length - 1];
+    pendingSeries.push(Object.assign(s, { attack: null }));
+    cursor = last;
+    loadAttackHistory();
+  }
+  connect();
+}
+
+main().catch((e) => { $("conn").textContent = "error: " + e.message; });
