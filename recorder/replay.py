@@ -1,0 +1,466 @@
+"""``phalanx replay FILE``: republish a recording onto Zenoh with its recorded timing.
+
+Publishes every recorded data message (the payload bytes as recorded) on the same key under
+another run id — ``replay-<n>`` by default, the smallest n no other replay uses, or ``--run`` —
+so a live swarm never takes replayed data for its own and a dashboard pointed at that run shows
+the past run as if live. The schedule is the recorded receive times (``log_time``) scaled by
+``--rate`` (``--rate max`` or 0: as fast as possible, congestion control BLOCK so nothing is
+lost). Liveliness changes are not replayed.
+
+Subscribes to nothing. Publishes ``phalanx/<replay run>/<kind>/...`` (the recorded keys),
+``status/replay/0`` (a :class:`~phalanx.wire.StatusMsg` every 0.5 s: position, duration, rate,
+paused) and declares ``alive/replay/0``.
+
+Control (the dashboard's REST maps onto it) — the Zenoh queryable ``phalanx/<replay run>/ctl/replay``
+takes a JSON object and replies a :class:`~phalanx.wire.CommandReply` whose ``data`` is the state::
+
+    {"op": "pause"} | {"op": "resume"} | {"op": "step", "n": 1} | {"op": "seek", "t": 2.5}
+    | {"op": "rate", "rate": 4.0} | {"op": "status"}
+
+``t`` is seconds from the first recorded data message, clamped to the window
+given by --start/--end; ``step`` publishes the next n messages while paused (and pauses if
+playing). In a terminal: space pause/resume, ``s`` or ``.`` step, ←/→ seek ∓/± 5 s,
+``+``/``-`` rate ×2/÷2, ``q`` quit.
+
+Messages of the window are read into memory up front (a time-window read is cheap, chunks are
+skipped), which gives random access for seek and the lowest lateness.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+
+from phalanx import wire
+from phalanx.errors import PhalanxError
+from recorder import mcapio
+from recorder.node import ZenohSettings, add_zenoh_args, install_stop_handlers, open_session, write_heartbeat
+
+
+class ReplayError(PhalanxError):
+    pass
+
+
+NS = 1_000_000_000
+
+
+def remap_key(topic: str, run: str) -> str | None:
+    """The recorded key ``phalanx/<old>/<rest>`` on run ``run``; None for non-data keys."""
+    parts = topic.split("/", 2)
+    if len(parts) < 3 or parts[0] != wire.ROOT or not mcapio.is_recorded_key(topic):
+        return None
+    if parts[2] == "alive":
+        return None
+    return wire.key(run, parts[2])
+
+
+@dataclass
+class Timeline:
+    """The messages to replay: log times (ns from the recording start), keys, payloads."""
+
+    offsets_ns: np.ndarray
+    topics: list[str]
+    payloads: list[bytes]
+    start_ns: int  # absolute log time of the first data message (t = 0)
+    window_ns: tuple[int, int]  # [from, to] offsets of the window
+
+    def __len__(self) -> int:
+        return len(self.topics)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.window_ns[1] - self.window_ns[0]) / NS
+
+
+def load_timeline(path: str | Path, *, start_s: float | None = None, end_s: float | None = None,
+                  topics: list[str] | None = None) -> Timeline:
+    rec = mcapio.open_recording(path)
+    if rec.message_count == 0:
+        raise ReplayError(f"{path}: the recording holds no message")
+    for name, v in (("--start", start_s), ("--end", end_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ReplayError(f"{name} must be a number of seconds >= 0, got {v}")
+    keep = mcapio.topic_filter(topics)
+    wanted = [t for t in rec.channels if keep(t) and remap_key(t, "x") is not None]
+    if not wanted:
+        raise ReplayError(f"{path}: no recorded topic matches {', '.join(topics or [])}")
+    logs: list[int] = []
+    tops: list[str] = []
+    pays: list[bytes] = []
+    for m in rec.messages(topics=wanted):
+        logs.append(m.log_time_ns)
+        tops.append(m.topic)
+        pays.append(m.data)
+    if not logs:
+        raise ReplayError(f"{path}: no data message to replay")
+    base = logs[0]  # t = 0 is the first data message (not the recorder's start)
+    offs = np.array(logs, dtype=np.int64) - base
+    dur_ns = int(offs[-1])
+    a = int(round((start_s or 0.0) * NS))
+    b = dur_ns if end_s is None else min(dur_ns, int(round(end_s * NS)))
+    if a > dur_ns:
+        raise ReplayError(f"--start {start_s} is past the end of the recording ({dur_ns / NS:.3f} s)")
+    if b < a:
+        raise ReplayError(f"--end {end_s} is before --start {start_s}")
+    i0 = int(np.searchsorted(offs, a, side="left"))
+    i1 = int(np.searchsorted(offs, b, side="right"))
+    offs, tops, pays = offs[i0:i1], tops[i0:i1], pays[i0:i1]
+    return Timeline(offs, tops, pays, base, (a, b))
+    return Timeline(np.array(offs, dtype=np.int64), tops, pays, rec.start_ns, (a, b))
+
+
+@dataclass
+class PlayerState:
+    paused: bool
+    rate: float  # math.inf = as fast as possible
+    index: int = 0
+    position_ns: int = 0
+    published: int = 0
+    loops: int = 0
+    done: bool = False
+    lateness_ns: list[int] = field(default_factory=list)
+    counts: Counter[str] = field(default_factory=Counter)
+
+
+class Player:
+    """The replay clock and cursor; :meth:`command` is thread-safe (queryable, keyboard)."""
+
+    def __init__(self, tl: Timeline, publish, *, rate: float, loop: bool, paused: bool):
+        self.tl = tl
+        self.publish = publish  # publish(original_topic, payload)
+        self.loop = loop
+        self.st = PlayerState(paused=paused, rate=rate, position_ns=tl.window_ns[0])
+        self.cv = threading.Condition()
+        self.cmds: deque[dict[str, Any]] = deque()
+        self._step = 0
+        self._anchor_wall = 0.0
+        self._anchor_pos = tl.window_ns[0]
+        self.stop = threading.Event()
+
+    # ---- control ----
+    def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        """Validate and queue a command; returns the reply data (raises ReplayError on bad input)."""
+        op = cmd.get("op")
+        if op not in ("pause", "resume", "step", "seek", "rate", "status"):
+            raise ReplayError(f"unknown op {op!r} (pause, resume, step, seek, rate, status)")
+        if op == "seek":
+            t = cmd.get("t")
+            if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
+                raise ReplayError("seek needs a finite number 't' (seconds from the recording start)")
+        if op == "step":
+            n = cmd.get("n", 1)
+            if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+                raise ReplayError("step 'n' must be an integer >= 1")
+        if op == "rate":
+            r = cmd.get("rate")
+            if not isinstance(r, (int, float)) or isinstance(r, bool) or not (r > 0):
+                raise ReplayError("rate needs a number 'rate' > 0 (or a very large one for as fast as possible)")
+        if op != "status":
+            with self.cv:
+                self.cmds.append(dict(cmd))
+                self.cv.notify_all()
+        return self.state()
+
+    def state(self) -> dict[str, Any]:
+        st = self.st
+        rate = st.rate if math.isfinite(st.rate) else None
+        return {
+            "state": "done" if st.done else ("paused" if st.paused else "playing"),
+            "position_s": round(st.position_ns / NS, 6),
+            "start_s": self.tl.window_ns[0] / NS,
+            "end_s": self.tl.window_ns[1] / NS,
+            "duration_s": self.tl.duration_s,
+            "rate": rate,
+            "published": st.published,
+            "total": len(self.tl),
+            "index": st.index,
+            "loops": st.loops,
+        }
+
+    def _anchor(self) -> None:
+        self._anchor_wall = time.perf_counter()
+        self._anchor_pos = self.st.position_ns
+
+    def _apply(self, cmd: dict[str, Any]) -> None:
+        st, tl = self.st, self.tl
+        op = cmd["op"]
+        if op == "pause":
+            st.paused = True
+        elif op == "resume":
+            st.paused = False
+            self._step = 0
+            self._anchor()
+        elif op == "step":
+            st.paused = True
+            self._step += int(cmd.get("n", 1))
+        elif op == "seek":
+            pos = int(round(float(cmd["t"]) * NS))
+            pos = min(max(pos, tl.window_ns[0]), tl.window_ns[1])
+            st.index = int(np.searchsorted(tl.offsets_ns, pos, side="left"))
+            st.position_ns = pos
+            st.done = False
+            self._anchor()
+        elif op == "rate":
+            r = float(cmd["rate"])
+            st.rate = math.inf if r >= 1e9 else r
+            self._anchor()
+
+    # ---- the loop ----
+    def run(self) -> None:
+        st, tl = self.st, self.tl
+        offs = tl.offsets_ns
+        n = len(tl)
+        self._anchor()
+        cv = self.cv
+        while not self.stop.is_set():
+            with cv:
+                while self.cmds:
+                    self._apply(self.cmds.popleft())
+                if st.index >= n:
+                    if self.loop and n:
+                        st.index = 0
+                        st.position_ns = tl.window_ns[0]
+                        st.loops += 1
+                        self._anchor()
+                        continue
+                    st.done = True
+                    st.position_ns = tl.window_ns[1]
+                    return
+                if st.paused and self._step == 0:
+                    cv.wait(0.1)
+                    continue
+                if st.paused:  # stepping: one message at a time
+                    end, timed = st.index + 1, False
+                elif not math.isfinite(st.rate):
+                    end, timed = min(n, st.index + 256), False
+                else:
+                    timed = True
+                    rate, aw, ap = st.rate, self._anchor_wall, self._anchor_pos
+                    now_pos = ap + (time.perf_counter() - aw) * rate * NS
+                    end = min(n, st.index + 1024, int(np.searchsorted(offs, now_pos, side="right")))
+                    if end == st.index:  # nothing due yet: sleep, then spin the last 2 ms
+                        due = aw + (int(offs[st.index]) - ap) / NS / rate
+                        delay = due - time.perf_counter()
+                        if delay > 0.002:
+                            cv.wait(min(delay - 0.0015, 0.1))
+                        else:
+                            while time.perf_counter() < due:
+                                pass
+                        continue
+                begin = st.index
+            # publish the due batch outside the lock (commands may arrive meanwhile)
+            pub, topics, payloads, counts, lat = self.publish, tl.topics, tl.payloads, st.counts, st.lateness_ns
+            for i in range(begin, end):
+                pub(topics[i], payloads[i])
+                if timed:
+                    lat.append(int((time.perf_counter() - aw - (int(offs[i]) - ap) / NS / rate) * NS))
+                counts[topics[i]] += 1
+            st.published += end - begin
+            with cv:
+                if st.index == begin:  # no seek happened meanwhile
+                    st.index = end
+                    st.position_ns = int(offs[end - 1])
+                if self._step:
+                    self._step = max(0, self._step - (end - begin))
+
+
+# --------------------------------------------------------------------------------------------
+# Keyboard (only when stdin is a terminal)
+
+
+def _keyboard(player: Player, quit_: threading.Event) -> None:
+    import select
+    import termios
+    import tty
+
+    fd = sys.stdin.fileno()
+    old = termios.tcgetattr(fd)
+    try:
+        tty.setcbreak(fd)
+        buf = b""
+        while not quit_.is_set() and not player.st.done:
+            r, _, _ = select.select([fd], [], [], 0.2)
+            if not r:
+                continue
+            buf += os.read(fd, 16)
+            while buf:
+                if buf.startswith(b"\x1b[C") or buf.startswith(b"\x1b[D"):
+                    dt = 5.0 if buf[2:3] == b"C" else -5.0
+                    player.command({"op": "seek", "t": player.st.position_ns / NS + dt})
+                    buf = buf[3:]
+                    continue
+                if buf.startswith(b"\x1b") and len(buf) < 3:
+                    break
+                c, buf = buf[:1], buf[1:]
+                if c == b" ":
+                    player.command({"op": "resume" if player.st.paused else "pause"})
+                elif c in (b"s", b"."):
+                    player.command({"op": "step", "n": 1})
+                elif c == b"+":
+                    r = player.st.rate
+                    player.command({"op": "rate", "rate": 1e9 if not math.isfinite(r) else r * 2})
+                elif c == b"-":
+                    r = player.st.rate
+                    player.command({"op": "rate", "rate": 1e3 if not math.isfinite(r) else r / 2})
+                elif c == b"q":
+                    quit_.set()
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, old)
+
+
+# --------------------------------------------------------------------------------------------
+# The process
+
+
+def parse_rate(v: str) -> float:
+    if v.strip().lower() in ("max", "inf", "0"):
+        return math.inf
+    try:
+        r = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--rate must be a positive number or 'max', got {v!r}") from None
+    if not (r > 0 and math.isfinite(r)):
+        raise argparse.ArgumentTypeError(f"--rate must be a positive number or 'max', got {v!r}")
+    return r
+
+
+def free_replay_run(session) -> str:
+    """``replay-<n>`` with the smallest n >= 1 whose replay token nobody holds."""
+    used: set[str] = set()
+    try:
+        for reply in session.liveliness().get(f"{wire.ROOT}/*/alive/replay/**", timeout=0.3):
+            if reply.ok is not None:
+                used.add(wire.run_of_key(str(reply.ok.key_expr)) or "")
+    except Exception:  # noqa: BLE001 - no answer is as good as nobody
+        pass
+    n = 1
+    while f"replay-{n}" in used:
+        n += 1
+    return f"replay-{n}"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", help="an MCAP recording")
+    add_zenoh_args(parser)
+    parser.add_argument("--rate", type=parse_rate, default=1.0, help="speed factor > 0, or 'max' (default 1)")
+    parser.add_argument("--loop", action="store_true", help="start over at the end")
+    parser.add_argument("--start", type=float, default=None, metavar="S", help="begin S seconds into the recording")
+    parser.add_argument("--end", type=float, default=None, metavar="S", help="stop S seconds into the recording")
+    parser.add_argument("--topics", action="append", default=None, metavar="GLOB",
+                        help="replay only keys matching GLOB (full key or after phalanx/<run>/; repeat or comma-separate)")
+    parser.add_argument("--paused", action="store_true", help="start paused (resume by key or REST)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--stats-json", default=None, metavar="FILE", help="write counts and lateness here at the end")
+    parser.add_argument("--wait-s", type=float, default=0.0, help="wait this long after opening the session (discovery)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    globs = [g.strip() for item in (args.topics or []) for g in item.split(",") if g.strip()] or None
+    tl = load_timeline(args.file, start_s=args.start, end_s=args.end, topics=globs)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    zs0 = ZenohSettings.from_args(args, run=args.run or wire.DEFAULT_RUN)
+    with open_session(zs0) as session:
+        run_id = args.run or os.environ.get("PHALANX_REPLAY_RUN") or free_replay_run(session)
+        try:
+            wire.key(run_id)
+        except ValueError as err:
+            raise ReplayError(str(err)) from None
+        pubs: dict[str, Any] = {}
+        keys = {t: remap_key(t, run_id) for t in set(tl.topics)}
+        for t, k in keys.items():
+            pubs[t] = session.declare_publisher(
+                k, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
+
+        def publish(topic: str, payload: bytes) -> None:
+            pubs[topic].put(payload)
+
+        player = Player(tl, publish, rate=args.rate, loop=args.loop, paused=args.paused)
+
+        def on_query(query) -> None:
+            try:
+                raw = query.payload.to_bytes() if query.payload is not None else b"{}"
+                cmd = orjson.loads(raw or b"{}")
+                if not isinstance(cmd, dict):
+                    raise ReplayError("the command must be a JSON object")
+                reply = wire.CommandReply(ok=True, data=player.command(cmd))
+            except (ReplayError, orjson.JSONDecodeError) as err:
+                reply = wire.CommandReply(ok=False, error=str(err), data=player.state())
+            query.reply(query.key_expr, wire.encode(reply))
+
+        qbl = session.declare_queryable(wire.control_key(run_id, "replay"), on_query)
+        token = session.liveliness().declare_token(wire.alive_key(run_id, "replay"))
+        status_pub = session.declare_publisher(wire.status_key(run_id, "replay"))
+        src = mcapio.open_recording(args.file).run or "?"
+        rate_s = "max" if not math.isfinite(args.rate) else f"{args.rate:g}"
+        print(f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at rate {rate_s}"
+              f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
+              file=sys.stderr, flush=True)
+        if args.wait_s > 0:
+            stop.wait(args.wait_s)
+        quit_ = threading.Event()
+        if sys.stdin.isatty():
+            threading.Thread(target=_keyboard, args=(player, quit_), daemon=True).start()
+        bar = None
+        if sys.stderr.isatty() and not args.no_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(tl.duration_s, 3), unit="s", desc=f"replay {run_id}", file=sys.stderr,
+                       bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}")
+        th = threading.Thread(target=player.run, name="replay", daemon=True)
+        t0 = time.perf_counter()
+        th.start()
+        last_status = 0.0
+        try:
+            while th.is_alive() and not stop.is_set() and not quit_.is_set():
+                th.join(0.1)
+                now = time.perf_counter()
+                s = player.state()
+                if bar is not None:
+                    bar.n = round(s["position_s"] - s["start_s"], 3)
+                    bar.set_postfix_str(f"{s['state']} ×{s['rate'] or 'max'} {s['published']} msgs", refresh=True)
+                if now - last_status >= 0.5:
+                    last_status = now
+                    status_pub.put(wire.encode(wire.StatusMsg(
+                        role="replay", counters={"published": s["published"], "loops": s["loops"]},
+                        stats={"position_s": s["position_s"], "duration_s": s["duration_s"],
+                               "rate": s["rate"] or 0.0, "paused": float(s["state"] == "paused")},
+                    )))
+                    write_heartbeat(args.heartbeat, {"role": "replay", "run": run_id, **s})
+        finally:
+            player.stop.set()
+            with player.cv:
+                player.cv.notify_all()
+            th.join(2.0)
+            if bar is not None:
+                bar.close()
+            elapsed = time.perf_counter() - t0
+            time.sleep(0.2)  # let the last puts leave
+            token.undeclare()
+            qbl.undeclare()
+    st = player.st
+    lat = np.array(st.lateness_ns, dtype=float) / 1e6
+    p50, p99 = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99))) if lat.size else (math.nan, math.nan)
+    print(f"replay: published {st.published} messages in {elapsed:.2f} s"
+          f"{f'; lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms' if lat.size else ''}", file=sys.stderr)
+    if args.stats_json:
+        Path(args.stats_json).write_text(orjson.dumps({
+            "run": run_id, "published": st.published, "counts": dict(st.counts), "elapsed_s": elapsed,
+            "lateness_ms_p50": p50 if lat.size else None, "lateness_ms_p99": p99 if lat.size else None,
+            "loops": st.loops,
+        }).decode())
+    return 0
