@@ -322,7 +322,7 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
     """
     own = not hasattr(src, "read")
     stream: IO[bytes] = open(src, "rb") if own else src  # type: ignore[arg-type]
-    out = Writer(dst if not hasattr(dst, "write") else dst, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
+    out = Writer(str(dst) if not hasattr(dst, "write") else dst, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
     header_profile = PROFILE
     schema_map: dict[int, int] = {}
     chan_map: dict[int, int] = {}

@@ -44,7 +44,7 @@ class RecorderError(PhalanxError):
 
 
 # --------------------------------------------------------------------------------------------
-# Zenoh session helpers (local until phalanx/runtime.py provides them)
+# Zenoh session helpers (the config is phalanx.runtime's)
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -83,18 +83,13 @@ class ZenohSettings:
 
 
 def zenoh_config(s: ZenohSettings):
-    import zenoh
+    """The processes' Zenoh config (:func:`phalanx.runtime.zenoh_config`: multicast off, gossip on,
+    listen on loopback when connecting, 1 s lease), so the recorder joins the mesh like any peer."""
+    from phalanx import runtime
 
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps(s.mode))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    if s.connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(s.connect))
-    if s.listen:
-        cfg.insert_json5("listen/endpoints", json.dumps(s.listen))
-    if s.mode == "peer":
-        cfg.insert_json5("open/return_conditions/declares", "false")
-    return cfg
+    return runtime.zenoh_config(
+        runtime.Settings(run=s.run, zenoh_mode=s.mode, zenoh_connect=",".join(s.connect), zenoh_listen=",".join(s.listen))
+    )
 
 
 def open_session(s: ZenohSettings):
