@@ -1,0 +1,118 @@
+# Phalanx Case 1 swarm, one container per process, over Zenoh, in realtime mode.
+#
+#   docker compose up -d            # or docker-compose (v1.29+); builds phalanx:latest from python:3.11-slim
+#   open http://127.0.0.1:8000      # token: $PHALANX_TOKEN (default below)
+#   docker compose down             # SIGTERM: the recorder finishes /data/<run>.mcap in the `recordings` volume
+#
+# Every service runs the same image and differs only in command/environment. Docker networks have no
+# multicast, so every process is a Zenoh client of the `zenoh` router service (tcp/zenoh:7447), which
+# also publishes the shared realtime epoch (the part `phalanx up` plays outside compose).
+# Knobs (environment or .env): PHALANX_SCENARIO, PHALANX_RUN, PHALANX_MODE, PHALANX_RATE,
+# PHALANX_EPOCH, PHALANX_EPOCH_DELAY, PHALANX_ZENOH_MODE, PHALANX_TOKEN, PHALANX_DASHBOARD_PORT,
+# PHALANX_IMAGE, BASE_IMAGE, EXTRA_CA_CERTS. See docs/deployment.md.
+
+x-env: &env
+  PHALANX_RUN: ${PHALANX_RUN:-compose}
+  PHALANX_MODE: ${PHALANX_MODE:-realtime}
+  PHALANX_RATE: ${PHALANX_RATE:-100}
+  PHALANX_EPOCH: ${PHALANX_EPOCH:-auto}
+  PHALANX_ZENOH_MODE: ${PHALANX_ZENOH_MODE:-client}
+  PHALANX_ZENOH_CONNECT: tcp/zenoh:7447
+  PHALANX_ZENOH_LISTEN: ${PHALANX_ZENOH_LISTEN:-tcp/0.0.0.0:0}
+
+x-phalanx: &phalanx
+  image: ${PHALANX_IMAGE:-phalanx:latest}
+  build:
+    context: .
+    args:
+      BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim}
+      EXTRA_CA_CERTS: ${EXTRA_CA_CERTS:-}
+  init: true                  # docker-init as PID 1 forwards SIGTERM and reaps
+  restart: "no"
+  environment: *env
+  healthcheck: &health        # every process touches its --heartbeat file every second
+    test: ["CMD", "phalanx-healthcheck", "/tmp/phalanx.heartbeat"]
+    interval: 3s
+    timeout: 3s
+    retries: 3
+    start_period: 120s
+  stop_grace_period: 15s
+  depends_on: &after-router
+    zenoh:
+      condition: service_healthy
+
+x-after-core: &after-core
+  zenoh: {condition: service_healthy}
+  leader: {condition: service_healthy}
+  netem: {condition: service_healthy}
+  adversary: {condition: service_healthy}
+  recorder: {condition: service_healthy}
+
+services:
+  zenoh:
+    <<: *phalanx
+    command: ["phalanx-zenoh-router", "--listen", "tcp/0.0.0.0:7447", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    environment:
+      PHALANX_RUN: ${PHALANX_RUN:-compose}
+      PHALANX_EPOCH: ${PHALANX_EPOCH:-auto}
+      PHALANX_EPOCH_DELAY: ${PHALANX_EPOCH_DELAY:-40}
+    depends_on: {}
+
+  recorder:
+    <<: *phalanx
+    command: ["python", "-m", "recorder", "/data/${PHALANX_RUN:-compose}.mcap",
+              "--scenario", "${PHALANX_SCENARIO:-paper-case1}", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    volumes:
+      - recordings:/data
+    stop_grace_period: 60s    # SIGTERM -> finish() writes the summary and index
+
+  leader:
+    <<: *phalanx
+    command: ["python", "-m", "leader", "${PHALANX_SCENARIO:-paper-case1}", "--id", "0",
+              "--heartbeat", "/tmp/phalanx.heartbeat"]
+
+  netem:
+    <<: *phalanx
+    command: ["python", "-m", "netem", "${PHALANX_SCENARIO:-paper-case1}", "--heartbeat", "/tmp/phalanx.heartbeat"]
+
+  adversary:
+    <<: *phalanx
+    command: ["python", "-m", "adversary", "${PHALANX_SCENARIO:-paper-case1}", "--heartbeat", "/tmp/phalanx.heartbeat"]
+
+  dashboard:
+    <<: *phalanx
+    command: ["python", "-m", "dashboard", "${PHALANX_SCENARIO:-paper-case1}", "--host", "0.0.0.0", "--port", "8000",
+              "--heartbeat", "/tmp/phalanx.heartbeat"]
+    environment:
+      <<: *env
+      PHALANX_TOKEN: ${PHALANX_TOKEN:-phalanx-local}
+    ports:
+      - "127.0.0.1:${PHALANX_DASHBOARD_PORT:-8000}:8000"
+
+  agent-1:
+    <<: *phalanx
+    command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "1", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    depends_on: *after-core
+  agent-2:
+    <<: *phalanx
+    command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "2", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    depends_on: *after-core
+  agent-3:
+    <<: *phalanx
+    command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "3", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    depends_on: *after-core
+  agent-4:
+    <<: *phalanx
+    command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "4", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    depends_on: *after-core
+  agent-5:
+    <<: *phalanx
+    command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "5", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    depends_on: *after-core
+  agent-6:
+    <<: *phalanx
+    command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "6", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    depends_on: *after-core
+
+volumes:
+  recordings:
