@@ -1,0 +1,139 @@
+"""The adversary's book of attacks, pure (no Zenoh, no clock).
+
+y^c_i = y_i + φ_i y^a_i(t) (SensorFDIModel): y^a_i(t) is the sum of every attack on agent i in
+force at t, evaluated with :class:`phalanx.attacks.AttackSchedule` — the same code the reference
+simulator uses, so a lockstep run injects exactly what ``phalanx simulate`` does. The scenario's
+attacks are loaded at start (ids ``scenario-<n>``); attacks started by command (ids ``a<n>``) use
+the scenario's signal models, start at ``start_s`` (run time; null = now) and, with a
+``duration_s``, revert by themselves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import TypeAdapter, ValidationError
+
+from phalanx.attacks import AttackSchedule
+from phalanx.errors import PhalanxError, ScenarioError
+from phalanx.scenario import AttackSignal, check_signal, format_validation_error
+from phalanx.wire import AdversaryCommand, AttackSpec, CommandReply
+
+_SIGNAL = TypeAdapter(AttackSignal)
+
+
+class AttackError(PhalanxError):
+    """An attack the adversary cannot start (names the field or agent)."""
+
+
+@dataclass(frozen=True)
+class Attack:
+    id: str
+    agent: int
+    signal: Any
+    start_s: float
+    stop_s: float | None
+    source: str  # "scenario" or "command"
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "id": self.id, "agent": self.agent, "signal": self.signal.model_dump(), "start_s": self.start_s,
+            "stop_s": self.stop_s, "source": self.source,
+        }
+
+
+class AttackBook:
+    """Every attack per agent; :meth:`value` is y^a_i(t)."""
+
+    def __init__(self, scenario, p: int):
+        self.p = p
+        self.agents = list(scenario.follower_ids)
+        self.attacks: dict[str, Attack] = {}
+        self._n = 0
+        self._schedules: dict[int, AttackSchedule] = {}
+        for n, a in enumerate(scenario.attacks):
+            self.attacks[f"scenario-{n}"] = Attack(f"scenario-{n}", a.agent, a.signal, a.start_s, a.stop_s, "scenario")
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        self._schedules = {}
+        for i in self.agents:
+            s = AttackSchedule(self.p)
+            for a in self.attacks.values():
+                if a.agent == i:
+                    s.add(a.signal, a.start_s, a.stop_s)
+            self._schedules[i] = s
+        self._active_cache: dict[int, list[Attack]] = {
+            i: [a for a in self.attacks.values() if a.agent == i] for i in self.agents
+        }
+
+    def value(self, agent: int, t: float) -> np.ndarray:
+        return self._schedules[agent].value(t)
+
+    def active_ids(self, agent: int, t: float) -> list[str]:
+        return [
+            a.id for a in self._active_cache.get(agent, [])
+            if a.start_s - 1e-12 <= t < (np.inf if a.stop_s is None else a.stop_s) - 1e-12
+        ]
+
+    def start(self, spec: AttackSpec, now_s: float) -> list[str]:
+        try:
+            signal = _SIGNAL.validate_python(spec.signal)
+        except ValidationError as err:
+            path, msg = format_validation_error(err)
+            raise AttackError(f"attack.signal{('.' + path) if path else ''}: {msg}") from None
+        try:
+            check_signal("attack.signal", signal, self.p)
+        except ScenarioError as err:
+            raise AttackError(str(err)) from None
+        for i in spec.agents:
+            if i not in self.agents:
+                raise AttackError(f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})")
+        start = now_s if spec.start_s is None else float(spec.start_s)
+        stop = None if spec.duration_s is None else start + float(spec.duration_s)
+        ids = []
+        for i in spec.agents:
+            self._n += 1
+            aid = f"a{self._n}"
+            self.attacks[aid] = Attack(aid, i, signal, start, stop, "command")
+            ids.append(aid)
+        self._rebuild()
+        return ids
+
+    def stop(self, aid: str, now_s: float) -> None:
+        if aid not in self.attacks:
+            raise AttackError(f"stop: no attack with id '{aid}' (ids: {', '.join(self.attacks) or 'none'})")
+        del self.attacks[aid]
+        self._rebuild()
+
+    def clear(self) -> None:
+        self.attacks.clear()
+        self._rebuild()
+
+    def listing(self, now_s: float) -> dict[str, Any]:
+        return {
+            "now_s": now_s,
+            "attacks": [
+                {**a.describe(), "active": a.start_s - 1e-12 <= now_s < (np.inf if a.stop_s is None else a.stop_s) - 1e-12}
+                for a in self.attacks.values()
+            ],
+        }
+
+    def command(self, cmd: AdversaryCommand, now_s: float) -> CommandReply:
+        try:
+            if cmd.op == "start":
+                if cmd.attack is None:
+                    raise AttackError("start: give an attack")
+                ids = self.start(cmd.attack, now_s)
+                return CommandReply(ok=True, data={"ids": ids, **self.listing(now_s)})
+            if cmd.op == "stop":
+                if not cmd.id:
+                    raise AttackError("stop: give an id")
+                self.stop(cmd.id, now_s)
+            elif cmd.op == "clear":
+                self.clear()
+            return CommandReply(ok=True, data=self.listing(now_s))
+        except AttackError as err:
+            return CommandReply(ok=False, error=str(err))

@@ -1,0 +1,291 @@
+"""The network emulator: relays neighbour messages along the active edges of σ(t) only.
+
+Subscribes
+    ``estimate/*``      ζ_j of every follower
+    ``leader/*``        x_k of every leader
+Queryable
+    ``ctl/netem``       a :class:`phalanx.wire.NetemCommand` (topology, resume, partition, loss,
+                        heal, state) → :class:`phalanx.wire.CommandReply`
+Publishes
+    ``net/<i>``         DeliveryMsg(k): what follower i hears at tick k, with the edge weights
+    ``netem/topology``  TopologyMsg(k): the active topology and per-edge delivered/dropped
+                        counters; in lockstep it also means "tick k is done"
+    ``status/netem/0``, ``alive/netem/0``
+
+Lockstep: tick k is delivered once every live follower's ζ(k) and every live leader's x(k) are in
+(a process whose liveliness token is gone is not waited for; one that is alive but silent for
+``--tick-timeout`` is counted as dropped and then not waited for until it speaks again).
+Realtime: on its own clock, netem delivers the newest state it holds from each in-neighbour
+(a state older than the hold time counts as dropped).
+The rules (σ, partitions, loss, delay) are in :mod:`netem.logic`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+import numpy as np
+
+from phalanx import wire
+from phalanx.runtime import Epoch, Latency, Node, Ticker, add_common_args, load, log, n_ticks, settings_from_args
+
+from netem.logic import NetemLogic
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    add_common_args(p)
+
+
+class Netem:
+    def __init__(self, node: Node, sc, d, dt: float, horizon_s: float, seed: int):
+        from phalanx.schedule import build_schedule
+
+        self.node = node
+        self.sc = sc
+        self.dt = dt
+        self.followers = list(sc.follower_ids)
+        self.leaders = list(sc.leader_ids)
+        self.sources = self.followers + self.leaders
+        self.r = len(sc.leader_dynamics.A0)
+        self.logic = NetemLogic(sc, build_schedule(sc, horizon_s), np.random.default_rng(seed))
+        self.lock = threading.Lock()
+        run = node.run
+        self.pub_net = {i: node.publisher(wire.delivery_key(run, i)) for i in self.followers}
+        self.pub_top = node.publisher(wire.topology_key(run))
+        self.pub_status = node.publisher(wire.status_key(run, "netem", 0))
+        self.counters = node.drops.counts
+        for c in ("dropped_bad", "timeouts", "resends", "estimates", "leader_states", "commands"):
+            self.counters.setdefault(c, 0)
+        self.lat_in = Latency()
+        self.ticker: Ticker | None = None
+        self._last_status = 0.0
+
+    def parse(self, tag: str, key: str, payload: bytes):
+        model = wire.EstimateMsg if tag == "estimate" else wire.LeaderMsg
+        try:
+            msg = wire.decode(payload, model)
+        except wire.BadMessage as err:
+            self.node.drops.drop(key, str(err))
+            return None
+        src = msg.agent if tag == "estimate" else msg.leader
+        key_id = key.rsplit("/", 1)[-1]
+        if key_id != str(src):
+            self.node.drops.drop(key, f"message of {src} on the key of {key_id}")
+            return None
+        if src not in (self.followers if tag == "estimate" else self.leaders):
+            self.node.drops.drop(key, f"unknown {'follower' if tag == 'estimate' else 'leader'} {src}")
+            return None
+        state = msg.zeta if tag == "estimate" else msg.x
+        if len(state) != self.r:
+            self.node.drops.drop(key, f"state has {len(state)} entries, expected {self.r}")
+            return None
+        return src, msg, state
+
+    def on_command(self, query) -> None:
+        self.counters["commands"] += 1
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            cmd = wire.NetemCommand.model_validate_json(payload or b"{}")
+        except Exception as err:  # a malformed command: reply with the reason
+            first = getattr(err, "errors", lambda: [{"loc": (), "msg": str(err)}])()[0]
+            where = ".".join(str(p) for p in first.get("loc", ()))
+            reply = wire.CommandReply(ok=False, error=f"{where + ': ' if where else ''}{first['msg']}")
+        else:
+            with self.lock:
+                reply = self.logic.command(cmd)
+            if reply.ok and cmd.op != "state":
+                log(self.node.who, f"command {cmd.op}: applied")
+        query.reply(query.key_expr, wire.encode(reply))
+
+    def deliver(self, k: int, now: float, max_age: float, t: float) -> dict[int, bytes]:
+        with self.lock:
+            name, edges, inputs = self.logic.deliver(k, now, max_age=max_age)
+            mode = self.logic.mode
+        out = {}
+        for i in self.followers:
+            out[i] = payload = wire.encode_dict(
+                {"kind": "delivery", "agent": i, "tick": k, "t": t, "topology": name, "inputs": inputs[i]}
+            )
+            self.pub_net[i].put(payload)
+        self.last_topology = (name, edges, mode)
+        return out
+
+    def topology(self, k: int, t: float, name: str | None = None) -> bytes:
+        with self.lock:
+            if name is None:
+                name, edges, mode = self.last_topology
+            else:
+                edges, mode = self.logic.active_edges(k)[1], self.logic.mode
+            payload = wire.encode_dict(
+                {
+                    "kind": "topology", "tick": k, "t": t, "topology": name, "mode": mode,
+                    "edges": [[j, i, w] for j, i, w in edges],
+                    "delivered": dict(self.logic.delivered), "dropped": dict(self.logic.dropped),
+                    "loss": self.logic.loss_map(),
+                }
+            )
+        self.pub_top.put(payload)
+        return payload
+
+    def status(self, k: int, t: float, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_status < 1.0:
+            return
+        self._last_status = now
+        stats = self.lat_in.stats("estimate_to_netem")
+        if self.ticker is not None:
+            stats.update({"deadline_misses": float(self.ticker.misses), "ticks": float(self.ticker.ticks)})
+        msg = wire.StatusMsg(role="netem", ident=0, tick=k, t=t, counters=dict(self.counters), stats=stats)
+        self.pub_status.put(wire.encode(msg))
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args)
+    sc, d, _method, dt = load(settings, with_design=False)
+    horizon = settings.duration or sc.timing.duration_s
+    seed = settings.seed if settings.seed is not None else sc.seed
+    with Node(settings, "netem", 0) as node:
+        net = Netem(node, sc, d, dt, horizon, seed)
+        node.subscribe(wire.key(node.run, "estimate", "*"), "estimate")
+        node.subscribe(wire.key(node.run, "leader", "*"), "leader")
+        node.keep(node.session.declare_queryable(wire.control_key(node.run, "netem"), net.on_command))
+        node.ready()
+        try:
+            if settings.mode == "lockstep":
+                _lockstep(node, net, settings, dt)
+            else:
+                _realtime(node, net, settings, dt)
+        finally:
+            node.linger()
+    return 0
+
+
+def _lockstep(node: Node, net: Netem, settings, dt: float) -> None:
+    last = n_ticks(settings, dt)
+    t_start = time.monotonic()
+    who = [("agent", str(i)) for i in net.followers] + [("leader", str(k)) for k in net.leaders] + settings.awaited
+    missing = node.wait_alive(who, settings.start_timeout)
+    if missing:
+        log(node.who, f"starting without {', '.join('/'.join(m) for m in missing)} (not alive after {settings.start_timeout:g} s)")
+    pending: dict[int, dict[tuple[str, int], list[float]]] = {}
+    cache_net: dict[int, tuple[int, bytes]] = {}
+    last_top: tuple[int, bytes] | None = None
+    suspect: set[tuple[str, int]] = set()
+    k = 0
+    while True:
+        t = k * dt
+        if last is not None and k >= last:
+            net.topology(k, t, name=net.logic.topology_name(k))
+            net.status(k, t, force=True)
+            return
+        t_tick = time.monotonic()
+        got = pending.setdefault(k, {})
+        while True:
+            now = time.monotonic()
+            waiting = []
+            for role, ids in (("agent", net.followers), ("leader", net.leaders)):
+                for s in ids:
+                    if (role, s) in got or (role, s) in suspect:
+                        continue
+                    alive = node.alive.is_alive(role, s)
+                    starting = not node.alive.was_seen(role, s) and now - t_start < settings.start_timeout
+                    if alive or starting:
+                        waiting.append((role, s))
+            if not waiting:
+                break
+            if now - t_tick > settings.tick_timeout:
+                net.counters["timeouts"] += 1
+                names = ", ".join(f"{r} {s}" for r, s in waiting)
+                node.drops.drop(f"tick-timeout/{names}", f"tick {k}: nothing from {names} for {settings.tick_timeout:g} s: "
+                                "their links count as dropped until they speak again", counter="timeouts_logged")
+                suspect.update(waiting)
+                break
+            item = node.inbox.get(0.05)
+            if item is None:
+                continue
+            tag, key, payload, _recv = item
+            parsed = net.parse(tag, key, payload)
+            if parsed is None:
+                continue
+            src, msg, state = parsed
+            role = "agent" if tag == "estimate" else "leader"
+            net.counters["estimates" if tag == "estimate" else "leader_states"] += 1
+            suspect.discard((role, src))
+            if msg.tick < k:
+                # a re-publish of a tick already done: that process missed our answer
+                if tag == "estimate" and cache_net.get(src, (-1,))[0] == msg.tick:
+                    net.pub_net[src].put(cache_net[src][1])
+                    net.counters["resends"] += 1
+                elif tag == "leader" and last_top is not None and last_top[0] == msg.tick:
+                    net.pub_top.put(last_top[1])
+                    net.counters["resends"] += 1
+                continue
+            if msg.tick > k + 100000:
+                node.drops.drop(key, f"tick {msg.tick} is far ahead of {k}")
+                continue
+            pending.setdefault(msg.tick, {})[(role, src)] = state
+        with net.lock:
+            # a source missing at tick k has no state stamped k: its links count as dropped
+            for (role, src), state in got.items():
+                net.logic.observe(src, t, state)
+        sent = net.deliver(k, t, max_age=dt * (1 - 1e-6), t=t)
+        for i, payload in sent.items():
+            cache_net[i] = (k, payload)
+        last_top = (k, net.topology(k, t))
+        pending.pop(k, None)
+        with net.lock:
+            net.logic.prune(t, 1.0 + _max_delay_s(net))
+        net.status(k, t)
+        k += 1
+
+
+def _max_delay_s(net: Netem) -> float:
+    lms = [net.logic.default_link, *net.logic.links.values()]
+    return max((lm.delay_ms + lm.jitter_ms) * 1e-3 for lm in lms)
+
+
+def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
+    last = n_ticks(settings, dt)
+    epoch = Epoch.resolve(node)
+    ticker = net.ticker = Ticker(epoch, dt)
+    hold_s = max(0.25, 20 * dt)
+    top_every = max(1, int(round(0.05 / dt)))
+    k = ticker.current()
+    prev_name = None
+    while last is None or k <= last:
+        ticker.sleep_until(k)
+        t = k * dt
+        while (item := node.inbox.get(0)) is not None:
+            tag, key, payload, recv_ns = item
+            parsed = net.parse(tag, key, payload)
+            if parsed is None:
+                continue
+            src, msg, state = parsed
+            recv = recv_ns * 1e-9 - epoch
+            net.counters["estimates" if tag == "estimate" else "leader_states"] += 1
+            net.lat_in.add(recv - msg.t)
+            with net.lock:
+                net.logic.observe(src, recv, state)
+        snap = node.alive.snapshot()
+        with net.lock:
+            for role, ids in (("agent", net.followers), ("leader", net.leaders)):
+                for s in ids:
+                    if (role, str(s)) not in snap:
+                        net.logic.forget(s)
+        now = time.time() - epoch
+        net.deliver(k, now, max_age=hold_s, t=t)
+        name = net.last_topology[0]
+        if k % top_every == 0 or name != prev_name:
+            net.topology(k, t)
+            prev_name = name
+        with net.lock:
+            net.logic.prune(now, 1.0 + _max_delay_s(net))
+        ticker.finished(k)
+        net.status(k, t)
+        k += 1
+        behind = ticker.current() - k
+        if behind > 50:
+            k += behind
+    net.status(k, k * dt, force=True)
