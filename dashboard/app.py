@@ -303,10 +303,11 @@ def create_app(
         max_points: int = Query(1000, ge=2, le=20000, description="decimated on the server to at most this many"),
         agents: str | None = Query(None, pattern=r"^\d+(,\d+)*$", description="comma-separated agent ids (default all)"),
         attack: bool = Query(False, description="include y^a and ŷ^a per agent"),
+        min_dt: float | None = Query(None, ge=0, le=3600, allow_inf_nan=False, description="at most one sample per min_dt of run time"),
     ) -> dict[str, Any]:
         """Time series of E, the leader-estimate error and per-agent errors since T."""
         ids = [int(a) for a in agents.split(",")] if agents else None
-        return store.series(since, max_points=max_points, agents=ids, attack=attack)
+        return store.series(since, max_points=max_points, agents=ids, attack=attack, min_dt=min_dt)
 
     @app.get("/api/design", tags=["read"], response_model=dict[str, Any])
     async def get_design() -> dict[str, Any]:
@@ -344,17 +345,22 @@ def create_app(
         reply = await command("adversary", encode(AdversaryCommand(op="start", attack=spec)))
         if not reply.get("ok"):
             raise HTTPException(409, f"adversary refused: {reply.get('error')}")
-        ident = reply.get("data", {}).get("id")
-        return CreatedResponse(id=str(ident), agents=req.agents)
+        data = reply.get("data", {})
+        ids = [str(i) for i in (data.get("ids") or [data.get("id")]) if i is not None]
+        if not ids:
+            raise HTTPException(502, "the adversary accepted the attack but returned no id")
+        return CreatedResponse(id=",".join(ids), ids=ids, agents=req.agents)
 
     @app.delete("/api/attacks/{attack_id}", response_model=CommandResponse, dependencies=auth, responses={**err_responses, 404: {"model": ErrorResponse}}, tags=["attacks"])
     async def stop_attack(attack_id: str) -> CommandResponse:
-        """Stop one attack."""
-        if len(attack_id) > 128:
-            raise RequestError("attack_id", "longer than 128 characters")
-        reply = await command("adversary", encode(AdversaryCommand(op="stop", id=attack_id)))
-        if not reply.get("ok"):
-            raise HTTPException(404, f"attack {attack_id!r}: {reply.get('error') or 'not found'}")
+        """Stop an attack: an id of POST /api/attacks (comma-separated ids stop each)."""
+        if len(attack_id) > 1024:
+            raise RequestError("attack_id", "longer than 1024 characters")
+        reply: dict[str, Any] = {}
+        for one in [a for a in attack_id.split(",") if a] or [attack_id]:
+            reply = await command("adversary", encode(AdversaryCommand(op="stop", id=one)))
+            if not reply.get("ok"):
+                raise HTTPException(404, f"attack {one!r}: {reply.get('error') or 'not found'}")
         return CommandResponse(ok=True, data=reply.get("data", {}))
 
     @app.delete("/api/attacks", response_model=CommandResponse, dependencies=auth, responses=err_responses, tags=["attacks"])
@@ -409,8 +415,8 @@ def create_app(
         return CommandResponse(ok=True, data=reply.get("data", {}))
 
     # ---- live stream -------------------------------------------------------------------------
-    def frame(since: float | None, max_points: int) -> tuple[dict[str, Any], float | None]:
-        s = store.series(since, max_points=max_points, attack=True)
+    def frame(since: float | None, max_points: int, min_dt: float) -> tuple[dict[str, Any], float | None]:
+        s = store.series(since, max_points=max_points, attack=True, min_dt=min_dt)
         last_t = next((t for t in reversed(s["t"]) if t is not None), since)
         with store.lock:
             attacks = list(store.attacks)
@@ -439,6 +445,7 @@ def create_app(
         request: Request,
         since: float | None = Query(None, allow_inf_nan=False),
         max_points: int = Query(50, ge=2, le=1000, description="per frame"),
+        min_dt: float = Query(0.1, ge=0, le=60, allow_inf_nan=False, description="at most one sample per min_dt of run time"),
     ) -> StreamingResponse:
         """Server-Sent Events: a JSON frame (new samples + latest state) whenever data changed,
         at most every 50 ms, and a keep-alive comment every second otherwise."""
@@ -452,7 +459,7 @@ def create_app(
                 v = store.version
                 if v != seen and now - last_sent >= frame_interval_s:
                     seen, last_sent = v, now
-                    data, cursor = frame(cursor, max_points)
+                    data, cursor = frame(cursor, max_points, min_dt)
                     yield b"data: " + orjson.dumps(data) + b"\n\n"
                 elif now - last_sent > 1.0:
                     last_sent = now
@@ -503,8 +510,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=8000, help="port (0: any free one; the address is printed)")
     parser.add_argument("--connect", default=env.get("PHALANX_ZENOH_CONNECT"), metavar="EP[,EP]", help="Zenoh endpoints to connect to")
     parser.add_argument("--listen", default=env.get("PHALANX_ZENOH_LISTEN"), metavar="EP[,EP]", help="Zenoh endpoints to listen on")
-    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None, help="Zenoh session mode")
-    parser.add_argument("--zenoh-config", default=env.get("PHALANX_ZENOH_CONFIG"), metavar="FILE", help="Zenoh JSON5 config file")
+    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=env.get("PHALANX_ZENOH_MODE"), help="Zenoh session mode")
     parser.add_argument("--heartbeat", default=None, metavar="FILE", help="touch FILE every second while serving")
     parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None, help="how the run is clocked (display only)")
     parser.add_argument("--sample", type=float, default=0.02, metavar="S", help="series sample period, run seconds (default 0.02)")
@@ -556,7 +562,7 @@ def run(args: argparse.Namespace) -> int:
     sock = _bind(args.host, args.port)
     host, port = sock.getsockname()[:2]
     store = Store(SwarmShape.of(sc), sample_s=args.sample)
-    cfg = zenoh_config(connect=args.connect, listen=args.listen, mode=args.zenoh_mode, config_file=args.zenoh_config)
+    cfg = zenoh_config(connect=args.connect, listen=args.listen, mode=args.zenoh_mode)
     stop = threading.Event()
     with DashboardNode(store, cfg, run=args.run, mode=args.mode) as node:
         app = create_app(sc, node, token=token)

@@ -126,15 +126,23 @@ class NetworkRequest(_Request):
 
 
 class ReplayRequest(_Request):
-    """POST /api/replay: forwarded to the replayer's queryable ctl/replay."""
+    """POST /api/replay: forwarded to the replayer's queryable ctl/replay (``phalanx replay``)."""
 
-    op: Literal["pause", "resume", "step", "seek"]
-    t: float | None = Field(None, ge=0, description="seek: run time to jump to")
+    model_config = ConfigDict(
+        extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [{"op": "pause"}, {"op": "seek", "t": 2.5}]}
+    )
+
+    op: Literal["pause", "resume", "step", "seek", "rate", "status"]
+    t: float | None = Field(None, ge=0, description="seek: seconds from the recording start")
+    n: int | None = Field(None, ge=1, description="step: number of messages (default 1)")
+    rate: float | None = Field(None, gt=0, description="rate: playback speed factor")
 
     @model_validator(mode="after")
-    def _seek(self) -> ReplayRequest:
+    def _args(self) -> ReplayRequest:
         if self.op == "seek" and self.t is None:
             raise ValueError("t: required for op 'seek'")
+        if self.op == "rate" and self.rate is None:
+            raise ValueError("rate: required for op 'rate'")
         return self
 
 
@@ -263,7 +271,9 @@ class AttacksResponse(BaseModel):
 
 
 class CreatedResponse(BaseModel):
-    id: str
+    id: str = Field(description="DELETE /api/attacks/{id} stops it (the adversary keeps one attack per agent; "
+                    "with several agents this is their ids joined by commas)")
+    ids: list[str] = Field(description="the adversary's id of each agent's attack")
     agents: list[int]
 
 

@@ -43,45 +43,20 @@ from phalanx.wire import (
 QUEUE_LEN = 200_000
 
 
-def _endpoints(v: str | list[str] | None) -> list[str]:
-    if not v:
-        return []
-    if isinstance(v, str):
-        v = v.split(",")
-    return [e.strip() for e in v if e.strip()]
+def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str | None = None) -> zenoh.Config:
+    """The shared process config of :func:`phalanx.runtime.zenoh_config` (multicast scouting off,
+    explicit endpoints, no 500 ms wait at open, 1 s lease) from the dashboard's flags."""
+    from phalanx.runtime import Settings
+    from phalanx.runtime import zenoh_config as shared
 
-
-def zenoh_config(
-    *, connect: str | list[str] | None = None, listen: str | list[str] | None = None, mode: str | None = None, config_file: str | None = None
-) -> zenoh.Config:
-    """Config file, then flags, then the overrides every Phalanx process uses (NOTES-zenoh-mcap):
-    multicast scouting off and no 500 ms wait for declarations at open.
-
-    With neither connect nor listen given, the session listens on nothing and connects to the
-    default local router/peer endpoint tcp/127.0.0.1:7447.
-    """
-    try:
-        from phalanx import runtime  # the shared helper, when present
-
-        if hasattr(runtime, "zenoh_config"):
-            return runtime.zenoh_config(connect=connect, listen=listen, mode=mode, config_file=config_file)
-    except ImportError:
-        pass
-    import json
-
-    cfg = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    given: dict[str, Any] = {}
+    if connect:
+        given["zenoh_connect"] = connect
+    if listen:
+        given["zenoh_listen"] = listen
     if mode:
-        cfg.insert_json5("mode", json.dumps(mode))
-    c, lst = _endpoints(connect), _endpoints(listen)
-    if not c and not lst:
-        c = ["tcp/127.0.0.1:7447"]
-    if c:
-        cfg.insert_json5("connect/endpoints", json.dumps(c))
-    if lst:
-        cfg.insert_json5("listen/endpoints", json.dumps(lst))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("open/return_conditions/declares", "false")
-    return cfg
+        given["zenoh_mode"] = mode
+    return shared(Settings(**given))
 
 
 class DashboardNode(Source):

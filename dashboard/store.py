@@ -46,7 +46,11 @@ class SwarmShape:
 
 
 def _clean(a: np.ndarray) -> list[Any]:
-    """A float array as nested lists with NaN/inf as None (JSON has no NaN)."""
+    """A float array as nested lists with NaN/inf as None (JSON has no NaN) and subnormal values
+    as 0 (a chart's autorange fails on a span of 1e-322)."""
+    a = np.asarray(a)
+    if a.dtype.kind == "f":
+        a = np.where(np.abs(a) < 1e-300, 0.0, a)
     out = a.tolist()
 
     def fix(v: Any) -> Any:
@@ -274,13 +278,27 @@ class Store:
         return (np.arange(cap) + n) % cap
 
     def series(
-        self, since: float | None = None, *, max_points: int = 1000, agents: list[int] | None = None, attack: bool = False
+        self,
+        since: float | None = None,
+        *,
+        max_points: int = 1000,
+        agents: list[int] | None = None,
+        attack: bool = False,
+        min_dt: float | None = None,
     ) -> dict[str, Any]:
-        """Samples with t > since, decimated to max_points; per-agent arrays for ``agents``."""
+        """Samples with t > since, thinned to one per ``min_dt`` of run time (the first of each
+        bin after the bin of ``since``), then decimated to max_points; per-agent arrays for
+        ``agents`` (default all)."""
         with self.lock:
             idx = self._ordered()
             if since is not None and idx.size:
                 idx = idx[self.t[idx] > since]
+            if min_dt and idx.size:
+                b = np.floor(self.t[idx] / min_dt + 1e-9)
+                first = np.concatenate([[True], b[1:] != b[:-1]])
+                if since is not None:
+                    first &= b > math.floor(since / min_dt + 1e-9)
+                idx = idx[first]
             idx = idx[decimate_index(idx.size, max_points)]
             ids = list(self.shape.ids) if agents is None else [a for a in agents if a in self._index]
             cols = [self._index[a] for a in ids]
@@ -365,10 +383,10 @@ class Source:
             return dict(self.store.alive)
 
     def inferred_mode(self) -> str | None:
-        """lockstep/realtime from a StatusMsg that says so (stats['lockstep'] or counters)."""
+        """lockstep/realtime from the agents' StatusMsg: only a realtime agent runs on a deadline
+        clock and reports ``deadline_misses``."""
         with self.store.lock:
-            for st in self.store.status.values():
-                v = st.stats.get("lockstep", st.counters.get("lockstep"))
-                if v is not None:
-                    return "lockstep" if v else "realtime"
-        return None
+            agents = [st for name, st in self.store.status.items() if name.startswith("agent/")]
+        if not agents:
+            return None
+        return "realtime" if any("deadline_misses" in st.stats for st in agents) else "lockstep"

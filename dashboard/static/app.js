@@ -5,11 +5,11 @@
 "use strict";
 
 const WINDOW_S = 60;          // seconds of history on the time charts
-const MAX_POINTS = 1500;      // per trace kept in the browser
+const MAX_POINTS = 700;       // per trace kept in the browser (60 s at 10 samples/s)
 const TRAIL_FRAMES = 40;      // formation trails: last positions, one per frame
 const $ = (id) => document.getElementById(id);
 
-const stats = { frames: 0, renders: 0, log: [], renderTimes: [], errors: 0 };
+const stats = { frames: 0, renders: 0, log: [], renderTimes: [], eDraws: [], errors: 0 };
 window.phxStats = stats;
 
 let cfg = null;
@@ -45,30 +45,32 @@ const fmt = (v, d = 3) => (v === null || v === undefined || !isFinite(v)) ? "–
 const vec = (v) => v ? "[" + v.map((x) => fmt(x)).join(", ") + "]" : "–";
 const pos = (v) => (v === null || v === undefined) ? null : Math.max(v, 1e-9); // log axes
 
-// ---- charts --------------------------------------------------------------------------------
+// ---- charts: data live in bounded JS buffers; one Plotly.react per chart per render ----------
 const layoutBase = (ytitle, logy) => ({
   margin: { l: 50, r: 10, t: 6, b: 30 }, xaxis: { title: { text: "t (s)" } },
   yaxis: { title: { text: ytitle }, type: logy ? "log" : "linear", exponentformat: "power" },
   showlegend: true, legend: { orientation: "h", y: 1.12, font: { size: 10 } }, uirevision: "keep",
 });
 const plotCfg = { displayModeBar: false, responsive: true, staticPlot: false };
+const buf = { t: [], E: [], est: [], err: [], zerr: [] };      // time charts
+const abuf = { t: [], ya: [], yah: [] };                      // the selected agent's attack
+const layouts = {};
+let revision = 0;
 
 function initCharts() {
-  const ids = cfg.followers;
-  Plotly.newPlot("chart-E", [
-    { x: [], y: [], name: "E(t)", mode: "lines", line: { width: 2 } },
-    { x: [], y: [], name: "max ‖ζ_i − x‖", mode: "lines", line: { width: 1, dash: "dot" } },
-  ], layoutBase("log scale", true), plotCfg);
-  const many = ids.length > 12;
-  const agentTraces = () => ids.map((a) => ({ x: [], y: [], name: `agent ${a}`, mode: "lines", line: { width: 1 }, showlegend: !many }));
-  Plotly.newPlot("chart-err", agentTraces(), layoutBase("‖e_i‖", true), plotCfg);
-  Plotly.newPlot("chart-zerr", agentTraces(), layoutBase("‖ζ_i − x‖", true), plotCfg);
-  Plotly.newPlot("chart-form", formationTraces(), {
+  const ids = cfg.followers, p = cfg.p;
+  buf.err = ids.map(() => []); buf.zerr = ids.map(() => []);
+  abuf.ya = Array.from({ length: p }, () => []); abuf.yah = Array.from({ length: p }, () => []);
+  layouts["chart-E"] = layoutBase("log scale", true);
+  layouts["chart-err"] = layoutBase("‖e_i‖", true);
+  layouts["chart-zerr"] = layoutBase("‖ζ_i − x‖", true);
+  layouts["chart-att"] = layoutBase("attack", false);
+  layouts["chart-form"] = {
     margin: { l: 40, r: 10, t: 6, b: 30 }, xaxis: { title: { text: "y₁" } },
     yaxis: { title: { text: "y₂" }, scaleanchor: "x" }, showlegend: true,
     legend: { orientation: "h", y: 1.1, font: { size: 10 } }, uirevision: "keep",
-  }, plotCfg);
-  resetAttackChart();
+  };
+  for (const id of Object.keys(layouts)) Plotly.newPlot(id, [], layouts[id], plotCfg);
   const sel = $("att-agent");
   sel.innerHTML = ids.map((a) => `<option value="${a}">${a}</option>`).join("");
   selected = ids.includes(2) ? 2 : ids[0];
@@ -78,27 +80,85 @@ function initCharts() {
   trails = ids.map(() => []);
 }
 
-function resetAttackChart() {
-  const p = cfg.p, tr = [];
-  for (let c = 0; c < p; c++) tr.push({ x: [], y: [], name: `y^a[${c + 1}] (true)`, mode: "lines", line: { width: 2 } });
-  for (let c = 0; c < p; c++) tr.push({ x: [], y: [], name: `ŷ^a[${c + 1}] (estimate)`, mode: "lines", line: { width: 2, dash: "dash" } });
-  Plotly.react("chart-att", tr, layoutBase("attack", false), plotCfg);
+function trim(b, keys) { // drop samples older than the window, and beyond MAX_POINTS
+  const tmax = b.t[b.t.length - 1];
+  let n = 0;
+  while (n < b.t.length && (b.t[n] < tmax - WINDOW_S || b.t.length - n > MAX_POINTS)) n++;
+  if (!n) return;
+  b.t.splice(0, n);
+  for (const k of keys) { const v = b[k]; if (Array.isArray(v[0])) v.forEach((a) => a.splice(0, n)); else v.splice(0, n); }
 }
 
 async function loadAttackHistory() {
-  resetAttackChart();
+  abuf.t = []; abuf.ya = abuf.ya.map(() => []); abuf.yah = abuf.yah.map(() => []);
   const since = cursor === null ? "" : `&since=${cursor - WINDOW_S}`;
-  const s = await api("GET", `/api/series?agents=${selected}&attack=true&max_points=600${since}`);
+  const s = await api("GET", `/api/series?agents=${selected}&attack=true&max_points=600&min_dt=0.1${since}`);
   const a = s.attack && s.attack[String(selected)];
-  if (a) extendAttack(s.t, a);
+  if (a) appendAttack(s.t, a);
+  markDirty(["att"]);
+  if (!dirty && latest) { dirty = true; requestAnimationFrame(render); }
 }
 
-function extendAttack(t, a) {
-  const p = cfg.p, xs = [], ys = [], idx = [];
-  for (let c = 0; c < p; c++) { xs.push(t); ys.push(a.true.map((v) => v ? v[c] : null)); idx.push(c); }
-  for (let c = 0; c < p; c++) { xs.push(t); ys.push(a.estimated.map((v) => v ? v[c] : null)); idx.push(p + c); }
-  if (t.length) Plotly.extendTraces("chart-att", { x: xs, y: ys }, idx, MAX_POINTS);
+function appendAttack(t, a) {
+  const p = cfg.p;
+  for (let j = 0; j < t.length; j++) {
+    abuf.t.push(t[j]);
+    for (let c = 0; c < p; c++) { abuf.ya[c].push(a.true[j] ? a.true[j][c] : null); abuf.yah[c].push(a.estimated[j] ? a.estimated[j][c] : null); }
+  }
+  trim(abuf, ["ya", "yah"]);
 }
+
+function appendSeries(s) {
+  if (!s.t.length) return;
+  const ids = cfg.followers;
+  for (let j = 0; j < s.t.length; j++) {
+    buf.t.push(s.t[j]); buf.E.push(pos(s.E[j])); buf.est.push(pos(s.estimator_error[j]));
+    ids.forEach((a, k) => { buf.err[k].push(pos((s.errors[a] || [])[j])); buf.zerr[k].push(pos((s.zeta_errors[a] || [])[j])); });
+  }
+  trim(buf, ["E", "est", "err", "zerr"]);
+  const a = s.attack && s.attack[String(selected)];
+  if (a) appendAttack(s.t, a);
+  markDirty(["E", "err", "zerr", "att"]);
+}
+
+function chartLayout(id) {
+  const tmax = buf.t.length ? buf.t[buf.t.length - 1] : 0;
+  const range = [Math.max(0, tmax - WINDOW_S), tmax + 0.5];
+  return Object.assign(layouts[id], { datarevision: ++revision, xaxis: Object.assign(layouts[id].xaxis, { range }) });
+}
+function drawE() {
+  Plotly.react("chart-E", [
+    { x: buf.t, y: buf.E, name: "E(t)", mode: "lines", line: { width: 2 } },
+    { x: buf.t, y: buf.est, name: "max ‖ζ_i − x‖", mode: "lines", line: { width: 1, dash: "dot" } },
+  ], chartLayout("chart-E"), plotCfg);
+  stats.eDraws.push(performance.timeOrigin + performance.now());
+  if (stats.eDraws.length > 2000) stats.eDraws.splice(0, 1000);
+}
+function drawAgents(id, rows) {
+  const ids = cfg.followers, many = ids.length > 12;
+  Plotly.react(id, ids.map((a, k) => ({ x: buf.t, y: rows[k], name: `agent ${a}`, mode: "lines", line: { width: 1 }, showlegend: !many })),
+    chartLayout(id), plotCfg);
+}
+function drawAttack() {
+  const tr = [];
+  abuf.ya.forEach((v, c) => tr.push({ x: abuf.t, y: v, name: `y^a[${c + 1}] (true)`, mode: "lines", line: { width: 2 } }));
+  abuf.yah.forEach((v, c) => tr.push({ x: abuf.t, y: v, name: `ŷ^a[${c + 1}] (estimate)`, mode: "lines", line: { width: 2, dash: "dash" } }));
+  Plotly.react("chart-att", tr, chartLayout("chart-att"), plotCfg);
+}
+
+// Panels are redrawn one per animation frame, the most overdue first (target periods in ms):
+// a Plotly redraw costs 10-90 ms on a loaded 2-core machine, so drawing everything in one pass
+// would drop the page below 5 Hz; this way E(t) keeps ~10 Hz and the rest follow.
+const PANELS = {
+  E: { every: 100, draw: drawE },
+  form: { every: 150, draw: () => drawFormation(latest.agents) },
+  dom: { every: 150, draw: () => { drawTopology(latest.topology || {}); drawTables(latest); } },
+  err: { every: 300, draw: () => drawAgents("chart-err", buf.err) },
+  zerr: { every: 400, draw: () => drawAgents("chart-zerr", buf.zerr) },
+  att: { every: 250, draw: drawAttack },
+};
+for (const p of Object.values(PANELS)) { p.dirty = false; p.last = 0; }
+function markDirty(names) { for (const n of names) PANELS[n].dirty = true; }
 
 function formationTraces() {
   return [
@@ -123,28 +183,17 @@ function hull(pts) { // Andrew's monotone chain; closed polygon
 }
 
 // ---- applying data ------------------------------------------------------------------------
-function extendTime(s) {
-  if (!s.t.length) return;
-  Plotly.extendTraces("chart-E", { x: [s.t, s.t], y: [s.E.map(pos), s.estimator_error.map(pos)] }, [0, 1], MAX_POINTS);
-  const ids = cfg.followers, idx = ids.map((_, k) => k);
-  Plotly.extendTraces("chart-err", { x: ids.map(() => s.t), y: ids.map((a) => (s.errors[a] || []).map(pos)) }, idx, MAX_POINTS);
-  Plotly.extendTraces("chart-zerr", { x: ids.map(() => s.t), y: ids.map((a) => (s.zeta_errors[a] || []).map(pos)) }, idx, MAX_POINTS);
-  const a = s.attack && s.attack[String(selected)];
-  if (a) extendAttack(s.t, a);
-  const tmax = s.t[s.t.length - 1];
-  if (tmax !== null) for (const id of ["chart-E", "chart-err", "chart-zerr", "chart-att"]) {
-    Plotly.relayout(id, { "xaxis.range": [Math.max(0, tmax - WINDOW_S), tmax + 0.5] });
-  }
+function pushTrails(ag) {
+  const c1 = cfg.p > 1 ? 1 : 0;
+  ag.y.forEach((y, k) => {
+    if (y && y[0] !== null) { trails[k].push([y[0], cfg.p > 1 ? y[c1] : 0]); if (trails[k].length > TRAIL_FRAMES) trails[k].shift(); }
+  });
 }
 
 function drawFormation(ag) {
   const c0 = 0, c1 = cfg.p > 1 ? 1 : 0;
   const tx = [], ty = [];
-  ag.y.forEach((y, k) => {
-    if (y && y[c0] !== null) { trails[k].push([y[c0], cfg.p > 1 ? y[c1] : 0]); if (trails[k].length > TRAIL_FRAMES) trails[k].shift(); }
-    for (const q of trails[k]) { tx.push(q[0]); ty.push(q[1]); }
-    tx.push(null); ty.push(null);
-  });
+  trails.forEach((tr) => { for (const q of tr) { tx.push(q[0]); ty.push(q[1]); } tx.push(null); ty.push(null); });
   const g = (rows, c) => rows.map((v) => (v ? v[c] : null));
   const ly = ag.leader_y.map((v) => [v ? v[c0] : null, v ? (cfg.p > 1 ? v[c1] : 0) : null]);
   const h = hull(ly);
@@ -154,7 +203,7 @@ function drawFormation(ag) {
     Object.assign(formationTraces()[2], { x: g(ag.y, c0), y: g(ag.y, c1), text: ag.ids.map(String) }),
     Object.assign(formationTraces()[3], { x: ly.map((q) => q[0]), y: ly.map((q) => q[1]) }),
     Object.assign(formationTraces()[4], { x: h.map((q) => q[0]), y: h.map((q) => q[1]) }),
-  ], document.getElementById("chart-form").layout, plotCfg);
+  ], layouts["chart-form"], plotCfg);
 }
 
 function nodePos() {
@@ -227,16 +276,27 @@ function drawHeader(f) {
 function render() {
   dirty = false;
   if (!latest) return;
-  const t0 = performance.now();
-  while (pendingSeries.length) extendTime(pendingSeries.shift());
+  const now = performance.now();
+  while (pendingSeries.length) appendSeries(pendingSeries.shift());
   drawHeader(latest);
-  drawFormation(latest.agents);
-  drawTopology(latest.topology || {});
-  drawTables(latest);
-  stats.renders++;
-  stats.renderTimes.push(performance.timeOrigin + performance.now());
-  if (stats.renderTimes.length > 2000) stats.renderTimes.splice(0, 1000);
-  stats.lastRenderMs = performance.now() - t0;
+  let best = null, score = -1;
+  if (PANELS.E.dirty && now - PANELS.E.last >= PANELS.E.every) { best = "E"; score = Infinity; } // E(t) first
+  for (const [name, p] of Object.entries(PANELS)) {
+    if (best === "E") break;
+    if (!p.dirty) continue;
+    const sc = (now - p.last) / p.every;
+    if (sc > score) { best = name; score = sc; }
+  }
+  if (best !== null) {
+    const p = PANELS[best];
+    p.dirty = false; p.last = now;
+    p.draw();
+    stats.renders++;
+    stats.renderTimes.push(performance.timeOrigin + performance.now());
+    if (stats.renderTimes.length > 2000) stats.renderTimes.splice(0, 1000);
+    stats.lastRenderMs = performance.now() - now;
+  }
+  if (Object.values(PANELS).some((q) => q.dirty)) { dirty = true; requestAnimationFrame(render); }
 }
 
 function onFrame(f) {
@@ -245,6 +305,8 @@ function onFrame(f) {
   stats.log.push([now, f.tick, f.agents.tick.slice(0, 1)[0], f.server_ns / 1e6]);
   if (stats.log.length > 20000) stats.log.splice(0, 10000);
   latest = f;
+  pushTrails(f.agents);
+  markDirty(["form", "dom"]);
   if (f.series.t.length) { pendingSeries.push(f.series); const t = f.series.t[f.series.t.length - 1]; if (t !== null) cursor = t; }
   $("method").textContent = latest.method || $("method").textContent;
   if (!dirty) { dirty = true; requestAnimationFrame(render); }
@@ -260,7 +322,7 @@ function connect() {
 
 setInterval(() => { // the page's update rate, shown in the header
   const now = performance.timeOrigin + performance.now();
-  $("fps").textContent = stats.renderTimes.filter((t) => t > now - 2000).length / 2;
+  $("fps").textContent = stats.eDraws.filter((t) => t > now - 2000).length / 2;
 }, 1000);
 
 // ---- controls -----------------------------------------------------------------------------
@@ -328,7 +390,7 @@ async function main() {
   $("scenario").textContent = cfg.scenario; $("run").textContent = cfg.run;
   initCharts();
   initControls();
-  const s = await api("GET", "/api/series?max_points=800&attack=false");
+  const s = await api("GET", "/api/series?max_points=700&min_dt=0.1");
   if (s.t.length) {
     const last = s.t[s.t.length - 1];
     pendingSeries.push(Object.assign(s, { attack: null }));
