@@ -299,10 +299,14 @@ def record(args: argparse.Namespace) -> int:
             log.info("recording %s to %s", wire.all_keys(zs.run), out)
             if not args.quiet:
                 print(f"recorder: recording {wire.all_keys(zs.run)} to {out}", file=sys.stderr, flush=True)
+            designer = None
             if sc is not None:
-                threading.Thread(target=_design_attachment, args=(rec, sc), daemon=True).start()
+                designer = threading.Thread(target=_design_attachment, args=(rec, sc), daemon=True)
+                designer.start()
             while not stop.wait(0.2):
                 pass
+            if designer is not None:
+                designer.join(60.0)  # a short run still gets its certificate
             token.undeclare()
             if live is not None:
                 live.undeclare()

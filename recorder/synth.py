@@ -38,6 +38,7 @@ def messages_of_tick(k: int, dt: float, agents: list[int], leaders: list[int]) -
             f"telemetry/{i}",
             wire.TelemetryMsg(
                 agent=i, tick=k, t=t, method="resilient", y=y, yh=[0.0, 0.0], zeta=x0, xhat=[0.0, 0.0],
+                e=[y[0] - x0[0], y[1] + 3 * x0[1]], zeta_error=0.0,
                 ya_hat=[v * (1 - math.exp(-t)) for v in ya], eps_hat=[0.0, 0.0], u=[0.0], topology="G1",
             ),
         ))
