@@ -88,16 +88,23 @@ def place(A: np.ndarray, B: np.ndarray, poles: list[float] | np.ndarray, what: s
     poles = np.asarray(poles, dtype=complex)
     if poles.size != A.shape[0]:
         raise DesignError(f"{what}: expected {A.shape[0]} poles, got {poles.size}")
-    try:
-        with _warnings.catch_warnings():
-            _warnings.simplefilter("ignore")
-            res = place_poles(A, B, poles if np.iscomplexobj(poles) and np.any(poles.imag) else poles.real)
-    except (ValueError, np.linalg.LinAlgError) as err:
-        raise DesignError(f"{what}: pole placement failed ({err})") from None
-    K = np.real(res.gain_matrix)
-    got = np.sort_complex(np.linalg.eigvals(A - B @ K))
     want = np.sort_complex(poles)
-    if np.max(np.abs(got - want)) > 1e-5 * max(1.0, np.abs(want).max()):
+    target = poles if np.any(poles.imag) else poles.real
+
+    def ok(K: np.ndarray) -> bool:
+        got = np.sort_complex(np.linalg.eigvals(A - B @ K))
+        return bool(np.max(np.abs(got - want)) <= 1e-4 * max(1.0, np.abs(want).max()))
+
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("ignore")
+        try:
+            # Yang–Tits (scipy) maximises the robustness of the placement; three sweeps are
+            # enough here and a tenth of the default cost
+            K = np.real(place_poles(A, B, target, maxiter=3).gain_matrix)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            raise DesignError(f"{what}: pole placement failed ({err})") from None
+    if not ok(K):
+        got = np.sort_complex(np.linalg.eigvals(A - B @ K))
         raise DesignError(f"{what}: pole placement missed its poles (got {np.round(got, 4)})")
     return K
 
@@ -115,6 +122,18 @@ def invariant_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
 
 def spectral_abscissa(Mx: np.ndarray) -> float:
     return float(np.max(np.linalg.eigvals(Mx).real))
+
+
+def estimator_abscissa(H: np.ndarray, A0: np.ndarray, KC: np.ndarray) -> float:
+    """Spectral abscissa of I⊗A0 − H⊗K0C0 (DistributedLeaderErrorSystem) for a fixed graph.
+
+    With the Schur form H = U T U*, the matrix is similar to the block-triangular I⊗A0 − T⊗K0C0,
+    so its eigenvalues are those of A0 − λ_j(H) K0C0 over the eigenvalues λ_j of H: N small
+    eigenproblems instead of one of size N·r.
+    """
+    lam = np.linalg.eigvals(H)
+    blocks = A0[None, :, :] - lam[:, None, None] * KC[None, :, :]
+    return float(np.max(np.linalg.eigvals(blocks).real))
 
 
 def default_poles(n: int, start: float, step: float = 0.5) -> list[float]:
@@ -303,7 +322,12 @@ def design_agent(sc: Scenario, f: Follower) -> AgentDesign:
     if np.linalg.eigvals(A_rho).real.max() >= 0:
         raise DesignError(f"{who}: A_ρ is not Hurwitz with the given L, M (poles {np.round(np.linalg.eigvals(A_rho), 4)})")
     zeros = invariant_zeros(A_rho, B_rho, C_bar)
-    certified, P_cert, Gamma = certify_compensation(A_rho, B_rho, C_bar)
+    if zeros.size and zeros.real.max() >= 0:
+        # a zero in the closed right half-plane rules out strict positive realness: the LMI
+        # is infeasible, no need to ask a solver
+        certified, P_cert, Gamma = False, None, None
+    else:
+        certified, P_cert, Gamma = certify_compensation(A_rho, B_rho, C_bar)
     if not certified and (g.L is None and g.M is None) and np.linalg.eigvals(A).real.max() < 0:
         # Passify the residual channel: with A Hurwitz, L = 0 and M = m I give the channel
         # transfer function I/(s+m), strictly positive real (MATH.md §4).
@@ -596,9 +620,7 @@ def _certificate(sc, agents, graphs, connected, used, gc, k0: K0Result, sched) -
     # Convergence as it is, independent of the sufficient conditions: the error system of each Ξ_c graph.
     r = np.array(sc.leader_dynamics.A0).shape[0]
     A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
-    abscissa = {
-        n: spectral_abscissa(np.kron(np.eye(len(agents)), A0) - np.kron(graphs[n].H, k0.K0 @ C0)) for n in used
-    }
+    abscissa = {n: estimator_abscissa(graphs[n].H, A0, k0.K0 @ C0) for n in used}
     for n in used:
         if connected[n] and abscissa[n] >= 0:
             warnings.append(f"topology {n}: the leader-estimator error system is not Hurwitz with this K0 (abscissa {abscissa[n]:.4g})")

@@ -47,11 +47,12 @@ class Layout:
     r: int
     nh: int
     m: int
+    eps: int
 
     @property
     def slices(self) -> dict[str, slice]:
         n, p, d, r, nh = self.n, self.p, self.d, self.r, self.nh
-        sizes = [("x", n), ("xhat", n), ("ya_hat", p), ("rate", d * p), ("eps_hat", p), ("zeta", r), ("h", nh)]
+        sizes = [("x", n), ("xhat", n), ("ya_hat", p), ("rate", d * p), ("eps_hat", self.eps), ("zeta", r), ("h", nh)]
         out, k = {}, 0
         for name, s in sizes:
             out[name] = slice(k, k + s)
@@ -60,7 +61,7 @@ class Layout:
 
     @property
     def nz(self) -> int:
-        return 2 * self.n + self.p * (2 + self.d) + self.r + self.nh
+        return 2 * self.n + self.p * (1 + self.d) + self.eps + self.r + self.nh
 
 
 def _agent_blocks(a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: np.ndarray, A0: np.ndarray):
@@ -142,6 +143,8 @@ def initial_state(f: Follower, a: AgentDesign, lay: Layout, method: str) -> np.n
         put("ya_hat", f.ya_hat0, a.p)
     if method == "paper":
         put("eps_hat", f.eps_hat0, a.p)
+    if method == "paper":
+        put("eps_hat", f.eps_hat0, a.p)
     put("zeta", f.zeta0, lay.r)
     put("h", f.h0, a.nh)
     return z
@@ -170,8 +173,13 @@ class Swarm:
         self.design = design
         self.method = method
         self.ids = ids
-        agents = [design.agent(i) for i in ids]
-        followers = [sc.follower(i) for i in ids]
+        by_id = {a.id: a for a in design.agents}
+        f_by_id = {f.id: f for f in sc.followers}
+        unknown = [i for i in ids if i not in by_id]
+        if unknown:
+            raise ValueError(f"no follower with id {unknown[0]} in scenario '{sc.name}'")
+        agents = [by_id[i] for i in ids]
+        followers = [f_by_id[i] for i in ids]
         A0 = np.array(sc.leader_dynamics.A0, float)
         C0 = np.array(sc.leader_dynamics.C0, float)
         self.A0, self.C0 = A0, C0
@@ -179,10 +187,11 @@ class Swarm:
         lay = Layout(
             n=max(a.n for a in agents),
             p=agents[0].p,
-            d=sc.controller.internal_model_degree,
+            d=sc.controller.internal_model_degree if method == "resilient" else 0,
             r=A0.shape[0],
             nh=max(a.nh for a in agents),
             m=max(a.m for a in agents),
+            eps=agents[0].p if method == "paper" else 0,
         )
         self.layout = lay
         blocks = [_agent_blocks(a, lay, method, design.K0, C0, A0) for a in agents]
@@ -214,7 +223,9 @@ class Swarm:
         hF4 = hF3 @ hF
         Phi = eye + hF + hF2 / 2.0 + hF3 / 6.0 + hF4 / 24.0
         Gam = h * (eye + hF / 2.0 + hF2 / 6.0 + hF3 / 24.0)
-        out = (np.ascontiguousarray(Phi), np.ascontiguousarray(Gam))
+        # z+ = [Φ, Γ J, Γ E] [z; y^c; s]: one batched product per tick
+        step = np.concatenate([Phi, Gam @ self.J, Gam @ self.E], axis=2)
+        out = (np.ascontiguousarray(step), Gam)
         self._cache[key] = out
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
@@ -251,10 +262,10 @@ class Swarm:
         d
             (G,) in-degrees of the delivered links.
         """
-        c = np.einsum("gij,gj->gi", self.J, yc) + np.einsum("gij,gj->gi", self.E, s)
         if not self.nonlinear:
-            Phi, Gam = self._discretization(np.asarray(d, float))
-            return np.einsum("gij,gj->gi", Phi, z) + np.einsum("gij,gj->gi", Gam, c)
+            M, _ = self._discretization(np.asarray(d, float))
+            return np.matmul(M, np.concatenate([z, yc, s], axis=1)[..., None])[..., 0]
+        c = np.einsum("gij,gj->gi", self.J, yc) + np.einsum("gij,gj->gi", self.E, s)
         h = self.dt
         k1 = self._deriv(t, z, c, d, yc)
         k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, d, yc)

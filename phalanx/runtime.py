@@ -74,7 +74,7 @@ class Settings(BaseSettings):
     await_: str = Field("", alias="await")
     tick_timeout: float = Field(5.0, gt=0)
     sensor_timeout: float = Field(5.0, gt=0)
-    start_timeout: float = Field(60.0, gt=0)
+    start_timeout: float = Field(120.0, gt=0)
     seed: int | None = None
 
     @property
@@ -114,11 +114,12 @@ def add_common_args(p: argparse.ArgumentParser, *, ident: bool = False) -> None:
     p.add_argument("--await", dest="await_", default=None, metavar="ROLE/ID[,..]", help="lockstep: also wait for these liveliness tokens before tick 0")
     p.add_argument("--tick-timeout", type=float, default=None, help="lockstep: a missing input counts as dropped after this long, s (default 5; a dead process is noticed at once)")
     p.add_argument("--sensor-timeout", type=float, default=None, help="fall back to the raw sensor after this long without y^c, s")
-    p.add_argument("--start-timeout", type=float, default=None, help="wait this long for the other processes at start, s (default 60)")
+    p.add_argument("--start-timeout", type=float, default=None, help="wait this long for the other processes at start, s (default 120)")
     p.add_argument("--seed", type=int, default=None, help="seed of netem's loss/jitter draws (default: the scenario's)")
 
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
+    install_signal_handlers()
     given: dict[str, Any] = {}
     names = {
         "scenario": "scenario", "run": "run", "mode": "mode", "rate": "rate", "duration": "duration",
@@ -198,9 +199,21 @@ class _Stop(SystemExit):
     pass
 
 
+_STOP = threading.Event()
+_INSTALLED = False
+
+
 def install_signal_handlers() -> threading.Event:
-    """SIGTERM/SIGINT -> SystemExit(0) in the main thread (once), so ``with`` blocks unwind."""
-    stop = threading.Event()
+    """SIGTERM/SIGINT -> SystemExit(0) in the main thread (once), so ``with`` blocks unwind.
+
+    Called first thing by every process (start-up imports take seconds on a loaded machine, and
+    a SIGTERM then must still exit 0), and again by :class:`Node` (idempotent).
+    """
+    global _INSTALLED
+    stop = _STOP
+    if _INSTALLED:
+        return stop
+    _INSTALLED = True
 
     def handler(signum, frame):  # noqa: ARG001
         if stop.is_set():
@@ -426,7 +439,7 @@ class Epoch:
     """The shared time origin of a realtime run (unix seconds)."""
 
     @staticmethod
-    def resolve(node: Node, *, wait_s: float = 10.0) -> float:
+    def resolve(node: Node, *, wait_s: float | None = None) -> float:
         """``--epoch`` as given, else the one `phalanx up` broadcasts, else now (with a warning)."""
         spec = node.settings.epoch
         if spec not in ("auto", ""):
@@ -448,6 +461,7 @@ class Epoch:
                 pass
 
         sub = node.session.declare_subscriber(wire.status_key(node.run, "up", 0), cb)
+        wait_s = node.settings.start_timeout if wait_s is None else wait_s
         try:
             return box.get(timeout=wait_s)
         except queue.Empty:

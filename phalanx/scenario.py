@@ -173,7 +173,7 @@ class K0Design(_Model):
     Q0: Matrix | None = None
     epsilon: float = Field(6.0, gt=0)
     P_max: float = Field(
-        100.0, gt=0, description="bound λ_max(P0) <= P_max that makes 'minimise β' well-posed"
+        10.0, gt=0, description="bound λ_max(P0) <= P_max that makes 'minimise β' well-posed"
     )
 
 

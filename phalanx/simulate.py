@@ -145,15 +145,29 @@ def simulate(
     C0 = swarm.C0
     exo = LeaderExosystem(swarm.A0, C0, dt)
     xl = np.array([ld.x0 for ld in sc.leaders], float)
-    attacks = [AttackSchedule.from_attacks([a for a in sc.attacks if a.agent == i], p) for i in ids]
+    by_agent: dict[int, list] = {i: [] for i in ids}
+    for a in sc.attacks:
+        by_agent[a.agent].append(a)
+    attacks = [AttackSchedule.from_attacks(by_agent[i], p) for i in ids]
     # per-topology matrices over the follower order
-    W = {name: design.graphs[name].adjacency for name in sched.names}
-    Bl = {name: design.graphs[name].leader_adjacency for name in sched.names}
+    import scipy.sparse as sp
+
+    W = {name: sp.csr_matrix(design.graphs[name].adjacency) for name in sched.names}
+    Bl = {name: sp.csr_matrix(design.graphs[name].leader_adjacency) for name in sched.names}
     D = {name: design.graphs[name].in_degree for name in sched.names}
 
-    # attack signals for every tick, vectorised
-    t_all = np.arange(n_ticks + 1) * dt
-    ya_all = np.stack([a.value(t_all) for a in attacks], axis=0)  # (N, T, p)
+    # attack signals, vectorised over chunks of ticks (memory stays O(N · chunk))
+    chunk = max(1, min(n_ticks + 1, 2_000_000 // max(1, N * p)))
+    ya_chunk = np.zeros((N, 0, p))
+    chunk_start = 0
+
+    def attack_at(k: int) -> np.ndarray:
+        nonlocal ya_chunk, chunk_start
+        if not (chunk_start <= k < chunk_start + ya_chunk.shape[1]):
+            chunk_start = k
+            t_c = np.arange(k, min(n_ticks + 1, k + chunk)) * dt
+            ya_chunk = np.stack([a.value(t_c) for a in attacks], axis=0)
+        return ya_chunk[:, k - chunk_start]
 
     S = n_ticks // every + 1
     out = {
@@ -177,6 +191,7 @@ def simulate(
             t = k * dt
             name = sched.names[seg_of_tick[k]]
             y = swarm.output(z)
+            ya = attack_at(k)
             if k % every == 0:
                 s_idx = k // every
                 yh = swarm.formation_output(z)
@@ -185,7 +200,7 @@ def simulate(
                 out["est"][s_idx] = est
                 out["e"][:, s_idx] = e
                 out["zerr"][:, s_idx] = zerr
-                out["ya"][:, s_idx] = ya_all[:, k]
+                out["ya"][:, s_idx] = ya
                 out["yah"][:, s_idx] = swarm.attack_estimate(z)
                 out["y"][:, s_idx] = y
                 out["yh"][:, s_idx] = yh
@@ -201,7 +216,7 @@ def simulate(
                 z = np.full_like(z, np.nan)
                 xl = exo.step(xl)
                 continue
-            yc = y + ya_all[:, k]
+            yc = y + ya
             zeta = swarm.zeta(z)
             s = W[name] @ zeta + Bl[name] @ xl
             z = swarm.step(t, z, yc, s, D[name])

@@ -1,0 +1,171 @@
+"""Figures of a run, readable at a glance (matplotlib, PNG).
+
+The same function draws the figures of `phalanx simulate --plots` and `phalanx report`, from
+:class:`~phalanx.simulate.SimResult` objects, so a recording and a simulation look alike.
+Figure numbers in the titles refer to the paper (Case 1: Figs. 3–7; Case 2: Figs. 9, 11).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from phalanx.simulate import SimResult
+
+METHOD_STYLE = {
+    "resilient": dict(color="#1b7837", lw=2.0),
+    "paper": dict(color="#b2182b", lw=1.5, ls="--"),
+    "no-compensation": dict(color="#ef8a62", lw=1.5, ls="-."),
+    "standard": dict(color="#2166ac", lw=1.5, ls=":"),
+}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9})
+    return plt
+
+
+def _primary(results: dict[str, SimResult]) -> SimResult:
+    return results.get("resilient") or next(iter(results.values()))
+
+
+def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> list[Path]:
+    """Write every figure for the given results (one or several methods) into ``outdir``."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    plt = _plt()
+    r = _primary(results)
+    containment = len(r.leader_ids) > 1
+    case = "Case 2 (containment)" if containment else "Case 1"
+    files: list[Path] = []
+    colors = plt.cm.tab10(np.arange(len(r.ids)) % 10)
+
+    def save(fig, name: str) -> None:
+        path = outdir / name
+        fig.tight_layout()
+        fig.savefig(path)
+        plt.close(fig)
+        files.append(path)
+
+    # Attack signals (Fig. 3)
+    fig, axes = plt.subplots(1, r.attack_true.shape[2], figsize=(10, 3.4), squeeze=False)
+    for c, ax in enumerate(axes[0]):
+        for k, i in enumerate(r.ids):
+            ax.plot(r.times, r.attack_true[k, :, c], color=colors[k], label=f"agent {i}")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(f"$y^a_{{i{c + 1}}}$")
+    axes[0][0].legend(ncol=2, fontsize=7)
+    fig.suptitle(f"{case}: injected FDI sensor attacks $y^a_i(t)$ (paper Fig. 3)")
+    save(fig, "attacks.png")
+
+    # Leader-estimate errors (Fig. 4 / Fig. 11a)
+    fig, axes = plt.subplots(1, r.zeta_error.shape[2], figsize=(10, 3.4), squeeze=False)
+    for c, ax in enumerate(axes[0]):
+        for k, i in enumerate(r.ids):
+            ax.plot(r.times, r.zeta_error[k, :, c], color=colors[k], label=f"agent {i}")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(rf"$\tilde\xi_{{i{c + 1}}}$")
+    axes[0][0].legend(ncol=2, fontsize=7)
+    target = r"$\sum_k \gamma_k x_k$" if containment else "$x_0$"
+    fig.suptitle(rf"{case}: leader-estimate errors $\zeta_i - $ {target} (paper Fig. {'11a' if containment else '4'})")
+    save(fig, "estimator_error.png")
+
+    # Output snapshots (Fig. 5 / Fig. 9)
+    snaps = [t for t in (0.0, 8.0, 15.0, 20.0) if t <= r.times[-1] + 1e-9]
+    fig, axes = plt.subplots(1, len(snaps), figsize=(3.2 * len(snaps), 3.4), squeeze=False)
+    for ax, t in zip(axes[0], snaps):
+        s = int(np.argmin(np.abs(r.times - t)))
+        lo = max(0, s - int(2.0 / max(r.times[1] - r.times[0], 1e-9)))
+        for k, i in enumerate(r.ids):
+            ax.plot(r.y[k, lo : s + 1, 0], r.y[k, lo : s + 1, 1], color=colors[k], lw=0.8, alpha=0.5)
+            ax.plot(r.y[k, s, 0], r.y[k, s, 1], "o", color=colors[k], ms=6, label=f"agent {i}")
+            want = r.yh[k, s] + r.reference_y[s]
+            ax.plot(want[0], want[1], "x", color=colors[k], ms=7)
+        order = np.r_[np.arange(len(r.ids)), 0]
+        ax.plot(r.y[order, s, 0], r.y[order, s, 1], color="0.6", lw=0.6)
+        for q in range(len(r.leader_ids)):
+            ax.plot(r.leader_y[q, s, 0], r.leader_y[q, s, 1], "*", color="k", ms=12)
+        if containment:
+            ly = r.leader_y[:, s]
+            ax.fill(ly[:, 0], ly[:, 1], color="0.85", alpha=0.6, zorder=0)
+            ax.plot(r.reference_y[s, 0], r.reference_y[s, 1], "P", color="purple", ms=9, label=r"$\sum\gamma_k y_k$")
+        ax.set_title(f"t = {r.times[s]:.0f} s")
+        ax.set_xlabel("$y_{i1}$")
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0][0].set_ylabel("$y_{i2}$")
+    axes[0][-1].legend(fontsize=6, loc="upper right")
+    fig.suptitle(
+        f"{case}: outputs (o), desired positions (x), leader{'s' if containment else ''} (*) "
+        f"[{r.method}] (paper Fig. {'9' if containment else '5'})"
+    )
+    save(fig, "formation.png")
+
+    # Tracking errors (Fig. 6 / Fig. 11b)
+    fig, axes = plt.subplots(1, r.tracking_error.shape[2], figsize=(10, 3.4), squeeze=False)
+    for c, ax in enumerate(axes[0]):
+        for k, i in enumerate(r.ids):
+            ax.plot(r.times, r.tracking_error[k, :, c], color=colors[k], label=f"agent {i}")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(f"$e_{{i{c + 1}}}$")
+    axes[0][0].legend(ncol=2, fontsize=7)
+    fig.suptitle(f"{case}: formation tracking errors $e_i$ [{r.method}] (paper Fig. {'11b' if containment else '6'})")
+    save(fig, "tracking_error.png")
+
+    # Performance index of all methods (Fig. 7 / Fig. 11c, extended): full range, and a zoom
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for panel, ax in enumerate(axes):
+        for m, res in results.items():
+            E = np.where(np.isfinite(res.E) & (res.E > 0), res.E, np.nan)
+            label = m + (f" (diverged at {res.diverged_at:.0f} s)" if res.diverged_at is not None else "")
+            ax.semilogy(res.times, E, label=label, **METHOD_STYLE.get(m, {}))
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("E(t)")
+        if panel == 1:
+            ax.set_ylim(1e-4, 1e3)
+            ax.set_title("zoom: 1e-4 to 1e3")
+        else:
+            ax.set_title("full range")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{case}: performance index E(t) = (1/N)·sqrt(Σ‖e_i‖²) (paper Fig. {'11c' if containment else '7'}, extended)")
+    save(fig, "performance_index.png")
+
+    # Topology over time
+    fig, ax = plt.subplots(figsize=(8, 2.4))
+    names = sorted(set(r.topology))
+    idx = np.array([names.index(n) for n in r.topology])
+    ax.step(r.times, idx, where="post", color="k", lw=1)
+    ax.set_yticks(range(len(names)))
+    labels = []
+    for n in names:
+        conn = design.connected.get(n) if design is not None else None
+        labels.append(f"{n}" + ("" if conn is None else (" (spanning tree)" if conn else " (disconnected)")))
+    ax.set_yticklabels(labels)
+    ax.set_xlabel("t (s)")
+    ax.set_xlim(r.times[0], min(r.times[-1], 20.0))
+    fig.suptitle(r"Active topology $\sigma(t)$ (first 20 s)")
+    save(fig, "topology.png")
+
+    # Estimated vs injected attack per agent
+    N = len(r.ids)
+    cols = 3 if N >= 3 else N
+    rows = int(np.ceil(N / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.6 * rows), squeeze=False)
+    for k, i in enumerate(r.ids):
+        ax = axes[k // cols][k % cols]
+        for c in range(r.attack_true.shape[2]):
+            ax.plot(r.times, r.attack_true[k, :, c], color=f"C{c}", lw=2, alpha=0.45, label=f"true $y^a_{{{c + 1}}}$")
+            ax.plot(r.times, r.attack_est[k, :, c], color=f"C{c}", lw=1, ls="--", label=rf"$\hat y^a_{{{c + 1}}}$")
+        ax.set_title(f"agent {i}")
+        ax.set_xlabel("t (s)")
+    for k in range(N, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    axes[0][0].legend(fontsize=6)
+    fig.suptitle(f"{case}: injected attack vs the controller's estimate [{r.method}]")
+    save(fig, "attack_estimates.png")
+    return files
