@@ -7,7 +7,8 @@
 # Every service runs the same image and differs only in command/environment. Docker networks have no
 # multicast, so every process is a Zenoh client of the `zenoh` router service (tcp/zenoh:7447), which
 # also publishes the shared realtime epoch (the part `phalanx up` plays outside compose).
-# Knobs (environment or .env): PHALANX_SCENARIO, PHALANX_RUN, PHALANX_MODE, PHALANX_RATE,
+# Knobs (environment or .env): PHALANX_SCENARIO, PHALANX_RUN, PHALANX_MODE, PHALANX_RATE (Hz, default
+# 100; set PHALANX_DT=1/rate with it, for the recorder), PHALANX_DT,
 # PHALANX_EPOCH, PHALANX_EPOCH_DELAY, PHALANX_ZENOH_MODE, PHALANX_TOKEN, PHALANX_DASHBOARD_PORT,
 # PHALANX_IMAGE, BASE_IMAGE, EXTRA_CA_CERTS. See docs/deployment.md.
 
@@ -32,20 +33,20 @@ x-phalanx: &phalanx
   environment: *env
   healthcheck: &health        # every process touches its --heartbeat file every second
     test: ["CMD", "phalanx-healthcheck", "/tmp/phalanx.heartbeat"]
-    interval: 3s
-    timeout: 3s
+    interval: 5s
+    timeout: 5s
     retries: 3
-    start_period: 120s
+    start_period: 180s
   stop_grace_period: 15s
   depends_on: &after-router
     zenoh:
       condition: service_healthy
 
-x-after-core: &after-core
+# The agents wait for the recorder, so that it hears the run from tick 0; everything else only for
+# the router. All start well before the epoch (PHALANX_EPOCH_DELAY after the router), and one that
+# starts late (or is restarted) joins the running swarm at the current tick.
+x-after-recorder: &after-recorder
   zenoh: {condition: service_healthy}
-  leader: {condition: service_healthy}
-  netem: {condition: service_healthy}
-  adversary: {condition: service_healthy}
   recorder: {condition: service_healthy}
 
 services:
@@ -55,13 +56,14 @@ services:
     environment:
       PHALANX_RUN: ${PHALANX_RUN:-compose}
       PHALANX_EPOCH: ${PHALANX_EPOCH:-auto}
-      PHALANX_EPOCH_DELAY: ${PHALANX_EPOCH_DELAY:-40}
+      PHALANX_EPOCH_DELAY: ${PHALANX_EPOCH_DELAY:-60}
     depends_on: {}
 
   recorder:
     <<: *phalanx
     command: ["python", "-m", "recorder", "/data/${PHALANX_RUN:-compose}.mcap",
-              "--scenario", "${PHALANX_SCENARIO:-paper-case1}", "--heartbeat", "/tmp/phalanx.heartbeat"]
+              "--scenario", "${PHALANX_SCENARIO:-paper-case1}", "--dt", "${PHALANX_DT:-0.01}",
+              "--heartbeat", "/tmp/phalanx.heartbeat"]
     volumes:
       - recordings:/data
     stop_grace_period: 60s    # SIGTERM -> finish() writes the summary and index
@@ -92,27 +94,27 @@ services:
   agent-1:
     <<: *phalanx
     command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "1", "--heartbeat", "/tmp/phalanx.heartbeat"]
-    depends_on: *after-core
+    depends_on: *after-recorder
   agent-2:
     <<: *phalanx
     command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "2", "--heartbeat", "/tmp/phalanx.heartbeat"]
-    depends_on: *after-core
+    depends_on: *after-recorder
   agent-3:
     <<: *phalanx
     command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "3", "--heartbeat", "/tmp/phalanx.heartbeat"]
-    depends_on: *after-core
+    depends_on: *after-recorder
   agent-4:
     <<: *phalanx
     command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "4", "--heartbeat", "/tmp/phalanx.heartbeat"]
-    depends_on: *after-core
+    depends_on: *after-recorder
   agent-5:
     <<: *phalanx
     command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "5", "--heartbeat", "/tmp/phalanx.heartbeat"]
-    depends_on: *after-core
+    depends_on: *after-recorder
   agent-6:
     <<: *phalanx
     command: ["python", "-m", "agents", "${PHALANX_SCENARIO:-paper-case1}", "--id", "6", "--heartbeat", "/tmp/phalanx.heartbeat"]
-    depends_on: *after-core
+    depends_on: *after-recorder
 
 volumes:
   recordings:
