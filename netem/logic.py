@@ -120,6 +120,7 @@ class NetemLogic:
         self.groups: list[set[int]] | None = None
         self.default_link = LinkModel()
         self.links: dict[tuple[int, int], LinkModel] = {}
+        self._defaults: dict[tuple[int, int], LinkModel] = {}
         self.delivered: dict[str, int] = {}
         self.dropped: dict[str, int] = {}
         self.history: dict[int, History] = {}
@@ -158,7 +159,13 @@ class NetemLogic:
         return gj == gi
 
     def link(self, j: int, i: int) -> LinkModel:
-        return self.links.get((j, i), self.default_link)
+        """The link's model; a link under the default gets its own copy (its own G-E state)."""
+        lm = self.links.get((j, i))
+        if lm is None:
+            lm = self._defaults.get((j, i))
+            if lm is None:
+                lm = self._defaults[(j, i)] = LinkModel(**{**self.default_link.__dict__})
+        return lm
 
     # ---- data ----------------------------------------------------------------------------------
     def observe(self, src: int, stamp: float, state: list[float]) -> None:
@@ -252,6 +259,7 @@ class NetemLogic:
         elif op == "heal":
             self.groups = None
             self.links.clear()
+            self._defaults.clear()
             self.default_link = LinkModel()
         elif op == "loss":
             if cmd.edges is None:
@@ -267,6 +275,7 @@ class NetemLogic:
             if cmd.edges == "all":
                 self.default_link = lm
                 self.links.clear()
+                self._defaults.clear()
             else:
                 for e in cmd.edges:
                     if len(e) != 2:

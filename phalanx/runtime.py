@@ -503,16 +503,14 @@ class Ticker:
         return self.epoch + k * self.dt
 
     def sleep_until(self, k: int, stop: threading.Event | None = None) -> None:
+        # no spinning: a dozen processes on two cores would spend their CPU spinning; Linux
+        # hrtimers wake a sleep within ~0.1 ms
         target = self.due(k)
         while True:
             left = target - time.time()
-            if left <= 0:
+            if left <= 0 or (stop is not None and stop.is_set()):
                 return
-            if left > 0.002:
-                time.sleep(left - 0.001)
-            else:
-                # spin the last millisecond (sleep granularity); yields the GIL
-                time.sleep(0)
+            time.sleep(left)
 
     def finished(self, k: int) -> None:
         """Tick k's work is done: a deadline miss when past its period."""
