@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import hmac
 import os
+import re
 import secrets
 import socket
 import sys
@@ -137,13 +138,21 @@ def _loc(loc: tuple[Any, ...]) -> str:
         if prev == "signal" and p in SIGNAL_KINDS:  # the discriminated union's tag, not a field
             prev = p
             continue
+        if isinstance(p, str) and _UNION_BRANCH.match(p):  # "literal['all']", "list[...]": a union branch
+            continue
         out += f"[{p}]" if isinstance(p, int) else (("." if out else "") + str(p))
         prev = p
     return out
 
 
+_UNION_BRANCH = re.compile(r"^[a-z_-]+\[.*\]$")
+
+
 def _validation_message(err: RequestValidationError) -> tuple[str, str]:
-    first = err.errors()[0]
+    errors = list(err.errors())
+    # of a union's failed branches, report the structured one (a list) over a literal ('all')
+    errors.sort(key=lambda e: any(isinstance(p, str) and p.startswith("literal[") for p in e.get("loc", ())))
+    first = errors[0]
     field = _loc(tuple(first.get("loc", ())))
     msg = str(first.get("msg", "invalid"))
     kind = first.get("type", "")

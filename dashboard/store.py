@@ -136,8 +136,6 @@ class Store:
             self.yh[k] = msg.yh
             self.zeta[k, : len(msg.zeta)] = msg.zeta[: self.shape.r]
             self.latest_yah[k] = msg.ya_hat
-            if msg.e is not None:
-                self.e[k] = msg.e
             self.fallback[k] = msg.fallback
             self.agent_tick[k] = msg.tick
             self.agent_recv_ns[k] = recv_ns if recv_ns is not None else time.time_ns()
@@ -228,7 +226,7 @@ class Store:
         y = self.y.copy()
         yh = self.yh.copy()
         zeta = self.zeta.copy()
-        e_msg = self.e.copy()
+        e_msg = np.full((N, p), np.nan)  # e_i as sent by the agents of this bucket
         yah = self.latest_yah.copy()
         zerr_msg = np.full(N, np.nan)
         t = max(m.t for m in msgs.values())
