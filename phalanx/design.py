@@ -545,10 +545,12 @@ def classify_topologies(sc: Scenario) -> dict[str, bool]:
         ok, unreached = spanning_tree_report(g)
         if topo.connected is True and not ok:
             ids = [sc.follower_ids[i] for i in unreached]
-            what = "a directed spanning tree rooted at the leader" if len(sc.leaders) == 1 else "a path from a well-informed follower"
-            raise AssumptionError(
-                f"topology {name}: declared connected but has no {what}; followers {ids} are not reached"
+            what = (
+                "has no directed spanning tree rooted at the leader"
+                if len(sc.leaders) == 1
+                else "does not reach every uninformed follower from a well-informed one (Assumption 5)"
             )
+            raise AssumptionError(f"topology {name}: declared connected but {what}; followers {ids} are not reached")
         out[name] = ok if topo.connected is None else bool(topo.connected)
     return out
 

@@ -1,0 +1,151 @@
+"""Malformed scenarios: one clear line naming the field, exit code 2, never a traceback."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+from importlib import resources
+
+import pytest
+import yaml
+
+from phalanx.cli import main
+
+BASE = yaml.safe_load(resources.files("phalanx.presets").joinpath("paper-case1.yaml").read_text())
+
+
+def mutate(path: str, value):
+    data = copy.deepcopy(BASE)
+    node = data
+    parts = path.split(".")
+    for p in parts[:-1]:
+        node = node[int(p)] if p.lstrip("-").isdigit() else node[p]
+    last = parts[-1]
+    if value is DELETE:
+        if last.isdigit():
+            del node[int(last)]
+        else:
+            del node[last]
+    elif last.isdigit():
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return data
+
+
+DELETE = object()
+
+CASES = [
+    # (id, mutation path, value, expected fragment of the message)
+    ("A not square", "followers.3.A", [[1, 1, 0], [0, -1, 1]], "followers[3].A: expected a square matrix, got 2x3"),
+    ("B wrong rows", "followers.0.B", [[0], [1], [2]], "followers[0].B: expected 2x?, got 3x1"),
+    ("C wrong cols", "followers.3.C", [[1, 0], [0, 1]], "followers[3].C: expected 2x3, got 2x2"),
+    ("outputs differ", "followers.2.C", [[1, 0]], "followers[2].C: has 1 outputs but the leader's C0 has 2"),
+    ("ragged matrix", "followers.1.A", [[1, 1], [0]], "followers[1].A: rows of different lengths"),
+    ("NaN in A", "followers.0.A", [[1, float("nan")], [0, -1]], "followers[0].A: contains NaN or inf"),
+    ("inf in x0", "followers.0.x0", [float("inf"), 0], "followers[0].x0: contains NaN or inf"),
+    ("x0 wrong length", "followers.4.x0", [1, 2], "followers[4].x0: expected length 3, got 2"),
+    ("zeta0 wrong length", "followers.4.zeta0", [1, 2, 3], "followers[4].zeta0: expected length 2, got 3"),
+    ("h0 wrong length", "followers.0.h0", [1], "followers[0].h0: expected length 2, got 1"),
+    ("K1 wrong shape", "followers.0.gains.K1", [[1, 2, 3]], "followers[0].gains.K1: expected 1x2, got 1x3"),
+    ("L wrong shape", "followers.3.gains.L", [[1, 2], [3, 4]], "followers[3].gains.L: expected 3x2, got 2x2"),
+    ("M wrong shape", "followers.0.gains.M", [[1]], "followers[0].gains.M: expected 2x2, got 1x1"),
+    ("Ch wrong shape", "followers.0.Ch", [[1, 0, 0], [0, 1, 0]], "followers[0].Ch: expected 2x2, got 2x3"),
+    ("string in matrix", "followers.0.A", [["a", 1], [0, 1]], "followers[0].A[0][0]: Input should be a valid number"),
+    ("unknown field", "followers.0.colour", "red", "followers[0].colour: unknown field"),
+    ("missing A", "followers.0.A", DELETE, "followers[0].A: field required"),
+    ("duplicate id", "followers.1.id", 1, "followers[1].id: duplicate id 1"),
+    ("follower id equals leader id", "followers.0.id", 0, "followers[0].id: duplicate id 0"),
+    ("empty swarm", "followers", [], "followers: the swarm is empty"),
+    ("no leaders", "leaders", [], "leaders: give at least one leader"),
+    ("leader x0 length", "leaders.0.x0", [1, 2, 3], "leaders[0].x0: expected length 2, got 3"),
+    ("A0 not square", "leader_dynamics.A0", [[1, 2, 3], [1, 2, 3]], "leader_dynamics.A0: expected a square matrix"),
+    ("unknown topology in schedule", "schedule.segments.1", ["G9", 0.05], "schedule.segments[1]: unknown topology 'G9'"),
+    ("zero dwell", "schedule.segments.0", ["G1", 0.0], "schedule.segments[0]: duration must be > 0 s, got 0.0"),
+    ("negative dwell", "schedule.segments.0", ["G1", -1.0], "schedule.segments[0]: duration must be > 0 s, got -1.0"),
+    ("dwell shorter than dt", "schedule.segments.0", ["G1", 0.0001], "shorter than dt"),
+    ("edge to missing agent", "topologies.G1.edges.0", [0, 17], "topologies.G1.edges[0]: edge to agent 17, which does not exist"),
+    ("edge from missing agent", "topologies.G1.edges.0", [42, 1], "topologies.G1.edges[0]: edge from agent 42, which does not exist"),
+    ("edge into a leader", "topologies.G1.edges.0", [1, 0], "edge to agent 0, a leader"),
+    ("self loop", "topologies.G1.edges.1", [2, 2], "self-loop on agent 2"),
+    ("negative weight", "topologies.G1.edges.1", [1, 2, -1.0], "weight must be > 0"),
+    ("edge arity", "topologies.G1.edges.1", [1, 2, 3, 4], "expected [from, to] or [from, to, weight]"),
+    ("attack unknown agent", "attacks.0.agent", 12, "attacks[0].agent: no follower with id 12"),
+    ("attack slope length", "attacks.0.signal", {"kind": "ramp", "slope": [1, 2, 3]}, "attacks[0].signal.slope: expected length 2, got 3"),
+    ("attack unknown kind", "attacks.0.signal", {"kind": "laser"}, "attacks[0].signal"),
+    ("attack stop before start", "attacks.0.stop_s", -1.0, "attacks[0].stop_s: must be after start_s"),
+    ("negative dt", "timing.dt", -0.001, "timing.dt: Input should be greater than 0"),
+    ("sample below dt", "timing.sample_s", 0.0001, "timing.sample_s: must be >= dt"),
+    ("K0 wrong shape", "controller.K0", [[1, 2]], "controller.K0: expected 2x2, got 1x2"),
+    ("unknown method", "controller.method", "magic", "controller.method: Input should be"),
+    ("negative kappa0", "controller.K0_design.kappa0", -2.0, "controller.K0_design.kappa0: Input should be greater than 0"),
+]
+
+
+@pytest.mark.parametrize("case_id, path, value, fragment", CASES, ids=[c[0] for c in CASES])
+def test_bad_scenario_gives_one_clear_error(tmp_path, capsys, case_id, path, value, fragment):
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(mutate(path, value)))
+    rc = main(["design", str(f)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("phalanx: error: ")
+    assert str(f) in err
+    assert fragment in err, err
+
+
+def test_at_least_thirty_malformed_cases():
+    assert len(CASES) >= 30
+
+
+@pytest.mark.parametrize(
+    "content, fragment",
+    [
+        ("followers: [\n  - id: 1\n  A: [[1]]\n", "YAML syntax error at line"),
+        ("- just\n- a list\n", "a scenario must be a mapping, got list"),
+        ("{}", "leader_dynamics: field required"),
+    ],
+)
+def test_yaml_errors(tmp_path, capsys, content, fragment):
+    f = tmp_path / "bad.yaml"
+    f.write_text(content)
+    assert main(["design", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err, err
+
+
+def test_json_syntax_error(tmp_path, capsys):
+    f = tmp_path / "bad.json"
+    f.write_text('{"followers": [1, 2,,]}')
+    assert main(["simulate", str(f)]) == 2
+    assert "JSON syntax error at line 1" in capsys.readouterr().err
+
+
+def test_unknown_preset_and_missing_and_unreadable_file(tmp_path, capsys):
+    assert main(["design", "paper-case7"]) == 2
+    assert "paper-case7: unknown preset" in capsys.readouterr().err
+    assert main(["design", str(tmp_path / "nope.yaml")]) == 2
+    assert "nope.yaml: no such file" in capsys.readouterr().err
+    d = tmp_path / "dir.yaml"
+    d.mkdir()
+    assert main(["design", str(d)]) == 2
+    assert "cannot read file" in capsys.readouterr().err
+
+
+def test_bad_cli_values(capsys):
+    assert main(["simulate", "paper-case1", "--duration", "-3"]) == 2
+    assert "--duration must be a positive number" in capsys.readouterr().err
+    assert main(["simulate", "paper-case1", "--dt", "nan"]) == 2
+
+
+def test_no_traceback_from_a_real_process(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text(yaml.safe_dump(mutate("followers.3.A", [[1, 2], [3, 4], [5, 6]])))
+    p = subprocess.run([sys.executable, "-m", "phalanx", "design", str(f)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    assert "followers[3].A: expected a square matrix, got 3x2" in p.stderr
+    assert p.stdout == ""
