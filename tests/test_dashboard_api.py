@@ -315,7 +315,8 @@ def test_series_and_state_carry_the_papers_metrics(client, src, sc):
     want = _fill(src.store, sc)
     s = client.get("/api/series").json()
     got = dict(zip(s["t"], s["E"]))
-    for t, E, est, err in want[:-1]:  # the last sample closes when a later one arrives
+    assert len(s["t"]) == len(want)  # a sample closes as soon as every follower has reported
+    for t, E, est, err in want:
         k = s["t"].index(t)
         assert got[t] == pytest.approx(E, rel=1e-9)
         assert s["estimator_error"][k] == pytest.approx(est, rel=1e-9)
@@ -326,7 +327,7 @@ def test_series_and_state_carry_the_papers_metrics(client, src, sc):
     agent2 = next(a for a in st["agents"] if a["id"] == 2)
     assert agent2["attacked"] and agent2["ya"] == pytest.approx([0.049, 0.098])
     assert agent2["ya_hat"] == pytest.approx([0.049, 0.0])
-    assert st["E"] == pytest.approx(want[-2][1], rel=1e-9)
+    assert st["E"] == pytest.approx(want[-1][1], rel=1e-9)
 
 
 def test_series_since_and_downsampling(client, src, sc):
