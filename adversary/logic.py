@@ -6,15 +6,21 @@ simulator uses, so a lockstep run injects exactly what ``phalanx simulate`` does
 attacks are loaded at start (ids ``scenario-<n>``); attacks started by command (ids ``a<n>``) use
 the scenario's signal models, start at ``start_s`` (run time; null = now) and, with a
 ``duration_s``, revert by themselves.
+
+Replay attack (command only): ``{"kind": "replay", "file": "run.mcap", "source_agent": 3,
+"offset_s": 0.0, "loop": true}`` substitutes agent i's sensor stream with agent ``source_agent``'s
+(default i) recorded y from an MCAP recording, from ``offset_s`` into it, looped:
+y^a_i = y_recorded(t − start + offset) − y_i(t), so y^c_i = y_recorded. The recording is read
+once at start by :func:`recorder.mcapio.recorded_sensor_series`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from phalanx.attacks import AttackSchedule
 from phalanx.errors import PhalanxError, ScenarioError
@@ -22,6 +28,17 @@ from phalanx.scenario import AttackSignal, check_signal, format_validation_error
 from phalanx.wire import AdversaryCommand, AttackSpec, CommandReply
 
 _SIGNAL = TypeAdapter(AttackSignal)
+
+
+class ReplaySignal(BaseModel):
+    """y^c_i = y recorded in an MCAP file (the replay attack); see the module docstring."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    kind: Literal["replay"]
+    file: str = Field(description="an MCAP recording holding phalanx/<run>/sensor/<source_agent>")
+    source_agent: int | None = Field(None, description="whose recorded sensor stream (default: the attacked agent)")
+    offset_s: float = Field(0.0, ge=0, description="start this far into the recorded stream")
+    loop: bool = True
 
 
 class AttackError(PhalanxError):
@@ -53,6 +70,7 @@ class AttackBook:
         self.attacks: dict[str, Attack] = {}
         self._n = 0
         self._schedules: dict[int, AttackSchedule] = {}
+        self._replays: dict[str, Any] = {}  # attack id -> recorded sensor series
         for n, a in enumerate(scenario.attacks):
             self.attacks[f"scenario-{n}"] = Attack(f"scenario-{n}", a.agent, a.signal, a.start_s, a.stop_s, "scenario")
         self._rebuild()
@@ -62,15 +80,22 @@ class AttackBook:
         for i in self.agents:
             s = AttackSchedule(self.p)
             for a in self.attacks.values():
-                if a.agent == i:
+                if a.agent == i and not isinstance(a.signal, ReplaySignal):
                     s.add(a.signal, a.start_s, a.stop_s)
             self._schedules[i] = s
         self._active_cache: dict[int, list[Attack]] = {
             i: [a for a in self.attacks.values() if a.agent == i] for i in self.agents
         }
 
-    def value(self, agent: int, t: float) -> np.ndarray:
-        return self._schedules[agent].value(t)
+    def value(self, agent: int, t: float, y: Any = None) -> np.ndarray:
+        """y^a_i(t); a replay attack in force needs the true y_i(t) (y^a = y_recorded − y)."""
+        out = self._schedules[agent].value(t)
+        for aid, series in self._replays.items():
+            a = self.attacks[aid]
+            if a.agent == agent and a.start_s - 1e-12 <= t < (np.inf if a.stop_s is None else a.stop_s) - 1e-12:
+                y_true = np.zeros(self.p) if y is None else np.asarray(y, dtype=float)
+                out = out + series(t - a.start_s) - y_true
+        return out
 
     def active_ids(self, agent: int, t: float) -> list[str]:
         return [
@@ -78,7 +103,41 @@ class AttackBook:
             if a.start_s - 1e-12 <= t < (np.inf if a.stop_s is None else a.stop_s) - 1e-12
         ]
 
+    def _start_replay(self, spec: AttackSpec, now_s: float) -> list[str]:
+        from recorder.mcapio import RecordingError, recorded_sensor_series
+
+        try:
+            signal = ReplaySignal.model_validate(spec.signal)
+        except ValidationError as err:
+            path, msg = format_validation_error(err)
+            raise AttackError(f"attack.signal{('.' + path) if path else ''}: {msg}") from None
+        for i in spec.agents:
+            if i not in self.agents:
+                raise AttackError(f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})")
+        series = {}
+        for i in spec.agents:
+            src = signal.source_agent if signal.source_agent is not None else i
+            try:
+                series[i] = recorded_sensor_series(signal.file, src, signal.offset_s, signal.loop)
+            except RecordingError as err:
+                raise AttackError(f"attack.signal: {err}") from None
+            if series[i].p != self.p:
+                raise AttackError(f"attack.signal: the recorded y of agent {src} has {series[i].p} entries, expected {self.p}")
+        start = now_s if spec.start_s is None else float(spec.start_s)
+        stop = None if spec.duration_s is None else start + float(spec.duration_s)
+        ids = []
+        for i in spec.agents:
+            self._n += 1
+            aid = f"a{self._n}"
+            self.attacks[aid] = Attack(aid, i, signal, start, stop, "command")
+            self._replays[aid] = series[i]
+            ids.append(aid)
+        self._rebuild()
+        return ids
+
     def start(self, spec: AttackSpec, now_s: float) -> list[str]:
+        if isinstance(spec.signal, dict) and spec.signal.get("kind") == "replay":
+            return self._start_replay(spec, now_s)
         try:
             signal = _SIGNAL.validate_python(spec.signal)
         except ValidationError as err:
@@ -106,10 +165,12 @@ class AttackBook:
         if aid not in self.attacks:
             raise AttackError(f"stop: no attack with id '{aid}' (ids: {', '.join(self.attacks) or 'none'})")
         del self.attacks[aid]
+        self._replays.pop(aid, None)
         self._rebuild()
 
     def clear(self) -> None:
         self.attacks.clear()
+        self._replays.clear()
         self._rebuild()
 
     def listing(self, now_s: float) -> dict[str, Any]:

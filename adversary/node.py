@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                 with lock:
                     if m.t > now_s[0]:
                         now_s[0] = m.t
-                    ya = book.value(m.agent, m.t)
+                    ya = book.value(m.agent, m.t, m.y)
                     active = book.active_ids(m.agent, m.t)
                 yc = [a + b for a, b in zip(m.y, ya.tolist())] if active else list(m.y)
                 pub_m[m.agent].put(wire.encode_dict({

@@ -283,6 +283,9 @@ def record(args: argparse.Namespace) -> int:
         "recorder": mcapio.LIBRARY,
         "started_ns": str(rec.started_ns),
         "scenario": sc.name if sc is not None else "",
+        "dt": "" if args.dt is None else repr(args.dt),
+        "duration_s": "" if args.duration is None else repr(args.duration),
+        "sample_s": "" if args.sample is None else repr(args.sample),
         "command": " ".join(sys.argv),
     }
     rec.start(meta)
@@ -305,8 +308,10 @@ def record(args: argparse.Namespace) -> int:
                 designer.start()
             while not stop.wait(0.2):
                 pass
-            if designer is not None:
-                designer.join(60.0)  # a short run still gets its certificate
+            if designer is not None and designer.is_alive():
+                designer.join(1.5)  # within phalanx up's 3 s SIGTERM grace
+                if designer.is_alive():
+                    rec.errors.append("design: not finished at stop; design.json not attached")
             token.undeclare()
             if live is not None:
                 live.undeclare()

@@ -85,8 +85,15 @@ def results_from_recording(rec: mcapio.Recording, *, scenario: str | None = None
         raise ReportError(f"{rec.path}: no valid telemetry message (channels phalanx/<run>/telemetry/<id>)")
     dt = float(dt if dt is not None else sc.timing.dt)
     sample = float(sample_s if sample_s is not None else sc.timing.sample_s)
+    if last_tick is None:
+        # a run of a given duration (phalanx up --duration, passed to the recorder) ends at its last
+        # tick, as `phalanx up --json` counts it; otherwise at the last telemetry recorded
+        dur = rec.metadata.get(mcapio.META_RECORDING, {}).get("duration_s", "")
+        if dur:
+            last_tick = int(round(float(dur) / dt))
+    telemetry = [m for m in msgs.telemetry if last_tick is None or m.tick <= last_tick]
     by_method: dict[str, list[wire.TelemetryMsg]] = defaultdict(list)
-    for m in msgs.telemetry:
+    for m in telemetry:
         by_method[m.method].append(m)
     results = {
         method: sim_result_from_messages(

@@ -1,0 +1,160 @@
+"""The replay attack: agent i's sensor stream replaced by one recorded in an MCAP file.
+
+The adversary's :class:`~adversary.logic.AttackBook` takes ``{"kind": "replay", "file", "source_agent",
+"offset_s", "loop"}`` (REST/queryable ``start``); y^a_i = y_recorded − y_i, so y^c_i = y_recorded.
+The closed-loop test records a nominal (attack-free) Case 1 run's sensors, replays agent 1's
+stream 1.5 s late into the same swarm with the reference simulator's step functions, and shows
+what each method does against it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adversary.logic import AttackBook
+from phalanx import wire
+from phalanx.design import design
+from phalanx.dynamics import LeaderExosystem, Swarm
+from phalanx.scenario import load_scenario
+from phalanx.schedule import build_schedule
+from phalanx.simulate import metrics, simulate
+from recorder import mcapio
+
+T0_NS = 1_790_000_000_000_000_000
+DURATION = 3.0
+
+
+@pytest.fixture(scope="module")
+def nominal(tmp_path_factory):
+    """(design, recording path, SimResult) of Case 1 without attacks, every tick's y recorded."""
+    sc = load_scenario("paper-case1")
+    sc = sc.model_copy(update={"attacks": [], "timing": sc.timing.model_copy(update={"duration_s": DURATION})})
+    d = design(sc)
+    res = simulate(d, "resilient", duration_s=DURATION, sample_s=sc.timing.dt)
+    path = tmp_path_factory.mktemp("replay-attack") / "nominal.mcap"
+    w = mcapio.RecordingWriter(path)
+    for k, t in enumerate(res.times):
+        for n, i in enumerate(res.ids):
+            msg = wire.SensorMsg(agent=i, tick=k, t=float(t), y=res.y[n, k].tolist())
+            w.write(wire.sensor_key("nominal", i), wire.encode(msg), T0_NS + k * 1_000_000)
+    w.finish()
+    return d, path, res
+
+
+def test_replay_attack_substitutes_the_recorded_stream(nominal):
+    d, path, res = nominal
+    book = AttackBook(d.scenario, 2)
+    reply = book.command(wire.AdversaryCommand(op="start", attack=wire.AttackSpec(
+        agents=[1], signal={"kind": "replay", "file": str(path), "source_agent": 2, "offset_s": 0.5}, start_s=1.0)), 0.0)
+    assert reply.ok, reply.error
+    y_now = np.array([0.3, -0.7])
+    for t in (1.0, 1.25, 2.9):
+        k = int(round((t - 1.0 + 0.5) / d.scenario.timing.dt))
+        yc = y_now + book.value(1, t, y_now)
+        np.testing.assert_allclose(yc, res.y[1, k % res.times.size])  # y^c_1 = agent 2's recorded y
+    np.testing.assert_allclose(book.value(1, 0.5, y_now), 0.0)  # not yet started
+    assert book.active_ids(1, 1.5) == reply.data["ids"]
+    listed = book.listing(1.5)["attacks"][0]
+    assert listed["signal"]["kind"] == "replay" and listed["active"]
+    book.stop(reply.data["ids"][0], 2.0)
+    np.testing.assert_allclose(book.value(1, 2.5, y_now), 0.0)
+
+
+def test_replay_attack_bad_inputs_name_the_problem(nominal, tmp_path):
+    d, path, _ = nominal
+    book = AttackBook(d.scenario, 2)
+
+    def start(signal, agents=(1,)):
+        return book.command(wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=list(agents), signal=signal)), 0.0)
+
+    r = start({"kind": "replay", "file": str(tmp_path / "none.mcap")})
+    assert not r.ok and "none.mcap: cannot open" in r.error
+    r = start({"kind": "replay", "file": str(path), "source_agent": 99})
+    assert not r.ok and "no sensor stream of agent 99" in r.error
+    r = start({"kind": "replay", "file": str(path), "offset_s": -1})
+    assert not r.ok and r.error.startswith("attack.signal.offset_s")
+    r = start({"kind": "replay", "file": str(path)}, agents=(42,))
+    assert not r.ok and "agent 42 is not a follower" in r.error
+    r = start({"kind": "replay"})
+    assert not r.ok and r.error.startswith("attack.signal.file")
+
+
+def closed_loop(d, method: str, book: AttackBook | None, duration_s: float) -> dict[str, np.ndarray]:
+    """The reference simulator's loop (phalanx.simulate) with y^c from an AttackBook."""
+    sc = d.scenario
+    dt = sc.timing.dt
+    n_ticks = int(round(duration_s / dt))
+    sched = build_schedule(sc, duration_s)
+    seg = sched.topology_per_tick(n_ticks + 1)
+    swarm = Swarm(d, method, dt=dt)
+    ids = swarm.ids
+    gammas, C0 = sc.gammas(), swarm.C0
+    exo = LeaderExosystem(swarm.A0, C0, dt)
+    xl = np.array([ld.x0 for ld in sc.leaders], float)
+    W = {n: d.graphs[n].adjacency for n in sched.names}
+    Bl = {n: d.graphs[n].leader_adjacency for n in sched.names}
+    D = {n: d.graphs[n].in_degree for n in sched.names}
+    z = swarm.z0.copy()
+    N = len(ids)
+    err = np.zeros((n_ticks + 1, N))
+    ya1 = np.zeros((n_ticks + 1, 2))
+    yah1 = np.zeros((n_ticks + 1, 2))
+    for k in range(n_ticks + 1):
+        t = k * dt
+        name = sched.names[seg[k]]
+        y = swarm.output(z)
+        e, _, _, _ = metrics(y, swarm.formation_output(z), xl, swarm.zeta(z), gammas, C0)
+        err[k] = np.linalg.norm(e, axis=1)
+        ya = np.zeros_like(y)
+        if book is not None:
+            ya = np.stack([book.value(i, t, y[n]) for n, i in enumerate(ids)])
+        ya1[k], yah1[k] = ya[0], swarm.attack_estimate(z)[0]
+        if k == n_ticks:
+            break
+        z = swarm.step(t, z, y + ya, W[name] @ swarm.zeta(z) + Bl[name] @ xl, D[name])
+        xl = exo.step(xl)
+    return {"err": err, "ya1": ya1, "yah1": yah1}
+
+
+def test_what_the_controllers_do_against_a_replay_attack(nominal):
+    """Agent 1 sees its own nominal stream replayed 1.5 s late (looped) from t = 1 s on.
+
+    What happens (asserted as comparisons between runs, never against timing):
+
+    - y^c_1 = y_recorded carries no information on agent 1's true output (y^a = y_rec − y cancels
+      it), so agent 1 runs in open loop on a plant with an unstable mode (eig(A_1) ∋ +1): with the
+      standard controller its tracking error grows like e^t (1.2 → 18 at 3 s in this run);
+    - the resilient controller does *worse*: its attack estimator integrates the mismatch between
+      the replayed y and what its observer predicts and feeds ŷ^a back, which closes a positive
+      loop (‖e_1‖ ≈ 5·10^4 at 3 s); ŷ^a_1 does not follow y^a_1. A replay attack is outside the
+      paper's attack class (state-dependent, not generated by an exosystem);
+    - the other five agents are unaffected to rounding: the leader-estimate consensus (ζ) that
+      agent 1 shares does not use its sensor, so the damage stays local to the replayed agent.
+    """
+    d, path, _ = nominal
+    sc = d.scenario
+    T = DURATION
+    dt = sc.timing.dt
+    runs = {}
+    for method in ("resilient", "standard"):
+        book = AttackBook(sc, 2)
+        r = book.command(wire.AdversaryCommand(op="start", attack=wire.AttackSpec(
+            agents=[1], signal={"kind": "replay", "file": str(path), "offset_s": 1.5}, start_s=1.0)), 0.0)
+        assert r.ok, r.error
+        runs[method] = (closed_loop(d, method, book, T), closed_loop(d, method, None, T))
+    k1 = int(round(1.0 / dt))
+    lines = []
+    for method, (att, base) in runs.items():
+        # before the attack starts, attacked and nominal runs coincide
+        np.testing.assert_allclose(att["err"][:k1], base["err"][:k1], rtol=0, atol=1e-12)
+        e1, e1_nom = att["err"][:, 0], base["err"][:, 0]
+        assert e1[-1] > 10 * e1_nom[-1]  # agent 1 is lost
+        # the other agents track exactly as without the attack
+        np.testing.assert_allclose(att["err"][:, 1:], base["err"][:, 1:], rtol=1e-9, atol=1e-9)
+        lines.append(f"{method}: ‖e_1‖(T) = {e1[-1]:.3g} (nominal {e1_nom[-1]:.3g}), "
+                     f"max ‖e_j‖(T) of the others = {att['err'][-1, 1:].max():.3g}")
+    res, std = runs["resilient"][0], runs["standard"][0]
+    assert res["err"][-1, 0] > 10 * std["err"][-1, 0]  # the attack estimator makes it worse
+    assert np.abs(res["yah1"][-1] - res["ya1"][-1]).max() > 0.5 * np.abs(res["ya1"][-1]).max()
+    print("\nreplay attack on agent 1 (own stream, 1.5 s late, from t = 1 s): " + "; ".join(lines))
