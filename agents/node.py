@@ -386,7 +386,7 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
             yc = agent.swarm.output(agent.z)[0]  # no y^c for a while: the raw sensor
             agent.fallback = True
             agent.counters["fallback_ticks"] += 1
-        if agent.fallback != was_fallback:
+        if agent.fallback != was_fallback and (latest_m is not None or not agent.fallback):
             log(node.who, "no y^c from the adversary: using the raw sensor" if agent.fallback else "y^c is back")
             was_fallback = agent.fallback
         dl = latest_d[0] if (latest_d is not None and now - latest_d[1] <= net_hold_s) else None

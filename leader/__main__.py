@@ -1,7 +1,16 @@
 """``python -m leader SCENARIO --id K ...`` = ``phalanx leader SCENARIO --id K ...``."""
 
+import signal
 import sys
 
-from phalanx.cli import main
+
+def _early_stop(signum, frame):  # until the runtime installs its own handlers (slow imports)
+    raise SystemExit(0)
+
+
+signal.signal(signal.SIGTERM, _early_stop)
+signal.signal(signal.SIGINT, _early_stop)
+
+from phalanx.cli import main  # noqa: E402
 
 raise SystemExit(main(["leader", *sys.argv[1:]]))

@@ -1,0 +1,300 @@
+"""The swarm as real processes over Zenoh (loopback, explicit endpoints, multicast off).
+
+Timing is never asserted beyond generous timeouts; the numbers live in bench/.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import orjson
+import pytest
+
+from phalanx import wire
+from procs import ROOT, Harness
+
+pytestmark = [pytest.mark.processes]
+
+ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT))
+
+
+def _phalanx(*args: str, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=timeout, env=ENV, cwd=ROOT)
+
+
+def _arr(v):
+    return np.array([[math.nan if x is None else x for x in (r if isinstance(r, list) else [r])] for r in v], float)
+
+
+@pytest.fixture
+def harness_factory(tmp_path):
+    made: list[Harness] = []
+
+    def make(**kw) -> Harness:
+        h = Harness(tmp_path, **kw)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Acceptance
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_lockstep_up_equals_simulate(tmp_path):
+    from phalanx.design import design
+    from phalanx.scenario import load_scenario
+    from phalanx.simulate import simulate
+
+    out = tmp_path / "a.json"
+    r = _phalanx("up", "paper-case1", "--mode", "lockstep", "--duration", "2", "--json", str(out), "--no-dashboard",
+                 "--quiet", "--run", "eq" + str(os.getpid()), timeout=380)
+    assert r.returncode == 0, r.stderr[-3000:]
+    a = json.loads(out.read_text())
+    b = simulate(design(load_scenario("paper-case1")), duration_s=2.0, sample_s=0.01).to_json()
+    assert a["times"] == b["times"] and a["topology"] == b["topology"]
+    diffs = [np.max(np.abs(_arr(a[k]) - _arr(b[k]))) for k in ("E", "estimator_error")]
+    diffs += [np.max(np.abs(_arr(a["tracking_error"][i]) - _arr(b["tracking_error"][i]))) for i in b["tracking_error"]]
+    diffs += [np.max(np.abs(_arr(a["attack"][i]["true"]) - _arr(b["attack"][i]["true"]))) for i in b["attack"]]
+    assert np.all(np.isfinite(diffs)), "a sample is missing"
+    assert max(diffs) < 1e-9, diffs
+    assert "phalanx up: per-process status" in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_realtime_200hz_converges(tmp_path):
+    from phalanx.design import design
+    from phalanx.scenario import load_scenario
+    from phalanx.simulate import simulate
+
+    out = tmp_path / "c.json"
+    r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", "200", "--duration", "20", "--json", str(out),
+                 "--no-dashboard", "--quiet", "--run", "rt" + str(os.getpid()), timeout=380)
+    assert r.returncode == 0, r.stderr[-3000:]
+    a = json.loads(out.read_text())
+    b = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / 200, sample_s=0.01)
+    E_rt = next(v for v in reversed(a["E"]) if v is not None)
+    assert abs(E_rt - b.E_at(20.0)) <= 0.1 * b.E_at(20.0), (E_rt, b.E_at(20.0))
+    assert "deadline" not in r.stderr or "misses" in r.stderr
+    assert "sensor_to_controller p50" in r.stderr
+
+
+# --------------------------------------------------------------------------------------------
+# Faults (realtime)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_realtime_faults_kill_and_restart_each_role(harness_factory):
+    h = harness_factory(mode="realtime", rate=100.0)
+    h.start_swarm()
+    names = [f"agent/{i}" for i in range(1, 7)] + ["leader/0", "netem/0", "adversary/0"]
+    h.wait_alive(names)
+    h.begin_realtime()
+    h.wait_until(lambda: all((m := h.latest(i)) is not None and m.topology for i in range(1, 7)), 60, "telemetry with deliveries")
+
+    # --- an agent dies: the others keep running, its links are down; restarted it rejoins
+    h.kill("agent/3")
+    t4 = h.latest(4).tick
+    drop0 = h.topology[-1].dropped.get("3->4", 0)
+    h.wait_until(lambda: h.latest(4).tick > t4 + 100, 60, "agent 4 keeps ticking without agent 3")
+    h.wait_until(lambda: h.topology[-1].dropped.get("3->4", 0) > drop0 + 20, 30, "3->4 counted as dropped")
+    n3 = len(h.telemetry[3])
+    h.start("agent", 3)
+    h.wait_until(lambda: len(h.telemetry[3]) > n3 + 50, 120, "agent 3 back")
+    first = h.telemetry[3][n3 + 5]
+    h.wait_until(lambda: h.latest(3).tick > first.tick + 500, 60, "agent 3 runs 5 s")
+    # its leader estimate reconverges: ζ_3 against x_0 at the same tick, from the leader's
+    # exact solution
+    from phalanx.scenario import load_scenario
+    import scipy.linalg as sla
+
+    sc = load_scenario("paper-case1")
+    A0 = np.array(sc.leader_dynamics.A0)
+    x00 = np.array(sc.leaders[0].x0)
+
+    def zerr(m):
+        return float(np.linalg.norm(np.array(m.zeta) - sla.expm(A0 * m.t) @ x00))
+
+    assert zerr(h.latest(3)) < 0.5 * zerr(first), (zerr(first), zerr(h.latest(3)))
+
+    # --- netem dies: agents coast on their open-loop estimates; restarted, deliveries resume
+    h.kill("netem")
+    h.wait_until(lambda: all(h.latest(i).topology == "" for i in range(1, 7)), 30, "agents coasting (no deliveries)")
+    t1 = h.latest(1).tick
+    h.wait_until(lambda: h.latest(1).tick > t1 + 100, 30, "agents keep ticking without netem")
+    h.start("netem")
+    h.wait_until(lambda: all(h.latest(i).topology != "" for i in range(1, 7)), 120, "deliveries again")
+
+    # --- the adversary dies: the swarm does not stall; fallback to the raw sensor is visible
+    h.kill("adversary")
+    h.wait_until(lambda: all(h.latest(i).fallback for i in range(1, 7)), 30, "fallback in telemetry")
+    t1 = h.latest(1).tick
+    h.wait_until(lambda: h.latest(1).tick > t1 + 100, 30, "agents keep ticking without the adversary")
+    h.start("adversary")
+    h.wait_until(lambda: not any(h.latest(i).fallback for i in range(1, 7)), 120, "y^c again")
+
+    # --- every process exits 0 on SIGTERM within 2 s, leaving nothing behind
+    res = h.terminate_all()
+    for name, (rc, secs) in res.items():
+        assert rc == 0, (name, rc, h.log(name)[-1500:])
+        assert secs < 2.0 + 1.0, (name, secs)  # 2 s, plus the harness's own latency on a loaded box
+
+
+# --------------------------------------------------------------------------------------------
+# Lockstep: a dead process does not deadlock the swarm
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_lockstep_survives_a_dead_agent(harness_factory):
+    h = harness_factory(mode="lockstep", extra=["--tick-timeout", "2"])
+    h.start_swarm()
+    h.wait_alive([f"agent/{i}" for i in range(1, 7)] + ["leader/0", "netem/0", "adversary/0"])
+    h.wait_until(lambda: h.topology and h.topology[-1].tick > 200, 120, "lockstep ticking")
+    h.kill("agent/3")
+    k = h.topology[-1].tick
+    h.wait_until(lambda: h.topology[-1].tick > k + 300, 60, "ticks go on without agent 3")
+    last = h.topology[-1]
+    assert last.dropped.get("3->4", 0) > 250 and last.dropped.get("3->5", 0) > 250
+    assert h.latest(4).tick > k + 250
+
+
+# --------------------------------------------------------------------------------------------
+# Garbage on every key
+
+
+GARBAGE = [
+    os.urandom(200),
+    b"\xff\xfe\x00garbage",
+    b"[1, 2, 3]",
+    b'{"kind": "sensor"}',
+    b'{"kind": "measured", "agent": 1, "tick": 5, "t": 0.1, "yc": [NaN, 1.0]}',
+    b'{"kind": "measured", "agent": 1, "tick": 5, "t": 0.1, "yc": [1e999, 1.0]}',
+    b'{"kind": "estimate", "agent": 99, "tick": 5, "t": 0.1, "zeta": [1.0, 2.0]}',
+    b'{"kind": "estimate", "agent": 2, "tick": 5, "t": 0.1, "zeta": [1.0, 2.0, 3.0]}',
+    orjson.dumps({"kind": "sensor", "agent": 1, "tick": 1, "t": 0.0, "y": [0.0] * 20000}),
+    b"{" * 100000,
+]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
+    h = harness_factory(mode="realtime", rate=100.0)
+    h.start_swarm()
+    names = [f"agent/{i}" for i in range(1, 7)] + ["leader/0", "netem/0", "adversary/0"]
+    h.wait_alive(names)
+    h.begin_realtime()
+    h.wait_until(lambda: all(h.latest(i) is not None for i in range(1, 7)), 60, "telemetry")
+    s = h.session
+    run = h.run
+    keys = []
+    for i in range(1, 7):
+        keys += [wire.sensor_key(run, i), wire.measured_key(run, i), wire.estimate_key(run, i), wire.delivery_key(run, i)]
+    keys += [wire.leader_key(run, 0), wire.topology_key(run), wire.key(run, "sensor", 99)]
+    for _ in range(20):
+        for key in keys:
+            for g in GARBAGE:
+                s.put(key, g)
+        time.sleep(0.05)
+    # wrong ids on the right keys, valid otherwise
+    s.put(wire.measured_key(run, 2), wire.encode(wire.MeasuredMsg(agent=5, tick=1, t=0.0, yc=[0.0, 0.0])))
+    s.put(wire.delivery_key(run, 2), wire.encode(wire.DeliveryMsg(agent=2, tick=1, t=0.0, topology="G1",
+                                                               inputs=[wire.LinkInput(src=77, weight=1.0, state=[0.0, 0.0])])))
+    t0 = {i: h.latest(i).tick for i in range(1, 7)}
+    h.wait_until(lambda: all(h.latest(i).tick > t0[i] + 200 for i in range(1, 7)), 60, "the swarm goes on")
+    for n, p in h.procs.items():
+        assert p.poll() is None, (n, h.log(n)[-2000:])
+    h.wait_until(lambda: all(h.latest(i).counters.get("dropped_bad", 0) > 0 for i in range(1, 7)), 30, "agents count drops")
+    h.wait_until(lambda: h.status.get("netem/0") and h.status["netem/0"].counters.get("dropped_bad", 0) > 0, 30, "netem counts")
+    h.wait_until(lambda: h.status.get("adversary/0") and h.status["adversary/0"].counters.get("dropped_bad", 0) > 0, 30,
+                 "adversary counts")
+    h.wait_until(lambda: h.status.get("leader/0") and h.status["leader/0"].counters is not None, 30, "leader status")
+    # logged at most once per second per key: ~20 bursts over ~1 s → a handful of lines per key
+    log2 = h.log("agent/2")
+    per_key = log2.count(f"dropped a message on {wire.measured_key(run, 2)}")
+    assert 1 <= per_key <= 4, per_key
+    assert "Traceback" not in log2
+    res = h.terminate_all()
+    assert all(rc == 0 for rc, _ in res.values()), {n: (rc, h.log(n)[-800:]) for n, (rc, _) in res.items() if rc}
+
+
+# --------------------------------------------------------------------------------------------
+# Control queryables and bad input
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_control_commands_over_zenoh(harness_factory):
+    h = harness_factory(mode="realtime", rate=100.0)
+    h.start("netem")
+    h.start("adversary")
+    h.wait_alive(["netem/0", "adversary/0"])
+
+    def ask(role, cmd):
+        replies = list(h.session.get(wire.control_key(h.run, role), payload=wire.encode(cmd), timeout=10.0))
+        assert len(replies) == 1
+        return wire.CommandReply.model_validate_json(replies[0].ok.payload.to_bytes())
+
+    r = ask("netem", wire.NetemCommand(op="topology", name="G3"))
+    assert r.ok and r.data["forced"] == "G3"
+    r = ask("netem", wire.NetemCommand(op="topology", name="nope"))
+    assert not r.ok and "unknown topology 'nope'" in r.error
+    r = ask("netem", wire.NetemCommand(op="loss", edges="all", p=0.2, model="gilbert", p_good_bad=0.1, p_bad_good=0.5))
+    assert r.ok and r.data["default_link"]["model"] == "gilbert"
+    assert ask("netem", wire.NetemCommand(op="heal")).ok
+    r = ask("adversary", wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[2], signal={"kind": "bias", "value": [1, 2]}, duration_s=1.0)))
+    assert r.ok and r.data["ids"] == ["a1"]
+    r = ask("adversary", wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[2], signal={"kind": "ramp", "slope": [1]})))
+    assert not r.ok and "slope: expected length 2" in r.error
+    r = ask("adversary", wire.AdversaryCommand(op="list"))
+    assert r.ok and {a["id"] for a in r.data["attacks"]} >= {"a1", "scenario-0"}
+    # a malformed command gets a reply with the reason, not a crash
+    replies = list(h.session.get(wire.control_key(h.run, "adversary"), payload=b'{"op": "explode"}', timeout=10.0))
+    bad = wire.CommandReply.model_validate_json(replies[0].ok.payload.to_bytes())
+    assert not bad.ok and "op" in bad.error
+
+
+@pytest.mark.timeout(120)
+def test_unknown_agent_id_is_one_line_exit_2():
+    r = subprocess.run([sys.executable, "-m", "agents", "paper-case1", "--id", "9", "--connect", "tcp/127.0.0.1:9"],
+                       capture_output=True, text=True, timeout=110, env=ENV, cwd=ROOT)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == ["phalanx: error: agent 9: not a follower of scenario 'paper-case1' (followers: 1, 2, 3, 4, 5, 6)"]
+
+
+@pytest.mark.timeout(120)
+def test_up_bad_input_is_one_line_exit_2():
+    r = _phalanx("up", "no-such-preset", "--no-dashboard", timeout=110)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "phalanx: error: no-such-preset: unknown preset" in r.stderr
+    r = _phalanx("up", "paper-case1", "--rate", "-5", "--no-dashboard", timeout=110)
+    assert r.returncode == 2 and "--rate must be a positive number" in r.stderr
+    r = _phalanx("leader", "paper-case1", "--id", "3", timeout=110)
+    assert r.returncode == 2 and "leader 3: not a leader" in r.stderr
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_during_startup_exits_0_fast():
+    p = subprocess.Popen([sys.executable, "-m", "agents", "paper-case1", "--id", "1", "--connect", "tcp/127.0.0.1:9"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, cwd=ROOT)
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    rc = p.wait(30)
+    assert rc == 0
+    assert time.monotonic() - t0 < 5.0
