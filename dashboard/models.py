@@ -37,6 +37,8 @@ class RequestError(ValueError):
 def _walk_finite(path: str, v: Any) -> None:
     if isinstance(v, float) and not math.isfinite(v):
         raise ValueError(f"{path}: must be a finite number, got {v}")
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2**53:
+        raise ValueError(f"{path}: integer out of range (|n| <= 2^53)")
     if isinstance(v, list):
         for k, x in enumerate(v):
             _walk_finite(f"{path}[{k}]", x)

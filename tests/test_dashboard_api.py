@@ -202,6 +202,14 @@ def test_nan_and_inf_are_refused_naming_the_field(client, src, raw, field):
     assert src.sent == []
 
 
+def test_huge_integers_are_refused_naming_the_field(client, src):
+    r = client.post("/api/attacks", json={"agents": [2], "signal": {"kind": "random_walk", "max_rate": [1, 1], "seed": 2**70}}, headers=AUTH)
+    assert r.status_code == 422 and r.json()["field"] == "signal.seed"
+    r = client.post("/api/replay", json={"op": "step", "n": 2**64}, headers=AUTH)
+    assert r.status_code == 422 and r.json()["field"] == "n"
+    assert src.sent == []
+
+
 def test_invalid_json_is_422(client, src):
     r = client.post("/api/attacks", content=b"{not json", headers={**AUTH, "Content-Type": "application/json"})
     assert r.status_code == 422 and r.json()["field"] == "body"
