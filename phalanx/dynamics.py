@@ -232,18 +232,26 @@ class Swarm:
         return out
 
     # ---- nonlinear (paper) -----------------------------------------------------------------
-    def _deriv(self, t: float, z: np.ndarray, c: np.ndarray, d: np.ndarray, yc: np.ndarray) -> np.ndarray:
-        dz = np.einsum("gij,gj->gi", self.F, z) + c
-        dz -= d[:, None] * np.einsum("gij,gj->gi", self.Dz, z)
-        if self.nonlinear:
-            y_tilde = yc - np.einsum("gij,gj->gi", self.Y, z)
-            rho = np.einsum("gij,gj->gi", self.paper_G, y_tilde)
-            vt = np.exp(-self.theta0 * t)
-            den = np.sqrt(rho * rho + vt * vt)
-            den = np.where(den > 0, den, np.inf)
-            eps = z[:, self._eps]
-            dz[:, self._ya] += rho / den * eps
-            dz[:, self._eps] += rho * rho / den
+    def _continuous(self, d: np.ndarray) -> np.ndarray:
+        """[F − d Dz, J, E] for the four RK4 stages of the nonlinear method (cached per d)."""
+        key = b"c" + d.tobytes()
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = (np.concatenate([self.F - d[:, None, None] * self.Dz, self.J, self.E], axis=2), None)
+            self._cache[key] = hit
+            if len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        return hit[0]
+
+    def _deriv(self, t: float, z: np.ndarray, Mc: np.ndarray, w: np.ndarray, yc: np.ndarray) -> np.ndarray:
+        dz = np.matmul(Mc, np.concatenate([z, w], axis=1)[..., None])[..., 0]
+        y_tilde = yc - np.matmul(self.Y, z[..., None])[..., 0]
+        rho = np.matmul(self.paper_G, y_tilde[..., None])[..., 0]
+        vt = np.exp(-self.theta0 * t)
+        den = np.sqrt(rho * rho + vt * vt)
+        den = np.where(den > 0, den, np.inf)
+        dz[:, self._ya] += rho / den * z[:, self._eps]
+        dz[:, self._eps] += rho * rho / den
         return dz
 
     def step(self, t: float, z: np.ndarray, yc: np.ndarray, s: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -262,15 +270,17 @@ class Swarm:
         d
             (G,) in-degrees of the delivered links.
         """
+        d = np.asarray(d, float)
         if not self.nonlinear:
-            M, _ = self._discretization(np.asarray(d, float))
+            M, _ = self._discretization(d)
             return np.matmul(M, np.concatenate([z, yc, s], axis=1)[..., None])[..., 0]
-        c = np.einsum("gij,gj->gi", self.J, yc) + np.einsum("gij,gj->gi", self.E, s)
+        Mc = self._continuous(d)
+        w = np.concatenate([yc, s], axis=1)
         h = self.dt
-        k1 = self._deriv(t, z, c, d, yc)
-        k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, d, yc)
-        k3 = self._deriv(t + h / 2, z + h / 2 * k2, c, d, yc)
-        k4 = self._deriv(t + h, z + h * k3, c, d, yc)
+        k1 = self._deriv(t, z, Mc, w, yc)
+        k2 = self._deriv(t + h / 2, z + h / 2 * k1, Mc, w, yc)
+        k3 = self._deriv(t + h / 2, z + h / 2 * k2, Mc, w, yc)
+        k4 = self._deriv(t + h, z + h * k3, Mc, w, yc)
         return z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     # ---- readouts --------------------------------------------------------------------------
