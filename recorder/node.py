@@ -158,10 +158,24 @@ class Recorder:
         self.started_ns = time.time_ns()
         self._thread = threading.Thread(target=self._loop, name="mcap-writer", daemon=True)
         self._pending = 0
+        self.received = 0
 
     # ---- called from Zenoh callbacks: enqueue only ----
     def on_sample(self, sample) -> None:
         self.q.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        self.received += 1  # one callback thread per subscriber: no lost updates
+
+    def linger(self, quiet_s: float = 0.25, max_s: float = 1.0) -> None:
+        """After a stop request, keep receiving until nothing arrived for quiet_s (messages
+        still in flight when a run ends), at most max_s."""
+        end = time.monotonic() + max_s
+        last, last_change = self.received, time.monotonic()
+        while time.monotonic() < end:
+            time.sleep(0.05)
+            if self.received != last:
+                last, last_change = self.received, time.monotonic()
+            elif time.monotonic() - last_change >= quiet_s:
+                return
 
     def on_liveliness(self, sample) -> None:
         import zenoh
@@ -309,9 +323,10 @@ def record(args: argparse.Namespace) -> int:
             while not stop.wait(0.2):
                 pass
             if designer is not None and designer.is_alive():
-                designer.join(1.5)  # within phalanx up's 3 s SIGTERM grace
+                designer.join(1.0)  # with the linger, within phalanx up's 3 s SIGTERM grace
                 if designer.is_alive():
                     rec.errors.append("design: not finished at stop; design.json not attached")
+            rec.linger()
             token.undeclare()
             if live is not None:
                 live.undeclare()
