@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg as sla
@@ -49,7 +50,7 @@ class Layout:
     m: int
     eps: int
 
-    @property
+    @cached_property
     def slices(self) -> dict[str, slice]:
         n, p, d, r, nh = self.n, self.p, self.d, self.r, self.nh
         sizes = [("x", n), ("xhat", n), ("ya_hat", p), ("rate", d * p), ("eps_hat", self.eps), ("zeta", r), ("h", nh)]
@@ -205,7 +206,7 @@ class Swarm:
         self._cache: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._cache_size = cache_size
         sl = lay.slices
-        self._ya, self._eps = sl["ya_hat"], sl["eps_hat"]
+        self._ya, self._eps, self._zeta = sl["ya_hat"], sl["eps_hat"], sl["zeta"]
 
     # ---- linear closed form ----------------------------------------------------------------
     def _discretization(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -286,17 +287,17 @@ class Swarm:
     # ---- readouts --------------------------------------------------------------------------
     def output(self, z: np.ndarray) -> np.ndarray:
         """True plant outputs y_i = C_i x_i, (G, p)."""
-        return np.einsum("gij,gj->gi", self.Cy, z)
+        return np.matmul(self.Cy, z[..., None])[..., 0]
 
     def formation_output(self, z: np.ndarray) -> np.ndarray:
         """y_hi = C_hi h_i, (G, p)."""
-        return np.einsum("gij,gj->gi", self.Ch, z)
+        return np.matmul(self.Ch, z[..., None])[..., 0]
 
     def control(self, z: np.ndarray) -> np.ndarray:
         return np.einsum("gij,gj->gi", self.Ku, z)
 
     def zeta(self, z: np.ndarray) -> np.ndarray:
-        return z[:, self.layout.slices["zeta"]]
+        return z[:, self._zeta]
 
     def attack_estimate(self, z: np.ndarray) -> np.ndarray:
         return z[:, self.layout.slices["ya_hat"]]

@@ -152,8 +152,9 @@ def simulate(
     # per-topology matrices over the follower order
     import scipy.sparse as sp
 
-    W = {name: sp.csr_matrix(design.graphs[name].adjacency) for name in sched.names}
-    Bl = {name: sp.csr_matrix(design.graphs[name].leader_adjacency) for name in sched.names}
+    as_mat = sp.csr_matrix if N > 200 else np.asarray  # sparse pays off only for large swarms
+    W = {name: as_mat(design.graphs[name].adjacency) for name in sched.names}
+    Bl = {name: as_mat(design.graphs[name].leader_adjacency) for name in sched.names}
     D = {name: design.graphs[name].in_degree for name in sched.names}
 
     # attack signals, vectorised over chunks of ticks (memory stays O(N · chunk))
