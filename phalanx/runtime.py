@@ -219,6 +219,11 @@ def install_signal_handlers() -> threading.Event:
         if stop.is_set():
             return
         stop.set()
+        if os.environ.get("PHALANX_TRACE_EXIT"):
+            import atexit
+
+            print(f"signal {signum} at {time.time():.3f}", file=sys.stderr, flush=True)
+            atexit.register(lambda: print(f"atexit at {time.time():.3f}", file=sys.stderr, flush=True))
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise _Stop(0)
 
@@ -385,16 +390,21 @@ class Node:
         return self
 
     def __exit__(self, *exc: Any) -> None:
+        trace = os.environ.get("PHALANX_TRACE_EXIT")
+        t0 = time.monotonic()
         self._heartbeat.stop()
         try:
             if self._token is not None:
                 self._token.undeclare()
         except Exception:
             pass
+        t1 = time.monotonic()
         try:
             self.session.close()
         except Exception:
             pass
+        if trace:
+            log(self.who, f"exit at {time.time():.3f}: token {t1 - t0:.3f} s, close {time.monotonic() - t1:.3f} s")
 
     def keep(self, handle: Any) -> Any:
         """Hold a reference (a dropped Publisher/Subscriber/token is undeclared at once)."""
@@ -523,3 +533,24 @@ def env_for_children() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+def exit_now(command: str) -> None:
+    """Run ``phalanx <command> argv...`` and leave with ``os._exit``.
+
+    The session is closed and the output flushed by then; what is left is the interpreter's
+    finalization, in which Zenoh's runtime takes seconds to wind down when the whole swarm stops
+    at once (measured: ~4 s after atexit for nine processes SIGTERMed together). Skipping it keeps
+    "exit 0 within 2 s of SIGTERM".
+    """
+    from phalanx.cli import main
+
+    try:
+        rc = main([command, *sys.argv[1:]])
+    except SystemExit as e:
+        rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(int(rc or 0))
