@@ -196,6 +196,7 @@ class Recording:
     start_ns: int
     end_ns: int
     counts: dict[str, int] = field(default_factory=dict)
+    monotonic: bool = False  # written by RecordingWriter: file order is log-time order
 
     @property
     def run(self) -> str | None:
@@ -228,7 +229,11 @@ class Recording:
         """Messages in log-time order, in [start_ns, end_ns), on the given topics (exact names)."""
         with open(self.path, "rb") as f:
             reader = make_reader(f)
-            for _sch, ch, m in reader.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns):
+            # our files are log-time monotonic, so chunk order is log-time order and the reader's
+            # merge heap (a third of the read time) can be skipped
+            it = reader.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns,
+                                      log_time_order=not self.monotonic)
+            for _sch, ch, m in it:
                 yield RecordedMessage(ch.topic, m.log_time, m.publish_time, m.sequence, m.data)
 
 
@@ -249,6 +254,7 @@ def open_recording(path: str | Path) -> Recording:
         try:
             reader = make_reader(f)
             summary = reader.get_summary()
+            header = reader.get_header()
             if summary is None:
                 raise RecordingError(f"{path}: has no summary (torn file? try `phalanx recover {path} OUT.mcap`)")
             metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -279,6 +285,7 @@ def open_recording(path: str | Path) -> Recording:
         start_ns=st.message_start_time if st else 0,
         end_ns=st.message_end_time if st else 0,
         counts=counts,
+        monotonic=header.library.startswith("phalanx-recorder/"),
     )
 
 
