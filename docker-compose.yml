@@ -56,7 +56,7 @@ services:
     environment:
       PHALANX_RUN: ${PHALANX_RUN:-compose}
       PHALANX_EPOCH: ${PHALANX_EPOCH:-auto}
-      PHALANX_EPOCH_DELAY: ${PHALANX_EPOCH_DELAY:-60}
+      PHALANX_EPOCH_DELAY: ${PHALANX_EPOCH_DELAY:-90}
     depends_on: {}
 
   recorder:

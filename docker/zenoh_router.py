@@ -11,7 +11,7 @@ eclipse-zenoh session in router mode with multicast scouting off.
 Realtime processes started with ``--epoch auto`` (the default) take their shared time origin from
 the status message that `phalanx up` publishes on ``phalanx/<run>/status/up/0``. With no `phalanx up`
 (docker compose), this router plays that part: it fixes epoch = its start + ``--epoch-delay``
-seconds (env PHALANX_EPOCH_DELAY, default 60: long enough for every container to start on a
+seconds (env PHALANX_EPOCH_DELAY, default 90: long enough for every container to start on a
 loaded 2-core machine) and
 re-publishes it every 0.5 s, so every process, even one restarted later, ticks on the same clock.
 An explicit PHALANX_EPOCH (unix seconds) is published as it is.
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--connect", default=os.environ.get("PHALANX_ZENOH_CONNECT") or "")
     p.add_argument("--heartbeat", default=None, help="file touched every second")
     p.add_argument("--run", default=os.environ.get("PHALANX_RUN") or None, help="run id (env PHALANX_RUN)")
-    p.add_argument("--epoch-delay", type=float, default=float(os.environ.get("PHALANX_EPOCH_DELAY") or 60.0))
+    p.add_argument("--epoch-delay", type=float, default=float(os.environ.get("PHALANX_EPOCH_DELAY") or 90.0))
     p.add_argument("--no-epoch", action="store_true", help="route only; publish no epoch")
     args = p.parse_args(argv)
 

@@ -35,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 IMAGE = os.environ.get("PHALANX_TEST_IMAGE", "phalanx:test")
 RUN = "dockertest"
 AGENTS = [1, 2, 3, 4, 5, 6]
-T_ATTACK = 12.0  # run time of the REST attack, s
+T_ATTACK = 20.5  # run time of the REST attack, s: after E(18..20) is compared with the reference
+RATE = 100.0  # the compose default PHALANX_RATE
 SERVICES = ["zenoh", "recorder", "leader", "netem", "adversary", "dashboard"] + [f"agent-{i}" for i in AGENTS]
 T0 = time.monotonic()
 
@@ -103,28 +104,33 @@ class Project:
             COMPOSE_PROJECT_NAME=self.name,
         )
         self.env.pop("PHALANX_EPOCH", None)
-        self.env.setdefault("PHALANX_EPOCH_DELAY", "45")
         self.base = f"http://127.0.0.1:{self.port}"
 
     def compose(self, *args: str, timeout: float = 180, check: bool = True) -> subprocess.CompletedProcess:
         return sh([*COMPOSE, "-p", self.name, "-f", str(ROOT / "docker-compose.yml"), *args],
                   timeout=timeout, check=check, env=self.env)
 
+    def _containers(self) -> dict[str, str]:
+        """service -> container id, from the compose labels (one docker call, not one compose call each)."""
+        p = sh(["docker", "ps", "-a", "--filter", f"label=com.docker.compose.project={self.name}",
+                "--format", '{{.ID}} {{.Label "com.docker.compose.service"}}'], check=False)
+        return {svc: cid for cid, svc in (line.split() for line in p.stdout.splitlines() if line.strip())}
+
     def container(self, service: str) -> str:
-        cid = self.compose("ps", "-q", service).stdout.strip()
+        cid = self._containers().get(service)
         assert cid, f"no container for {service}"
         return cid
 
     def health(self) -> dict[str, str]:
-        out = {}
-        for svc in SERVICES:
-            cid = self.compose("ps", "-q", svc, check=False).stdout.strip()
-            if not cid:
-                out[svc] = "absent"
-                continue
-            p = sh(["docker", "inspect", "-f", "{{.State.Status}}/{{if .State.Health}}{{.State.Health.Status}}{{end}}", cid],
-                   check=False)
-            out[svc] = p.stdout.strip() or "?"
+        ids = self._containers()
+        out = {svc: "absent" for svc in SERVICES}
+        if ids:
+            p = sh(["docker", "inspect", "-f",
+                    '{{index .Config.Labels "com.docker.compose.service"}} {{.State.Status}}/{{if .State.Health}}{{.State.Health.Status}}{{end}}',
+                    *ids.values()], check=False)
+            for line in p.stdout.splitlines():
+                svc, _, st = line.partition(" ")
+                out[svc] = st
         return out
 
     def logs(self) -> str:
@@ -178,8 +184,13 @@ def test_compose_case1_realtime(image: str) -> None:
         proj.compose("up", "-d", "--no-build", timeout=300)
         say(f"compose up -d returned in {time.monotonic() - t:.0f} s (project {proj.name}, dashboard port {proj.port})")
 
+        last_say = [0.0]
+
         def all_healthy():
             h = proj.health()
+            if time.monotonic() - last_say[0] > 20:
+                last_say[0] = time.monotonic()
+                say(f"health: {h}")
             bad = {k: v for k, v in h.items() if v != "running/healthy"}
             if any(v.startswith(("exited", "dead")) for v in bad.values()):
                 raise AssertionError(f"a container stopped: {bad}\n{proj.logs()}")
@@ -259,9 +270,8 @@ def test_compose_case1_realtime(image: str) -> None:
             ticks1 = {a["id"]: a["tick"] for a in st["agents"]}
             moved = {i: ticks1[i] - ticks0[i] for i in AGENTS}
             say(f"~5 s after the kill: ticks advanced {moved}")
-            rate = float(proj.env.get("PHALANX_RATE", "100"))
             for i in AGENTS[:-1]:
-                assert moved[i] > 2.0 * rate, f"agent {i} stopped after agent 6 was killed: {moved}"
+                assert moved[i] > 2.0 * RATE, f"agent {i} stopped after agent 6 was killed: {moved}"
             h = proj.health()
             alive = [f"agent-{i}" for i in AGENTS[:-1]] + ["leader", "netem", "adversary", "recorder", "dashboard", "zenoh"]
             assert all(h[s_] == "running/healthy" for s_ in alive), h
@@ -304,24 +314,34 @@ def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
     for i in AGENTS:
         assert f"phalanx/{RUN}/telemetry/{i}" in topics, f"no telemetry of agent {i}: {sorted(topics)}"
 
-    # E(t) from the recording (phalanx report), against the reference realtime behaviour:
-    # Case 1 (resilient, ramps on every sensor from t = 0): E(0) ~ 5, E(2) ~ 0.8, E(10) ~ 0.9.
+    # E(t) from the recording (phalanx report) against the reference at the same dt, as the
+    # realtime run is judged (tests/test_processes.py): Case 1, ramps on every sensor from t = 0.
     out = path.with_suffix(".json")
     p = subprocess.run([sys.executable, "-m", "phalanx", "report", str(path), "--json", str(out)],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-3000:]
     j = json.loads(out.read_text())
-    pts = [(t, e) for t, e in zip(j["times"], j["E"]) if e is not None and math.isfinite(e)]
+    pts = [(t, e) for t, e in zip(j["times"], j["E"]) if e is not None and math.isfinite(e) and t <= t_end]
     assert pts, "no E(t) in the recording"
     say(f"recorded E(t): {_fmt(pts)}")
     t_first = pts[0][0]
-    assert t_first < 5.0, f"the swarm joined late: first complete sample at t = {t_first:.2f} s"
-    assert j.get("diverged_at") is None, j.get("diverged_at")
-    before = [e for t, e in pts if t_first + 6.0 <= t <= t_attack]
-    assert before, (t_first, t_attack)
-    assert max(before) < 2.5, f"E did not converge before the attack (reference E(10) = 0.93): {max(before):.3g}"
+    assert t_first < 2.0, f"the swarm joined late: first complete sample at t = {t_first:.2f} s"
+
+    from phalanx.design import design
+    from phalanx.scenario import load_scenario
+    from phalanx.simulate import simulate
+
+    ref = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1.0 / RATE, sample_s=0.01)
+    win = [e for t, e in pts if 18.0 <= t <= 20.0]
+    ref_win = [e for t, e in zip(ref.times, ref.E) if 18.0 <= t <= 20.0]
+    assert len(win) > 20, f"too few samples in t = 18..20 s: {len(win)}"
+    got, want = sum(win) / len(win), sum(ref_win) / len(ref_win)
+    say(f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})")
+    assert abs(got - want) <= 0.35 * want, f"E(18..20) = {got:.3g} is not the reference's {want:.3g} within 35 %"
     after = [e for t, e in pts if t_attack + 1.0 <= t]
-    assert after and max(after) < 4.0, f"E blew up under the REST attack: {max(after or [math.nan]):.3g}"
+    assert after and max(after) < 3.0, f"E blew up under the REST attack: {max(after or [math.nan]):.3g}"
+    say(f"after the REST attack: E in {min(after):.3g}..{max(after):.3g}")
+
     # after the kill the other agents' telemetry goes on to the end of the run
     times = j["times"]
     for i in AGENTS[:-1]:
