@@ -298,3 +298,33 @@ def test_replay_control_protocol_pause_step_seek_resume(recorded, procs):
     assert ticks[:3] == [0, 1, 2] and ticks[3] > 2
     assert ticks[3:] == list(range(ticks[3], 800))  # from the seek point to the end, in order
     assert json.loads(stats.read_text())["published"] == len(ticks)
+
+
+def test_replay_keys_in_a_terminal_step_and_quit(recorded, procs):
+    """stdin a terminal: 's' steps one message while paused, 'q' quits (exit 0)."""
+    import pty
+
+    out, _ = recorded
+    master, slave = pty.openpty()
+    stats = procs.tmp / "tty.json"
+    err = open(procs.tmp / "tty.err", "wb")
+    p = subprocess.Popen([sys.executable, "-m", "phalanx", "replay", str(out), "--run", "replay-tty", "--paused",
+                          "--rate", "max", "--listen", f"tcp/127.0.0.1:{free_port()}", "--stats-json", str(stats)],
+                         env=ENV, cwd=ROOT, stdin=slave, stdout=subprocess.DEVNULL, stderr=err)
+    procs.all.append(p)
+    os.close(slave)
+    try:
+        for _ in range(600):  # the banner is printed once the keyboard can be read
+            if "control:" in procs.stderr("tty"):
+                break
+            time.sleep(0.1)
+        time.sleep(0.5)
+        os.write(master, b"s")
+        time.sleep(0.5)
+        os.write(master, b"s")
+        time.sleep(0.5)
+        os.write(master, b"q")
+        assert p.wait(60) == 0, procs.stderr("tty")
+    finally:
+        os.close(master)
+    assert json.loads(stats.read_text())["published"] == 2
