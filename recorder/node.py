@@ -15,7 +15,6 @@ shares its session helpers.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import queue
