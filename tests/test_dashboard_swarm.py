@@ -87,7 +87,10 @@ def _ramp_episode(sw: Swarm, duration_s: float = 4.0) -> dict:
     """Clear the scenario's attacks, let E settle, ramp agent 2 for duration_s, watch."""
     sw.wait_running(0.5)
     assert sw.http.delete("/api/attacks", headers=AUTH).status_code == 200
+    end = time.monotonic() + 20.0  # let E settle without attacks (slowly under the standard method)
     time.sleep(2.0)
+    while time.monotonic() < end and (sw.state()["E"] or 0.0) > 0.3:
+        time.sleep(0.5)
     before = sw.state()
     r = sw.http.post("/api/attacks", headers=AUTH,
                      json={"agents": [2], "signal": {"kind": "ramp", "slope": SLOPE}, "start_s": None, "duration_s": duration_s})
