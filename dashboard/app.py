@@ -431,7 +431,7 @@ def create_app(
             attacks = list(store.attacks)
             counters = dict(store.counters)
             hist = [{"t": t, "topology": n, "mode": m} for t, n, m in store.topology_history[-10:]]
-            t_now, tick = store.last_t, store.last_tick
+            t_now, tick, method = store.last_t, store.last_tick, store.method
         return (
             {
                 "server_ns": time.time_ns(),
@@ -444,6 +444,7 @@ def create_app(
                 "attacks": attacks,
                 "processes": processes(),
                 "mode": mode(),
+                "method": method or None,
                 "counters": counters,
             },
             last_t,

@@ -241,7 +241,8 @@ function drawTopology(tp) {
 
 function describeSignal(sg) {
   if (!sg) return "";
-  return Object.entries(sg).map(([k, v]) => k === "kind" ? v : `${k}=${JSON.stringify(v)}`).join(" ");
+  return Object.entries(sg).filter(([, v]) => v !== null && v !== undefined)
+    .map(([k, v]) => k === "kind" ? v : `${k}=${JSON.stringify(v)}`).join(" ");
 }
 
 function drawTables(f) {
