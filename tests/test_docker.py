@@ -69,7 +69,8 @@ try:
 except subprocess.TimeoutExpired:
     _skip("`docker info` timed out: the Docker Engine does not answer")
 if _info.returncode != 0 or not _info.stdout.strip():
-    _skip(f"no Docker Engine answers `docker info` ({(_info.stderr or '').strip().splitlines()[-1:] or ['?']})")
+    _why = ((_info.stderr or "").strip().splitlines() or ["no answer"])[-1]
+    _skip(f"no Docker Engine answers `docker info`: {_why}")
 COMPOSE = _compose_cmd()
 if COMPOSE is None:
     _skip("no compose tool (neither `docker compose` nor `docker-compose` works)")
