@@ -158,6 +158,7 @@ class Recorder:
         self._thread = threading.Thread(target=self._loop, name="mcap-writer", daemon=True)
         self._pending = 0
         self.received = 0
+        self.attached: list[str] = []
 
     # ---- called from Zenoh callbacks: enqueue only ----
     def on_sample(self, sample) -> None:
@@ -211,6 +212,7 @@ class Recorder:
             "messages": sum(self.writer.counts.values()),
             "keys": len(self.writer.counts),
             "queue": self.q.qsize(),
+            "attachments": list(self.attached),
             "finished": final,
         })
 
@@ -222,6 +224,7 @@ class Recorder:
         elif key == "__attach__":
             name, data = payload
             self.writer.attach(name, data, t_ns)
+            self.attached.append(name)
         elif mcapio.is_recorded_key(key):
             self.writer.write(key, payload, t_ns)
         else:

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     counts: Counter[str] = Counter()
     with open_session(zs) as s:
         if args.wait_recorder:
-            deadline = time.monotonic() + 20
+            deadline = time.monotonic() + 90  # a loaded machine starts the recorder slowly
             while time.monotonic() < deadline:
                 replies = list(s.liveliness().get(wire.alive_key(zs.run, "recorder"), timeout=1.0))
                 if any(r.ok is not None for r in replies):

@@ -106,9 +106,14 @@ def recorded(tmp_path_factory):
     try:
         port = free_port()
         out = tmp / "run.mcap"
-        rec, _ = start_recorder(ps, out, "live-a", port, "--scenario", "paper-case1")
+        rec, hb = start_recorder(ps, out, "live-a", port, "--scenario", "paper-case1")
         pub = synth(ps, "live-a", port, "--ticks", "800", "--dt", "0.001", "--rate", "800")
         counts = synth_counts(pub)
+        deadline = time.monotonic() + 120  # the certificate is computed off the hot path; wait for it
+        while time.monotonic() < deadline:
+            if hb.exists() and mcapio.ATT_DESIGN in read_heartbeat(hb).get("attachments", []):
+                break
+            time.sleep(0.1)
         rec.send_signal(signal.SIGINT)
         assert rec.wait(60) == 0, ps.stderr("recorder")
         yield out, counts
