@@ -44,7 +44,8 @@ def global_model(d, method: str = "resilient"):
         M = np.zeros((dim, dim))
         for i in range(N):
             blk = slice(i * nz, (i + 1) * nz)
-            Fi = sw.F[i] - g.in_degree[i] * sw.Dz[i] + sw.J[i] @ sw.Cy[i]
+            # continuous time: the innovation feeds back continuously (F0 − J Y)
+            Fi = sw.F[i] - sw.J[i] @ sw.Y[i] - g.in_degree[i] * sw.Dz[i] + sw.J[i] @ sw.Cy[i]
             M[blk, blk] += Fi
             for j in range(N):
                 if g.adjacency[i, j]:
@@ -102,11 +103,15 @@ def bench_case1(quick: bool) -> None:
         g = d.graphs[sched.names[seg[k]]]
         yc = sw.output(zs) + np.stack([a.value(t) for a in atk])
         s = g.adjacency @ sw.zeta(zs) + g.leader_adjacency @ xl[None, :]
-        c = np.einsum("gij,gj->gi", sw.J, yc) + np.einsum("gij,gj->gi", sw.E, s)
-        F = sw.F - g.in_degree[:, None, None] * sw.Dz
+        yt = yc - np.einsum("gij,gj->gi", sw.Y, zs)
+        c = (
+            np.einsum("gij,gj->gi", sw.J, yt)
+            + np.einsum("gij,gj->gi", sw.E, s)
+            - g.in_degree[:, None] * np.einsum("gij,gj->gi", sw.Dz, zs)
+        )
         Fb = np.zeros((N * nz, N * nz))
         for i in range(N):
-            Fb[i * nz : (i + 1) * nz, i * nz : (i + 1) * nz] = F[i]
+            Fb[i * nz : (i + 1) * nz, i * nz : (i + 1) * nz] = sw.F[i]
         sol = solve_ivp(lambda _t, v: Fb @ v + c.ravel(), (t, t + dt), zs.ravel(), method="RK45", rtol=1e-8, atol=1e-10)
         zs = sol.y[:, -1].reshape(N, nz)
         xl = exo.step(xl[None, :])[0]

@@ -5,17 +5,31 @@ One follower's local state is the vector
     z = [x (n) | x̂ (n) | ŷ^a (p) | r̂_1..r̂_d (d·p) | ε̂ (p) | ζ (r) | h (n_h)]
 
 (plant, observer, attack estimate, internal-model rates, adaptive gain, leader estimate,
-formation generator). Over one tick the inputs that cross the network are held (zero-order
-hold): the corrupted measurement y^c_i(t_k), and the neighbour sum s_i = Σ_j a_ij ζ_j + Σ_k a_ik x_k
-with in-degree d_i, so that ξ_i = d_i ζ_i − s_i (ConsensusTrackingError). The local state
-integrates with classical RK4:
+formation generator). What crosses the network is sampled at tick t_k and held over the step
+(zero-order hold): the corrupted measurement y^c_i(t_k), and the neighbour sum
+s_i = Σ_j a_ij ζ_j + Σ_k a_ik x_k with in-degree d_i. The agent forms its two correction terms at
+the tick, from those samples and its own state there, and holds them too:
 
-    ż = F z + J y^c + E s − d (K0 C0 ζ in the ζ block) + g(t, z, y^c)
+    ỹ_k = y^c_i(t_k) − C x̂(t_k) − ŷ^a(t_k)        (ResilientIndex)
+    ξ_k = d_i ζ_i(t_k) − s_i                        (ConsensusTrackingError)
 
-where g is the paper's nonlinear compensation f^a and ε̂ update (SensorCompensationSignal), zero
-for the other methods. For the linear methods the RK4 step is evaluated in its closed form
-z+ = Φ_d z + Γ_d (J y^c + E s), with Φ_d = Σ_{k<=4} (hF_d)^k/k! and Γ_d = h Σ_{k<=3} (hF_d)^k/(k+1)!,
-which is algebraically the same as the four RK4 stages; Φ_d is cached per in-degree pattern.
+and the local state integrates with classical RK4 over the step:
+
+    ż = F0 z + J ỹ_k + E s − d Dz z_k + g(t, z, ỹ_k)
+
+F0 holds the plant, the model copies in the observer, the internal-model chain, A0 on ζ and
+A_h on h, with u = K1 x̂ + K2 ζ + K3 h evaluated continuously inside the step; g is the paper's
+nonlinear compensation f^a and ε̂ update (SensorCompensationSignal), zero for the other methods.
+
+Why the correction terms, and not the raw samples, are held: holding y^c while C x̂(t) moves on
+inside the step makes even a perfect estimate drift away from the sample, a steady error of order
+dt·|ẏ| (E(t) stalls near 1e-2 on Case 1 at dt = 1 ms). With held corrections a perfect estimate
+stays perfect, so E(t) keeps converging; both forms converge to the continuous-time model at first
+order in dt (tests/test_simulate.py checks it against solve_ivp).
+
+For the linear methods the RK4 step is evaluated in closed form: with Φ0 = Σ_{k<=4} (hF0)^k/k! and
+Γ0 = h Σ_{k<=3} (hF0)^k/(k+1)!, z+ = (Φ0 − Γ0 (J Y + d Dz)) z + Γ0 J y^c + Γ0 E s, which is
+algebraically the four RK4 stages; the matrix is cached per in-degree pattern d.
 
 A :class:`Swarm` is a batch of followers padded to common block sizes (padded entries have zero
 dynamics and stay zero), so the reference simulator steps the whole swarm with a few batched
@@ -104,8 +118,7 @@ def _agent_blocks(a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: 
     Y[:, xhs] = a.C
     if method != "standard":
         Y[:, ya] = np.eye(p)
-    F -= inj @ Y
-    J += inj
+    J += inj  # held innovation: c_k = J ỹ_k, with ỹ_k = y^c_k − Y z_k computed at the tick
     if method == "resilient":
         # ŷ̇^a += r̂_1, ṙ̂_k += r̂_{k+1}
         F[ya, rt.start : rt.start + p] += np.eye(p)
@@ -207,47 +220,40 @@ class Swarm:
         self._cache_size = cache_size
         sl = lay.slices
         self._ya, self._eps, self._zeta = sl["ya_hat"], sl["eps_hat"], sl["zeta"]
+        self._phi0, self._gam0 = self._rk4_polynomials()
 
     # ---- linear closed form ----------------------------------------------------------------
     def _discretization(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """[Φ0 − Γ0 (J Y + d Dz), Γ0 J, Γ0 E] so that z+ = M [z; y^c; s] (cached per d)."""
         key = d.tobytes()
         hit = self._cache.get(key)
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
+        Phi0, Gam0 = self._phi0, self._gam0
+        A = Phi0 - Gam0 @ (np.matmul(self.J, self.Y) + d[:, None, None] * self.Dz)
+        step = np.concatenate([A, Gam0 @ self.J, Gam0 @ self.E], axis=2)
+        out = (np.ascontiguousarray(step), Gam0)
+        self._cache[key] = out
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return out
+
+    def _rk4_polynomials(self) -> tuple[np.ndarray, np.ndarray]:
+        """Φ0 = Σ_{k<=4} (hF0)^k/k!, Γ0 = h Σ_{k<=3} (hF0)^k/(k+1)!: RK4 on ż = F0 z + c."""
         h = self.dt
-        Fd = self.F - d[:, None, None] * self.Dz
-        hF = h * Fd
+        hF = h * self.F
         eye = np.broadcast_to(np.eye(hF.shape[-1]), hF.shape)
         hF2 = hF @ hF
         hF3 = hF2 @ hF
         hF4 = hF3 @ hF
         Phi = eye + hF + hF2 / 2.0 + hF3 / 6.0 + hF4 / 24.0
         Gam = h * (eye + hF / 2.0 + hF2 / 6.0 + hF3 / 24.0)
-        # z+ = [Φ, Γ J, Γ E] [z; y^c; s]: one batched product per tick
-        step = np.concatenate([Phi, Gam @ self.J, Gam @ self.E], axis=2)
-        out = (np.ascontiguousarray(step), Gam)
-        self._cache[key] = out
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
-        return out
+        return Phi, Gam
 
     # ---- nonlinear (paper) -----------------------------------------------------------------
-    def _continuous(self, d: np.ndarray) -> np.ndarray:
-        """[F − d Dz, J, E] for the four RK4 stages of the nonlinear method (cached per d)."""
-        key = b"c" + d.tobytes()
-        hit = self._cache.get(key)
-        if hit is None:
-            hit = (np.concatenate([self.F - d[:, None, None] * self.Dz, self.J, self.E], axis=2), None)
-            self._cache[key] = hit
-            if len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
-        return hit[0]
-
-    def _deriv(self, t: float, z: np.ndarray, Mc: np.ndarray, w: np.ndarray, yc: np.ndarray) -> np.ndarray:
-        dz = np.matmul(Mc, np.concatenate([z, w], axis=1)[..., None])[..., 0]
-        y_tilde = yc - np.matmul(self.Y, z[..., None])[..., 0]
-        rho = np.matmul(self.paper_G, y_tilde[..., None])[..., 0]
+    def _deriv(self, t: float, z: np.ndarray, c: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        dz = np.matmul(self.F, z[..., None])[..., 0] + c
         vt = np.exp(-self.theta0 * t)
         den = np.sqrt(rho * rho + vt * vt)
         den = np.where(den > 0, den, np.inf)
@@ -275,13 +281,15 @@ class Swarm:
         if not self.nonlinear:
             M, _ = self._discretization(d)
             return np.matmul(M, np.concatenate([z, yc, s], axis=1)[..., None])[..., 0]
-        Mc = self._continuous(d)
-        w = np.concatenate([yc, s], axis=1)
+        y_tilde = yc - np.matmul(self.Y, z[..., None])[..., 0]
+        xi_term = d[:, None] * np.matmul(self.Dz, z[..., None])[..., 0]
+        c = np.matmul(self.J, y_tilde[..., None])[..., 0] + np.matmul(self.E, s[..., None])[..., 0] - xi_term
+        rho = np.matmul(self.paper_G, y_tilde[..., None])[..., 0]
         h = self.dt
-        k1 = self._deriv(t, z, Mc, w, yc)
-        k2 = self._deriv(t + h / 2, z + h / 2 * k1, Mc, w, yc)
-        k3 = self._deriv(t + h / 2, z + h / 2 * k2, Mc, w, yc)
-        k4 = self._deriv(t + h, z + h * k3, Mc, w, yc)
+        k1 = self._deriv(t, z, c, rho)
+        k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, rho)
+        k3 = self._deriv(t + h / 2, z + h / 2 * k2, c, rho)
+        k4 = self._deriv(t + h, z + h * k3, c, rho)
         return z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     # ---- readouts --------------------------------------------------------------------------

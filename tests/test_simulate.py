@@ -109,11 +109,16 @@ def test_rk4_closed_form_equals_four_stages(case1_design):
     s = rng.standard_normal((6, 2))
     dvec = np.array([1.0, 1, 2, 1, 2, 1])
     h = sw.dt
-    F = sw.F - dvec[:, None, None] * sw.Dz
-    c = np.einsum("gij,gj->gi", sw.J, yc) + np.einsum("gij,gj->gi", sw.E, s)
+    # corrections formed at the tick and held: ỹ_k, ξ_k
+    y_tilde = yc - np.einsum("gij,gj->gi", sw.Y, z)
+    c = (
+        np.einsum("gij,gj->gi", sw.J, y_tilde)
+        + np.einsum("gij,gj->gi", sw.E, s)
+        - dvec[:, None] * np.einsum("gij,gj->gi", sw.Dz, z)
+    )
 
     def f(zz):
-        return np.einsum("gij,gj->gi", F, zz) + c
+        return np.einsum("gij,gj->gi", sw.F, zz) + c
 
     k1 = f(z)
     k2 = f(z + h / 2 * k1)
