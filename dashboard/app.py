@@ -22,6 +22,7 @@ import hmac
 import os
 import re
 import secrets
+import signal
 import socket
 import sys
 import threading
@@ -187,9 +188,11 @@ def create_app(
     command_timeout_s: float = 2.0,
     frame_interval_s: float = 0.05,
     max_body_bytes: int = MAX_BODY_BYTES,
+    stopping: Callable[[], bool] = lambda: False,
 ) -> FastAPI:
     """The dashboard app over ``source``. ``design_json`` is the certificate or a function
-    computing it (run once, in a worker thread, on first use or at startup)."""
+    computing it (run once, in a worker thread, on first use or at startup). ``stopping`` tells
+    the endless SSE streams that the server is shutting down, so they end instead of holding it."""
     if not token:
         raise ValueError("token must be non-empty")
     store = source.store
@@ -464,7 +467,7 @@ def create_app(
             cursor = since
             seen, last_sent = -1, 0.0
             yield b"retry: 1000\n\n"
-            while not await request.is_disconnected():
+            while not stopping() and not await request.is_disconnected():
                 now = time.monotonic()
                 v = store.version
                 if v != seen and now - last_sent >= frame_interval_s:
@@ -574,8 +577,17 @@ def run(args: argparse.Namespace) -> int:
     store = Store(SwarmShape.of(sc), sample_s=args.sample)
     cfg = zenoh_config(connect=args.connect, listen=args.listen, mode=args.zenoh_mode)
     stop = threading.Event()
+    server: uvicorn.Server | None = None
+
+    def on_signal(signum: int, frame: Any) -> None:  # uvicorn re-raises it after its shutdown
+        if server is not None:
+            server.should_exit = True
+
+    # SIGTERM (docker stop, phalanx up) and SIGINT end the server, then the `with` closes Zenoh
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     with DashboardNode(store, cfg, run=args.run, mode=args.mode) as node:
-        app = create_app(sc, node, token=token)
+        app = create_app(sc, node, token=token, stopping=lambda: server is not None and server.should_exit)
         shown = f"[{host}]" if ":" in host else host
         url = f"http://{shown}:{port}/"
         if env_token:
