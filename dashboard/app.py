@@ -38,6 +38,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from dashboard.models import (
     AgentState,
@@ -189,6 +190,7 @@ def create_app(
     frame_interval_s: float = 0.05,
     max_body_bytes: int = MAX_BODY_BYTES,
     stopping: Callable[[], bool] = lambda: False,
+    allowed_hosts: list[str] | None = None,
 ) -> FastAPI:
     """The dashboard app over ``source``. ``design_json`` is the certificate or a function
     computing it (run once, in a worker thread, on first use or at startup). ``stopping`` tells
@@ -209,6 +211,8 @@ def create_app(
         description="Live state and control of a Phalanx swarm. Mutating calls need `Authorization: Bearer <token>`.",
     )
     app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
+    if allowed_hosts:  # bound to loopback: refuse other Host headers (DNS rebinding)
+        app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)
     bearer = HTTPBearer(auto_error=False, description="the token printed at start, or PHALANX_TOKEN")
 
     # ---- the design certificate: computed once, off the event loop -----------------------
@@ -587,7 +591,11 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     with DashboardNode(store, cfg, run=args.run, mode=args.mode) as node:
-        app = create_app(sc, node, token=token, stopping=lambda: server is not None and server.should_exit)
+        loopback = host in ("127.0.0.1", "::1", "localhost")
+        app = create_app(
+            sc, node, token=token, stopping=lambda: server is not None and server.should_exit,
+            allowed_hosts=["127.0.0.1", "localhost", "[::1]", "::1"] if loopback else None,
+        )
         shown = f"[{host}]" if ":" in host else host
         url = f"http://{shown}:{port}/"
         if env_token:

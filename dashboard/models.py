@@ -76,6 +76,16 @@ class AttackRequest(_Request):
         },
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _kind_alias(cls, data: Any) -> Any:
+        # "random walk" / "random-walk" as the issue spells it; the scenario's name is random_walk
+        if isinstance(data, dict) and isinstance(data.get("signal"), dict):
+            kind = data["signal"].get("kind")
+            if isinstance(kind, str) and kind.replace("-", " ").strip().lower() == "random walk":
+                data = {**data, "signal": {**data["signal"], "kind": "random_walk"}}
+        return data
+
     agents: list[int] = Field(min_length=1, max_length=4096, description="follower ids")
     signal: AttackSignalIn
     start_s: float | None = Field(None, ge=0, description="run time to start; null = now")

@@ -153,6 +153,19 @@ def test_every_scenario_signal_kind_is_accepted(client, src, kind, params):
     assert src.sent[0][1]["attack"]["signal"]["kind"] == kind
 
 
+def test_random_walk_may_be_spelled_with_a_space(client, src):
+    body = {"agents": [1], "signal": {"kind": "random walk", "max_rate": [0.5, 0.5]}}
+    assert client.post("/api/attacks", json=body, headers=AUTH).status_code == 201
+    assert src.sent[0][1]["attack"]["signal"]["kind"] == "random_walk"
+
+
+def test_loopback_server_refuses_foreign_host_headers(sc, src):
+    app = create_app(sc, src, token=TOKEN, design_json={}, allowed_hosts=["127.0.0.1", "localhost"])
+    with TestClient(app, base_url="http://127.0.0.1:8000") as c:
+        assert c.get("/api/health").status_code == 200
+        assert c.get("/api/health", headers={"Host": "evil.example"}).status_code == 400
+
+
 BAD_ATTACKS = [
     ({**GOOD, "agents": [2, 9]}, "agents[1]", "unknown agent 9"),
     ({**GOOD, "agents": [0]}, "agents[0]", "unknown agent 0"),  # the leader is not a follower
