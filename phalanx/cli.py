@@ -198,10 +198,27 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out))
         print(f"wrote {args.json}", file=sys.stderr)
+    from phalanx.simulate import fit_rate
+
+    r0 = next(iter(results.values()))
+    t_end = float(r0.times[-1])
+    if t_end >= 10:
+        rate = fit_rate(r0.times, r0.estimator_error, 0.25 * t_end, t_end)
+        eta = d.certificate["eta"]
+        print(
+            f"{sc.name}: leader-estimate error decays at {rate:.3g} /s (fit on [{0.25 * t_end:g}, {t_end:g}] s); "
+            f"the certificate guarantees η/2 = {eta / 2:.3g} /s" + ("" if d.certificate["holds"] else " (its conditions do not hold)"),
+            file=sys.stderr,
+        )
+        for m, r in results.items():
+            if r.diverged_at is None:
+                print(f"{sc.name} [{m}]: E(t) rate {fit_rate(r.times, r.E, 0.25 * t_end, t_end):.3g} /s", file=sys.stderr)
     if args.plots:
-        from phalanx.plots import simulation_figures
+        from phalanx.plots import paper_divergence_figure, simulation_figures
 
         files = simulation_figures(d, results, Path(args.plots))
+        if "paper" in results:
+            files.append(paper_divergence_figure(d, Path(args.plots)))
         print(f"wrote {len(files)} figures to {args.plots}", file=sys.stderr)
     return 0
 

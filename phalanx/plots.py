@@ -169,3 +169,50 @@ def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> l
     fig.suptitle(f"{case}: injected attack vs the controller's estimate [{r.method}]")
     save(fig, "attack_estimates.png")
     return files
+
+
+def paper_divergence_figure(design, outdir: Path, agent_id: int | None = None) -> Path:
+    """Why the paper's compensation diverges: the root locus of its growing gain.
+
+    For |ρ̄_j| ≪ ϑ_j the compensation is f^a ≈ diag(ε̂/ϑ) ρ̄ = k G ỹ with k = ε̂/ϑ growing without
+    bound (ε̂ never decreases, ϑ = exp(−ϑ0 t) → 0). The error system is then
+    ϱ̇ = (A_ρ − k B_ρ G C̄) ϱ, whose poles tend, as k grows, to the invariant zeros of
+    (A_ρ, B_ρ, C̄), the eigenvalues of A_i (MATH.md §4).
+    """
+    plt = _plt()
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    agents = [design.agent(agent_id)] if agent_id is not None else list(design.agents)
+    ks = np.logspace(-2, 4, 400)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for idx, a in enumerate(agents):
+        n, p = a.n, a.p
+        B_rho = np.vstack([np.zeros((n, p)), np.eye(p)])
+        C_bar = np.hstack([a.C, np.eye(p)])
+        absc = [np.linalg.eigvals(a.A_rho - k * B_rho @ a.paper_G @ C_bar).real.max() for k in ks]
+        axes[0].semilogx(ks, absc, color=f"C{idx}", label=f"agent {a.id}")
+        if idx == 0:
+            locus = np.array([np.linalg.eigvals(a.A_rho - k * B_rho @ a.paper_G @ C_bar) for k in ks])
+            axes[1].plot(locus.real, locus.imag, ".", ms=1.5, color="C0")
+            z = a.residual_zeros
+            axes[1].plot(z.real, z.imag, "o", mfc="none", mec="r", ms=10, label="zeros = eig(A_i)")
+            ev0 = np.linalg.eigvals(a.A_rho)
+            axes[1].plot(ev0.real, ev0.imag, "x", color="k", ms=8, label="k = 0 (A_ρ)")
+            axes[1].set_title(f"agent {a.id}: poles of A_ρ − k B_ρ G C̄ for k = 1e-2 … 1e4")
+            axes[1].axvline(0, color="0.4", lw=0.8)
+            axes[1].set_xlim(-6, 3)
+            axes[1].set_ylim(-2, 2)
+            axes[1].legend(fontsize=7)
+            axes[1].set_xlabel("Re")
+            axes[1].set_ylabel("Im")
+    axes[0].axhline(0, color="0.4", lw=0.8)
+    axes[0].set_xlabel("compensation gain k = ε̂/ϑ (G = the certificate's ρ̄ gain)")
+    axes[0].set_ylabel("largest real part of the error-system poles")
+    axes[0].set_title("the gain grows without bound; the poles cross into the right half-plane")
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.suptitle("Why method 'paper' diverges on Case 1: a growing output feedback drives the poles to unstable zeros")
+    path = outdir / "paper_divergence.png"
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
