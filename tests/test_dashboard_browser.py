@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_dashboard_swarm import TOKEN, Swarm
+from test_dashboard_swarm import TOKEN, Swarm
 
 CHROMIUM = Path("/usr/bin/chromium")
 SHOT = Path(__file__).resolve().parents[1] / "docs" / "dashboard.png"

@@ -13,7 +13,7 @@ from schemathesis.checks import not_a_server_error
 
 from dashboard.app import create_app
 from phalanx.scenario import load_scenario
-from tests.test_dashboard_api import AUTH, TOKEN, FakeSource, _fill
+from test_dashboard_api import AUTH, TOKEN, FakeSource, _fill
 
 _sc = load_scenario("paper-case1")
 _src = FakeSource(_sc)
