@@ -153,10 +153,16 @@ class DashboardNode(Source):
         while not self._stop.is_set():
             self._wake.wait(0.1)
             self._wake.clear()
+            batch = []
             while q:
-                kind, payload, recv_ns = q.popleft()
+                batch.append(q.popleft())
+            # netem/topology carries cumulative counters: only the newest of a batch matters
+            last_topology = max((k for k, item in enumerate(batch) if item[0] == "topology"), default=-1)
+            for k, (kind, payload, recv_ns) in enumerate(batch):
                 if kind.startswith("alive:"):
                     st.set_alive(kind[6:], payload == b"1")
+                    continue
+                if kind == "topology" and k != last_topology:
                     continue
                 try:
                     msg = decode(payload, models[kind])
