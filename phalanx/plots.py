@@ -53,28 +53,32 @@ def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> l
         plt.close(fig)
         files.append(path)
 
-    # Attack signals (Fig. 3)
-    fig, axes = plt.subplots(1, r.attack_true.shape[2], figsize=(10, 3.4), squeeze=False)
-    for c, ax in enumerate(axes[0]):
-        for k, i in enumerate(r.ids):
-            ax.plot(r.times, r.attack_true[k, :, c], color=colors[k], label=f"agent {i}")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(f"$y^a_{{i{c + 1}}}$")
-    axes[0][0].legend(ncol=2, fontsize=7)
-    fig.suptitle(f"{case}: injected FDI sensor attacks $y^a_i(t)$ (paper Fig. 3)")
-    save(fig, "attacks.png")
+    def per_component(data: np.ndarray, ylabel: str, title: str, name: str) -> None:
+        """One panel per output component, one line per agent."""
+        fig, axes = plt.subplots(1, data.shape[2], figsize=(10, 3.4), squeeze=False)
+        for c, ax in enumerate(axes[0]):
+            for k, i in enumerate(r.ids):
+                ax.plot(r.times, data[k, :, c], color=colors[k], label=f"agent {i}")
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel(ylabel.format(c=c + 1))
+        axes[0][0].legend(ncol=2, fontsize=7)
+        fig.suptitle(title)
+        save(fig, name)
 
-    # Leader-estimate errors (Fig. 4 / Fig. 11a)
-    fig, axes = plt.subplots(1, r.zeta_error.shape[2], figsize=(10, 3.4), squeeze=False)
-    for c, ax in enumerate(axes[0]):
-        for k, i in enumerate(r.ids):
-            ax.plot(r.times, r.zeta_error[k, :, c], color=colors[k], label=f"agent {i}")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(rf"$\tilde\xi_{{i{c + 1}}}$")
-    axes[0][0].legend(ncol=2, fontsize=7)
+    per_component(r.attack_true, "$y^a_{{i{c}}}$", f"{case}: injected FDI sensor attacks $y^a_i(t)$ (paper Fig. 3)", "attacks.png")
     target = r"$\sum_k \gamma_k x_k$" if containment else "$x_0$"
-    fig.suptitle(rf"{case}: leader-estimate errors $\zeta_i - $ {target} (paper Fig. {'11a' if containment else '4'})")
-    save(fig, "estimator_error.png")
+    per_component(
+        r.zeta_error,
+        r"$\tilde\xi_{{i{c}}}$",
+        rf"{case}: leader-estimate errors $\zeta_i - $ {target} (paper Fig. {'11a' if containment else '4'})",
+        "estimator_error.png",
+    )
+    per_component(
+        r.tracking_error,
+        "$e_{{i{c}}}$",
+        f"{case}: formation tracking errors $e_i$ [{r.method}] (paper Fig. {'11b' if containment else '6'})",
+        "tracking_error.png",
+    )
 
     # Output snapshots (Fig. 5 / Fig. 9)
     snaps = [t for t in (0.0, 8.0, 15.0, 20.0) if t <= r.times[-1] + 1e-9]
@@ -105,17 +109,6 @@ def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> l
         f"[{r.method}] (paper Fig. {'9' if containment else '5'})"
     )
     save(fig, "formation.png")
-
-    # Tracking errors (Fig. 6 / Fig. 11b)
-    fig, axes = plt.subplots(1, r.tracking_error.shape[2], figsize=(10, 3.4), squeeze=False)
-    for c, ax in enumerate(axes[0]):
-        for k, i in enumerate(r.ids):
-            ax.plot(r.times, r.tracking_error[k, :, c], color=colors[k], label=f"agent {i}")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(f"$e_{{i{c + 1}}}$")
-    axes[0][0].legend(ncol=2, fontsize=7)
-    fig.suptitle(f"{case}: formation tracking errors $e_i$ [{r.method}] (paper Fig. {'11b' if containment else '6'})")
-    save(fig, "tracking_error.png")
 
     # Performance index of all methods (Fig. 7 / Fig. 11c, extended): full range, and a zoom
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
