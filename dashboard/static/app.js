@@ -255,7 +255,8 @@ function drawTables(f) {
   $("attacks").querySelector("tbody").innerHTML = (f.attacks || []).map((x) => {
     const id = String(x.id ?? "");
     const until = x.stop_s ?? x.until_s ?? (x.duration_s ? `+${x.duration_s}` : "∞");
-    return `<tr><td>${id}</td><td>${(x.agents || [x.agent]).join(", ")}</td><td>${describeSignal(x.signal)}</td><td>${fmt(x.start_s, 4)}</td><td>${typeof until === "number" ? fmt(until, 4) : until}</td>` +
+    const ended = x.active === false ? ' class="ended" title="not in force (ended or not started)"' : "";
+    return `<tr${ended}><td>${id}</td><td>${(x.agents || [x.agent]).join(", ")}</td><td>${describeSignal(x.signal)}</td><td>${fmt(x.start_s, 4)}</td><td>${typeof until === "number" ? fmt(until, 4) : until}</td>` +
       `<td><button data-stop="${encodeURIComponent(id)}">stop</button></td></tr>`;
   }).join("");
   $("procs").innerHTML = Object.entries(f.processes || {}).sort().map(([n, ok]) => `<li class="${ok ? "alive" : ""}">${n}</li>`).join("");
