@@ -7,7 +7,11 @@ once it is subscribed, so ``phalanx up --record`` can wait for it before startin
 
 The Zenoh callbacks only enqueue ``(key, payload bytes, receive time)``; a writer thread owns the
 :class:`~recorder.mcapio.RecordingWriter`, flushes it every ``--flush-s`` (≤ 1 s of data at
-risk on SIGKILL) and, on SIGTERM/SIGINT, drains the queue and finishes the file (summary, counts).
+risk on SIGKILL) and, on SIGTERM/SIGINT, keeps receiving until nothing is in flight (≤ 1 s),
+drains the queue and finishes the file (summary, per-key counts, stats). With ``--scenario`` the
+(effective: ``--dt``/``--duration``/``--sample`` applied) scenario is attached at start and the
+design certificate as soon as it is computed (off the hot path; waited for ≤ 1 s at stop). The
+``--heartbeat`` file is rewritten after every flush with the number of messages on disk.
 This is the only file of the recorder that touches Zenoh for recording; :mod:`recorder.replay`
 shares its session helpers.
 """
