@@ -1,0 +1,146 @@
+"""The raw Zenoh floor of the lockstep message path: the same processes and messages per tick as
+a Phalanx lockstep run, with no control code (no validation, no step, no telemetry model).
+
+    agent i   --sensor/i-->  adversary  --measured/i-->  agent i
+    agent i   --estimate/i--> netem (waits for all)  --net/i--> agent i, --netem/topology-->
+    leader    --leader/0-->   netem;   leader advances on netem/topology
+
+``python bench/raw_chain.py ROLE --n N --run RUN --connect EP [--id I] [--ticks T]``; the bench
+starts one process per role and agent, like `phalanx up`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import sys
+
+import orjson
+import zenoh
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("role", choices=["agent", "adversary", "netem", "leader"])
+    p.add_argument("--n", type=int, required=True)
+    p.add_argument("--id", type=int, default=0)
+    p.add_argument("--run", required=True)
+    p.add_argument("--connect", required=True)
+    p.add_argument("--ticks", type=int, default=2000)
+    a = p.parse_args()
+
+    def stop(*_):
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stop)
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("open/return_conditions/declares", "false")
+    cfg.insert_json5("connect/endpoints", json.dumps([a.connect]))
+    cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    zenoh.init_log_from_env_or("error")
+    root = f"raw/{a.run}"
+    q: queue.Queue = queue.Queue()
+
+    def cb(s):
+        q.put_nowait((str(s.key_expr), s.payload.to_bytes()))
+
+    BLOCK = zenoh.CongestionControl.BLOCK
+    with zenoh.open(cfg) as s:
+        subs = []
+        pubs = {}
+
+        def pub(key):
+            pubs[key] = s.declare_publisher(key, congestion_control=BLOCK)
+            return pubs[key]
+
+        ids = list(range(1, a.n + 1))
+        if a.role == "agent":
+            i = a.id
+            subs += [s.declare_subscriber(f"{root}/measured/{i}", cb), s.declare_subscriber(f"{root}/net/{i}", cb)]
+            ps, pe, pt = pub(f"{root}/sensor/{i}"), pub(f"{root}/estimate/{i}"), pub(f"{root}/telemetry/{i}")
+        elif a.role == "adversary":
+            subs.append(s.declare_subscriber(f"{root}/sensor/*", cb))
+            pm = {i: pub(f"{root}/measured/{i}") for i in ids}
+        elif a.role == "netem":
+            subs += [s.declare_subscriber(f"{root}/estimate/*", cb), s.declare_subscriber(f"{root}/leader/*", cb)]
+            pn = {i: pub(f"{root}/net/{i}") for i in ids}
+            ptop = pub(f"{root}/topology")
+        else:
+            subs.append(s.declare_subscriber(f"{root}/topology", cb))
+            pl = pub(f"{root}/leader/0")
+        token = s.liveliness().declare_token(f"{root}/alive/{a.role}/{a.id}")  # noqa: F841
+        # wait for everyone (same barrier as netem's start in a Phalanx run)
+        if a.role == "netem":
+            seen: set[str] = set()
+            want = {f"agent/{i}" for i in ids} | {"leader/0", "adversary/0", "bench/0"}
+            lq: queue.Queue = queue.Queue()
+            live = s.liveliness().declare_subscriber(f"{root}/alive/**", lambda smp: lq.put_nowait(str(smp.key_expr)), history=True)
+            while not want <= seen:
+                seen.add("/".join(lq.get().split("/")[-2:]))
+            live.undeclare()
+        elif a.role in ("agent", "leader"):
+            # agents and the leader start once netem and the adversary (and their subscriptions) are up
+            seen2: set[str] = set()
+            want2 = {"netem/0", "adversary/0"}
+            lq2: queue.Queue = queue.Queue()
+            live = s.liveliness().declare_subscriber(f"{root}/alive/**", lambda smp: lq2.put_nowait(str(smp.key_expr)), history=True)
+            while not want2 <= seen2:
+                seen2.add("/".join(lq2.get().split("/")[-2:]))
+            live.undeclare()
+        payload = {"agent": a.id, "tick": 0, "t": 0.0, "y": [0.123456789, -1.23456789], "zeta": [0.5, -0.25]}
+        if a.role == "agent":
+            for k in range(a.ticks):
+                payload["tick"] = k
+                b = orjson.dumps(payload)
+                ps.put(b)
+                pe.put(b)
+                got = 0
+                while got < 2:
+                    key, v = q.get()
+                    if key != "alive" and orjson.loads(v)["tick"] == k:
+                        got += 1
+                pt.put(b)
+        elif a.role == "adversary":
+            while True:
+                key, v = q.get()
+                if key != "alive":
+                    pm[int(key.rsplit("/", 1)[1])].put(v)
+        elif a.role == "netem":
+            pending: dict[int, int] = {}
+            k = 0
+            while k < a.ticks:
+                key, v = q.get()
+                if key == "alive":
+                    continue
+                t = orjson.loads(v)["tick"]
+                pending[t] = pending.get(t, 0) + 1
+                while pending.get(k, 0) == a.n + 1:
+                    del pending[k]
+                    out = orjson.dumps({"tick": k, "inputs": [{"src": 1, "weight": 1.0, "state": [0.5, -0.25]}]})
+                    for i in ids:
+                        pn[i].put(out)
+                    ptop.put(orjson.dumps({"tick": k}))
+                    k += 1
+        else:
+            for k in range(a.ticks):
+                pl.put(orjson.dumps({"tick": k, "x": [1.0, -1.0]}))
+                while True:
+                    key, v = q.get()
+                    if key != "alive" and orjson.loads(v)["tick"] == k:
+                        break
+        import time
+
+        time.sleep(0.3)
+        for x in subs:
+            x.undeclare()
+    sys.stdout.flush()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
