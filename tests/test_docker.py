@@ -301,6 +301,33 @@ def _fmt(series: list[tuple[float, float]], every: float = 2.0) -> str:
     return " ".join(out)
 
 
+def _status_summary(path: Path) -> dict[str, str]:
+    """role/id -> deadline-miss ratio, fallback ticks and p99 latencies from the last status message."""
+    from mcap.reader import make_reader
+
+    last: dict[str, dict] = {}
+    with path.open("rb") as f:
+        for _s, channel, message in make_reader(f).iter_messages():
+            if "/status/" in channel.topic and not channel.topic.endswith("/up/0"):
+                try:
+                    last[channel.topic.split("/status/", 1)[1]] = json.loads(message.data)
+                except ValueError:
+                    pass
+    out = {}
+    for who, m in sorted(last.items()):
+        st, c = m.get("stats", {}), m.get("counters", {})
+        parts = []
+        if "ticks" in st:
+            parts.append(f"miss {st.get('deadline_misses', 0) / max(st['ticks'], 1):.1%}")
+        if "fallback_ticks" in c:
+            parts.append(f"fallback {c['fallback_ticks']}")
+        for k, v in st.items():
+            if k.endswith("p99_ms"):
+                parts.append(f"{k[:-7]} p99 {v:.0f} ms")
+        out[who] = ", ".join(parts)
+    return out
+
+
 def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
     """The recording was finalized (summary, index) and its E(t) converges as in the realtime run."""
     from mcap.reader import make_reader
@@ -314,6 +341,10 @@ def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
     say(f"recording {size / 1e6:.1f} MB, {total} messages on {len(topics)} topics")
     for i in AGENTS:
         assert f"phalanx/{RUN}/telemetry/{i}" in topics, f"no telemetry of agent {i}: {sorted(topics)}"
+
+    # how the processes kept time (realtime on a shared 2-core box misses deadlines under load)
+    health = _status_summary(path)
+    say(f"process status at the end: {health}")
 
     # E(t) from the recording (phalanx report) against the reference at the same dt, as the
     # realtime run is judged (tests/test_processes.py): Case 1, ramps on every sensor from t = 0.
@@ -338,9 +369,10 @@ def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
     assert len(win) > 20, f"too few samples in t = 18..20 s: {len(win)}"
     got, want = sum(win) / len(win), sum(ref_win) / len(ref_win)
     say(f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})")
-    assert abs(got - want) <= 0.35 * want, f"E(18..20) = {got:.3g} is not the reference's {want:.3g} within 35 %"
+    assert abs(got - want) <= 0.35 * want, (
+        f"E(18..20) = {got:.3g} is not the reference's {want:.3g} within 35 % (process status: {health})")
     after = [e for t, e in pts if t_attack + 1.0 <= t]
-    assert after and max(after) < 3.0, f"E blew up under the REST attack: {max(after or [math.nan]):.3g}"
+    assert after and max(after) < 3.0, f"E blew up under the REST attack: {max(after or [math.nan]):.3g} ({health})"
     say(f"after the REST attack: E in {min(after):.3g}..{max(after):.3g}")
 
     # after the kill the other agents' telemetry goes on to the end of the run
