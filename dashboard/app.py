@@ -469,14 +469,18 @@ def create_app(
 
         async def gen():
             cursor = since
-            seen, last_sent = -1, 0.0
+            seen, last_sent, epoch = -1, 0.0, store.epoch
             yield b"retry: 1000\n\n"
             while not stopping() and not await request.is_disconnected():
                 now = time.monotonic()
                 v = store.version
                 if v != seen and now - last_sent >= frame_interval_s:
                     seen, last_sent = v, now
+                    restarted = store.epoch != epoch
+                    if restarted:  # time went back (replay seek, new run): start over
+                        epoch, cursor = store.epoch, None
                     data, cursor = frame(cursor, max_points, min_dt)
+                    data["restart"] = restarted
                     yield b"data: " + orjson.dumps(data) + b"\n\n"
                 elif now - last_sent > 1.0:
                     last_sent = now

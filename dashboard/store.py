@@ -114,6 +114,7 @@ class Store:
         self.status: dict[str, StatusMsg] = {}
         self.counters = {"telemetry": 0, "leader": 0, "attack": 0, "topology": 0, "status": 0, "bad": 0, "foreign": 0}
         self.version = 0  # bumped on every change a browser should see
+        self.epoch = 0  # bumped when time goes back (a replay seeks back, a run restarts): series restart
         self.last_t = math.nan
         self.last_tick = -1
         self._pending: dict[int, dict[int, TelemetryMsg]] = {}
@@ -143,6 +144,8 @@ class Store:
             if msg.tick > self.last_tick:
                 self.last_tick, self.last_t = msg.tick, msg.t
             b = self._bucket(msg.t)
+            if b < self._last_bucket - max(50, int(1.0 / self.sample_s)):
+                self._restart()
             if b > self._last_bucket:
                 self._pending.setdefault(b, {})[msg.agent] = msg
                 if len(self._pending[b]) == len(self.shape.ids):
@@ -211,6 +214,18 @@ class Store:
     def count_bad(self) -> None:
         with self.lock:
             self.counters["bad"] += 1
+
+    def _restart(self) -> None:
+        """Time went back by more than a second: forget the series (lock held)."""
+        self.n = 0
+        self._pending.clear()
+        self._pending_attack.clear()
+        self._leader_hist.clear()
+        self._last_bucket = -1
+        self.last_tick, self.last_t = -1, math.nan
+        self.agent_tick[:] = -1
+        self.topology_history.clear()
+        self.epoch += 1
 
     # ---- bucket closing (lock held) ----------------------------------------------------------
     def _close_through(self, last: int) -> None:

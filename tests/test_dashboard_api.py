@@ -388,3 +388,13 @@ def test_static_page_and_chart_library_come_from_this_server(client):
     assert 'src="/static/plotly.min.js"' in html and "http" not in html.split("<body>")[0].replace("http-equiv", "")
     js = client.get("/static/plotly.min.js")
     assert js.status_code == 200 and len(js.content) > 1_000_000 and b"plotly" in js.content[:2000].lower()
+
+
+def test_time_going_back_restarts_the_series(sc):
+    """A replay that seeks back (or a restarted run) starts the series over instead of freezing."""
+    src = FakeSource(sc)
+    _fill(src.store, sc, n_ticks=300)  # t up to 2.99 s
+    assert src.store.epoch == 0 and max(src.store.series()["t"]) == pytest.approx(2.99)
+    _fill(src.store, sc, n_ticks=20)  # t from 0 again
+    s = src.store.series()
+    assert src.store.epoch == 1 and max(s["t"]) == pytest.approx(0.19) and len(s["t"]) == 20

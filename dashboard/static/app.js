@@ -306,6 +306,11 @@ function onFrame(f) {
   stats.frames++;
   stats.log.push([now, f.tick, f.agents.tick.slice(0, 1)[0], f.server_ns / 1e6]);
   if (stats.log.length > 20000) stats.log.splice(0, 10000);
+  if (f.restart) { // time went back (a replay seeked back, the run restarted): clear the charts
+    buf.t = []; buf.E = []; buf.est = []; buf.err = buf.err.map(() => []); buf.zerr = buf.zerr.map(() => []);
+    abuf.t = []; abuf.ya = abuf.ya.map(() => []); abuf.yah = abuf.yah.map(() => []);
+    trails = trails.map(() => []); pendingSeries.length = 0; cursor = null;
+  }
   latest = f;
   pushTrails(f.agents);
   markDirty(["form", "dom"]);
