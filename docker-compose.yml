@@ -32,7 +32,9 @@ x-phalanx: &phalanx
   restart: "no"
   environment: *env
   healthcheck: &health        # every process touches its --heartbeat file every second
-    test: ["CMD", "phalanx-healthcheck", "/tmp/phalanx.heartbeat"]
+    # healthy while it was touched in the last 6 s (sh + find: no Python start every 5 s in each of
+    # 12 containers on a 2-core box; the image's own HEALTHCHECK, phalanx-healthcheck, is the same test)
+    test: ["CMD-SHELL", "find /tmp/phalanx.heartbeat -mmin -0.1 | grep -q ."]
     interval: 5s
     timeout: 5s
     retries: 3
