@@ -22,6 +22,7 @@ on the wall clock with the latest inputs held.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -324,13 +325,18 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
     epoch = Epoch.resolve(node)
     ticker = agent.ticker = Ticker(epoch, dt)
     explicit = "sensor_timeout" in settings.model_fields_set
-    sensor_hold_s = settings.sensor_timeout if explicit else max(0.25, 20 * dt)
+    sensor_hold_s = settings.sensor_timeout if explicit else 1.0
     net_hold_s = max(0.25, 20 * dt)
-    wait_s = 0.5 * dt  # how long a tick waits for its own y^c before using the held one
+    wait_s = 0.8 * dt  # how long a tick waits for its own y^c(k)
+    late_innovation = os.environ.get("PHALANX_LATE_INNOVATION", "1") == "1"
+    stale_ticks = max(2, int(round(0.02 / dt)))  # a y^c older than this is not used
+    predicted: dict[int, np.ndarray] = {}
+    used_tick = -1
     latest_m: tuple[int, np.ndarray, float] | None = None  # (tick, yc, recv time)
     latest_d: tuple[object, float] | None = None
     sent_at: dict[int, float] = {}
     k = ticker.current()
+    t_begin = time.time()
     was_fallback = False
 
     def absorb(item) -> None:
@@ -363,6 +369,9 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
         while (item := node.inbox.get(0)) is not None:
             absorb(item)
         sent_at[k] = time.time()
+        if len(predicted) > 512:
+            for old in sorted(predicted)[:-256]:
+                predicted.pop(old)
         if len(sent_at) > 256:
             for old in sorted(sent_at)[:-64]:
                 sent_at.pop(old)
@@ -379,11 +388,36 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
             if item is not None:
                 absorb(item)
         now = time.time()
-        if latest_m is not None and now - latest_m[2] <= sensor_hold_s:
-            yc = latest_m[1]
+        y_pred = agent.swarm.Y[0] @ agent.z[0]  # the innovation readout: ỹ = y^c − y_pred
+        predicted[k] = y_pred
+        adversary_gone = not node.alive.is_alive("adversary") and (latest_m is not None or now - t_begin > sensor_hold_s)
+        if latest_m is not None and not adversary_gone and now - latest_m[2] <= sensor_hold_s:
             agent.fallback = False
+            j = latest_m[0]
+            if j == k:
+                yc = latest_m[1]
+            elif late_innovation and j > used_tick and j in predicted and k - j <= stale_ticks:
+                # y^c of an earlier tick j (it came after this tick's wait): apply its
+                # innovation y^c(j) − ŷ(j) once, now
+                yc = y_pred + (latest_m[1] - predicted[j])
+                agent.counters["late_measurements"] = agent.counters.get("late_measurements", 0) + 1
+            else:
+                # a held raw y^c(j < k) would be compared with this tick's estimate, which
+                # destabilises a fast observer (agent 6 of Case 1 at 200 Hz) under a one-tick
+                # delay:
+                # nothing new, or too old: predict only this tick (ỹ = 0)
+                yc = y_pred
+                agent.counters["stale_measurement_ticks"] = agent.counters.get("stale_measurement_ticks", 0) + 1
+            used_tick = max(used_tick, j)
+        elif not adversary_gone and (latest_m is not None or now - t_begin <= sensor_hold_s) and (
+            latest_m is None or now - latest_m[2] <= sensor_hold_s
+        ):
+            yc = y_pred  # not yet a y^c: predict only
+            agent.counters["stale_measurement_ticks"] = agent.counters.get("stale_measurement_ticks", 0) + 1
         else:
-            yc = agent.swarm.output(agent.z)[0]  # no y^c for a while: the raw sensor
+            # the adversary's token is gone, or no y^c for --sensor-timeout (1 s): the raw sensor
+            # (an occasional late y^c is not a reason: the jump by y^a would kick the estimator)
+            yc = agent.swarm.output(agent.z)[0]
             agent.fallback = True
             agent.counters["fallback_ticks"] += 1
         if agent.fallback != was_fallback and (latest_m is not None or not agent.fallback):
