@@ -100,6 +100,7 @@ class Store:
         self.latest_ya = np.zeros((N, p))
         self.latest_yah = np.full((N, p), np.nan)
         self.agent_tick = np.full(N, -1, dtype=np.int64)
+        self.agent_t = np.full(N, -np.inf)
         self.agent_recv_ns = np.zeros(N, dtype=np.int64)
         self.fallback = np.zeros(N, dtype=bool)
         self.method = ""
@@ -132,6 +133,9 @@ class Store:
             self.counters["foreign"] += 1
             return
         with self.lock:
+            # this agent's own time went back by > 1 s: a replay seeked back or the run restarted
+            # (an agent merely lagging behind the others does not count)
+            went_back = msg.t < self.agent_t[k] - 1.0
             self.counters["telemetry"] += 1
             self.y[k] = msg.y
             self.yh[k] = msg.yh
@@ -139,12 +143,13 @@ class Store:
             self.latest_yah[k] = msg.ya_hat
             self.fallback[k] = msg.fallback
             self.agent_tick[k] = msg.tick
+            self.agent_t[k] = msg.t
             self.agent_recv_ns[k] = recv_ns if recv_ns is not None else time.time_ns()
             self.method = msg.method
             if msg.tick > self.last_tick:
                 self.last_tick, self.last_t = msg.tick, msg.t
             b = self._bucket(msg.t)
-            if b < self._last_bucket - max(50, int(1.0 / self.sample_s)):
+            if went_back:
                 self._restart()
             if b > self._last_bucket:
                 self._pending.setdefault(b, {})[msg.agent] = msg
@@ -224,6 +229,7 @@ class Store:
         self._last_bucket = -1
         self.last_tick, self.last_t = -1, math.nan
         self.agent_tick[:] = -1
+        self.agent_t[:] = -np.inf
         self.topology_history.clear()
         self.epoch += 1
 

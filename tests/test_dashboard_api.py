@@ -398,3 +398,13 @@ def test_time_going_back_restarts_the_series(sc):
     _fill(src.store, sc, n_ticks=20)  # t from 0 again
     s = src.store.series()
     assert src.store.epoch == 1 and max(s["t"]) == pytest.approx(0.19) and len(s["t"]) == 20
+
+
+def test_an_agent_lagging_behind_does_not_restart_the_series(sc):
+    src = FakeSource(sc)
+    _fill(src.store, sc, n_ticks=300)
+    late = TelemetryMsg(agent=3, tick=5, t=0.05, method="resilient", y=[0, 0], yh=[0, 0], zeta=[0, 0],
+                        xhat=[0, 0], ya_hat=[0, 0], eps_hat=[0, 0], u=[0])
+    src.store.agent_t[2] = 0.04  # agent 3 has only reached t = 0.04 (it lags the others by ~3 s)
+    src.store.add_telemetry(late)
+    assert src.store.epoch == 0 and max(src.store.series()["t"]) == pytest.approx(2.99)
