@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from collections import deque
 
 import numpy as np
 
@@ -334,6 +335,7 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
     used_tick = -1
     latest_m: tuple[int, np.ndarray, float] | None = None  # (tick, yc, recv time)
     latest_d: tuple[object, float] | None = None
+    recent_d: deque = deque(maxlen=256)  # (tick, delivery, recv time), in arrival order
     sent_at: dict[int, float] = {}
     k = ticker.current()
     t_begin = time.time()
@@ -358,6 +360,7 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
         elif tag == "delivery":
             agent.counters["deliveries"] += 1
             agent.lat_neigh.add(now - (epoch + msg.t))
+            recent_d.append((msg.tick, msg, now))
             if latest_d is None or msg.t >= latest_d[0].t:  # type: ignore[attr-defined]
                 latest_d = (msg, now)
             else:
@@ -423,7 +426,14 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
         if agent.fallback != was_fallback and (latest_m is not None or not agent.fallback):
             log(node.who, "no y^c from the adversary: using the raw sensor" if agent.fallback else "y^c is back")
             was_fallback = agent.fallback
-        dl = latest_d[0] if (latest_d is not None and now - latest_d[1] <= net_hold_s) else None
+        # the newest delivery stamped at or before this tick: an agent running behind the wall
+        # clock must not hear its neighbours' and the leader's future states
+        dl = None
+        for dk, dmsg, drecv in reversed(recent_d):
+            if dk <= k:
+                if now - drecv <= net_hold_s or dk == k:
+                    dl = dmsg
+                break
         if dl is None:
             agent.counters["net_timeouts"] += 1
             agent.topology = ""

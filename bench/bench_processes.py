@@ -153,6 +153,12 @@ def main() -> int:
     p.add_argument("--rates", default="100,200,500,1000")
     p.add_argument("--skip", default="", help="comma list of sections to skip: floor,realtime,scale")
     a = p.parse_args()
+    import signal
+
+    def _stop(*_):
+        raise SystemExit(1)  # unwinds the harnesses' finally blocks: no child left behind
+
+    signal.signal(signal.SIGTERM, _stop)
     skip = set(a.skip.split(","))
     ticks = 1500 if a.quick else 4000
     secs = 4.0 if a.quick else 10.0
