@@ -223,6 +223,7 @@ def test_ramp_makes_E_grow_under_standard():
     E = np.array([v if v is not None else np.nan for v in s["E"]], dtype=float)
     ya = np.array([v if v is not None else [np.nan, np.nan] for v in s["attack"]["2"]["true"]], dtype=float)
     on = np.linalg.norm(ya, axis=1) > 1e-9
+    assert on.any(), "the adversary's true injection never appeared in telemetry"
     start, stop = t[on][0], t[on][-1]
     E_start = np.nanmean(E[(t >= start) & (t < start + 0.3)])
     E_end = np.nanmean(E[(t > stop - 0.5) & (t <= stop)])
