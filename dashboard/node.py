@@ -4,9 +4,10 @@ Subscribes to (under ``phalanx/<run>/``) ``telemetry/*``, ``leader/*``, ``attack
 ``netem/topology``, ``status/**`` and the liveliness tokens ``alive/**``; publishes nothing.
 Sends control commands to the queryables ``ctl/adversary``, ``ctl/netem`` and ``ctl/replay``.
 
-Zenoh callbacks only append ``(kind, bytes, receive time)`` to a bounded deque (a slow reader
+Zenoh callbacks only append ``(kind, key, bytes, receive time)`` to a bounded deque (a slow reader
 never stalls the session: the oldest message is dropped and counted); one worker thread decodes
-and feeds the :class:`dashboard.store.Store`; a second thread polls the adversary's attack list
+(under overload only the newest message per key of what queued up) and feeds the
+:class:`dashboard.store.Store`; a second thread polls the adversary's attack list
 every second, so neither a slow HTTP client nor a command timeout can block a callback.
 """
 
@@ -70,7 +71,8 @@ class DashboardNode(Source):
         self.poll_s = poll_s
         self.connected = False
         self.dropped = 0
-        self._q: collections.deque[tuple[str, bytes, int]] = collections.deque(maxlen=QUEUE_LEN)
+        self.coalesced = 0  # messages skipped because a newer one on the same key was queued
+        self._q: collections.deque[tuple[str, str, bytes, int]] = collections.deque(maxlen=QUEUE_LEN)
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -129,14 +131,14 @@ class DashboardNode(Source):
         def cb(sample: zenoh.Sample) -> None:
             if len(q) == q.maxlen:
                 self.dropped += 1
-            q.append((kind, sample.payload.to_bytes(), time.time_ns()))
+            q.append((kind, str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
             wake.set()
 
         return cb
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr)[len(self._alive_prefix) :]
-        self._q.append(("alive:" + name, b"1" if sample.kind == zenoh.SampleKind.PUT else b"0", 0))
+        self._q.append(("alive:" + name, "", b"1" if sample.kind == zenoh.SampleKind.PUT else b"0", 0))
         self._wake.set()
 
     # ---- worker ------------------------------------------------------------------------------
@@ -156,13 +158,17 @@ class DashboardNode(Source):
             batch = []
             while q:
                 batch.append(q.popleft())
-            # netem/topology carries cumulative counters: only the newest of a batch matters
-            last_topology = max((k for k, item in enumerate(batch) if item[0] == "topology"), default=-1)
-            for k, (kind, payload, recv_ns) in enumerate(batch):
+            # Overload guard: of a batch, only the newest message per key is decoded (the store
+            # keeps the newest per agent and sample anyway). Batches are a message or two when
+            # the worker keeps up; when it falls behind they grow and the series gets coarser
+            # instead of the latency growing without bound.
+            newest = {item[1]: k for k, item in enumerate(batch) if item[1]}
+            for k, (kind, ke, payload, recv_ns) in enumerate(batch):
                 if kind.startswith("alive:"):
                     st.set_alive(kind[6:], payload == b"1")
                     continue
-                if kind == "topology" and k != last_topology:
+                if newest.get(ke) != k:
+                    self.coalesced += 1
                     continue
                 try:
                     msg = decode(payload, models[kind])
