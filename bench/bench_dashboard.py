@@ -83,6 +83,8 @@ def measure(n: int, seconds: float, rate: float, tmp: Path) -> dict:
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=["--no-sandbox"])
                 page = browser.new_page(viewport={"width": 1400, "height": 1650})
+                errors: list[str] = []
+                page.on("pageerror", lambda e: errors.append(str(e)))
                 page.goto(f"http://127.0.0.1:{hport}/")
                 page.wait_for_function("() => phxStats.frames > 5", timeout=60_000)
                 page.wait_for_timeout(2000)  # warm-up
@@ -119,6 +121,7 @@ def measure(n: int, seconds: float, rate: float, tmp: Path) -> dict:
         "redraws_hz": count(st["renders"]),
         "E_hz": count(st["e"]),
         "samples": len(lat),
+        "page_errors": errors,
     }
 
 
@@ -142,6 +145,9 @@ def main() -> int:
     for r in rows:
         print(f"{r['agents']:>6} {r['msgs_per_s']:>9.0f} {r['p50_ms']:>18.1f} ms {r['p99_ms']:>5.1f} ms {r['server_p50_ms']:>16.1f} ms "
               f"{r['frames_hz']:>13.1f} {r['redraws_hz']:>15.1f} {r['E_hz']:>15.1f} {r['samples']:>5}")
+    for r in rows:
+        if r["page_errors"]:
+            print(f"  {r['agents']} agents: {len(r['page_errors'])} page errors, first: {r['page_errors'][0]}")
     return 0
 
 

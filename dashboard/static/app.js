@@ -135,9 +135,20 @@ function drawE() {
   if (stats.eDraws.length > 2000) stats.eDraws.splice(0, 1000);
 }
 function drawAgents(id, rows) {
-  const ids = cfg.followers, many = ids.length > 12;
-  Plotly.react(id, ids.map((a, k) => ({ x: buf.t, y: rows[k], name: `agent ${a}`, mode: "lines", line: { width: 1 }, showlegend: !many })),
-    chartLayout(id), plotCfg);
+  const ids = cfg.followers;
+  if (ids.length <= 12) {
+    Plotly.react(id, ids.map((a, k) => ({ x: buf.t, y: rows[k], name: `agent ${a}`, mode: "lines", line: { width: 1 } })),
+      chartLayout(id), plotCfg);
+    return;
+  }
+  // many agents: one grey trace for all (null-separated: one SVG path, not N) + the selected one
+  const x = [], y = [];
+  rows.forEach((r) => { for (let j = 0; j < r.length; j++) { x.push(buf.t[j]); y.push(r[j]); } x.push(null); y.push(null); });
+  const k = ids.indexOf(selected);
+  Plotly.react(id, [
+    { x, y, name: `all ${ids.length} agents`, mode: "lines", line: { width: 1, color: "rgba(90,100,115,0.45)" }, hoverinfo: "skip" },
+    { x: buf.t, y: k >= 0 ? rows[k] : [], name: `agent ${selected}`, mode: "lines", line: { width: 2, color: "#d73027" } },
+  ], chartLayout(id), plotCfg);
 }
 function drawAttack() {
   const tr = [];
