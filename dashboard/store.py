@@ -312,11 +312,11 @@ class Store:
             idx = self._ordered()
             if since is not None and idx.size:
                 idx = idx[self.t[idx] > since]
-            if min_dt and idx.size:
+            if min_dt and min_dt >= 1e-6 and idx.size:  # below a µs thinning means nothing (and overflows)
                 b = np.floor(self.t[idx] / min_dt + 1e-9)
                 first = np.concatenate([[True], b[1:] != b[:-1]])
                 if since is not None:
-                    first &= b > math.floor(since / min_dt + 1e-9)
+                    first &= b > np.floor(since / min_dt + 1e-9)
                 idx = idx[first]
             idx = idx[decimate_index(idx.size, max_points)]
             ids = list(self.shape.ids) if agents is None else [a for a in agents if a in self._index]
