@@ -17,28 +17,17 @@ once at start by :func:`recorder.mcapio.recorded_sensor_series`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from phalanx.attacks import AttackSchedule
 from phalanx.errors import PhalanxError, ScenarioError
-from phalanx.scenario import AttackSignal, check_signal, format_validation_error
+from phalanx.scenario import AttackSignal, ReplaySignal, check_signal, format_validation_error
 from phalanx.wire import AdversaryCommand, AttackSpec, CommandReply
 
 _SIGNAL = TypeAdapter(AttackSignal)
-
-
-class ReplaySignal(BaseModel):
-    """y^c_i = y recorded in an MCAP file (the replay attack); see the module docstring."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    kind: Literal["replay"]
-    file: str = Field(description="an MCAP recording holding phalanx/<run>/sensor/<source_agent>")
-    source_agent: int | None = Field(None, description="whose recorded sensor stream (default: the attacked agent)")
-    offset_s: float = Field(0.0, ge=0, description="start this far into the recorded stream")
-    loop: bool = True
 
 
 class AttackError(PhalanxError):

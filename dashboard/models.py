@@ -19,6 +19,7 @@ from phalanx.scenario import (
     PolynomialSignal,
     RampSignal,
     RandomWalkSignal,
+    ReplaySignal,
     Scenario,
     SineSignal,
     check_signal,
@@ -60,7 +61,7 @@ class _Request(BaseModel):
 
 
 AttackSignalIn = Annotated[
-    Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal],
+    Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, ReplaySignal],
     Field(discriminator="kind", description="an attack signal as in the scenario; vectors have length p"),
 ]
 

@@ -150,6 +150,18 @@ class NoSignal(_Model):
     kind: Literal["none"]
 
 
+class ReplaySignal(_Model):
+    """The replay attack, started at run time only (REST, ctl/adversary): y^c_i becomes the
+    sensor stream recorded in an MCAP file, i.e. y^a = y_recorded − y. Not a scenario signal:
+    it needs the live y, which the reference simulator does not model."""
+
+    kind: Literal["replay"]
+    file: str = Field(description="an MCAP recording holding phalanx/<run>/sensor/<source_agent>")
+    source_agent: int | None = Field(None, description="whose recorded sensor stream (default: the attacked agent)")
+    offset_s: float = Field(0.0, ge=0, description="start this far into the recorded stream")
+    loop: bool = True
+
+
 AttackSignal = Annotated[
     Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, NoSignal],
     Field(discriminator="kind"),
