@@ -4,4 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/phalanx up paper-case1 --mode realtime "$@"
+# 100 Hz: what ten Python processes sustain on a 2-core machine (the scenario's dt = 1 ms would ask 1 kHz)
+exec .venv/bin/phalanx up paper-case1 --mode realtime --rate 100 "$@"

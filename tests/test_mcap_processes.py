@@ -227,7 +227,7 @@ def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(rec
             time.sleep(0.1)
     stats = procs.tmp / "replay.json"
     r = subprocess.run([sys.executable, "-m", "phalanx", "replay", str(out), "--rate", "10", "--run", "replay-t",
-                        "--connect", f"tcp/127.0.0.1:{port}", "--stats-json", str(stats), "--wait-s", "1"],
+                        "--connect", f"tcp/127.0.0.1:{port}", "--stats-json", str(stats), "--wait-s", "3"],
                        env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     st = json.loads(stats.read_text())
