@@ -8,7 +8,8 @@ Queryable
                         :class:`phalanx.wire.CommandReply`
 Publishes
     ``measured/<i>``    y^c_i = y_i + φ_i y^a_i(t) (pass-through when no attack is in force)
-    ``attack/<i>``      the true injected y^a_i(t) and the active attack ids (evaluation only)
+    ``attack/<i>``      the true injected y^a_i(t) and the active attack ids (evaluation only), on the
+                        sample grid (``--sample``) and whenever the attacks in force change
     ``status/adversary/0``, ``alive/adversary/0``
 
 Every sensor message is answered at once with the time it carries (t = tick·dt), so lockstep and
@@ -23,7 +24,7 @@ import threading
 import time
 
 from phalanx import wire
-from phalanx.runtime import Node, add_common_args, load, log, settings_from_args
+from phalanx.runtime import Node, add_common_args, load, log, sample_every, settings_from_args
 
 from adversary.logic import AttackBook
 
@@ -41,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
     lock = threading.Lock()
     now_s = [0.0]
     end_s = settings.duration
+    every = sample_every(settings, sc, dt)
+    last_active: dict[int, list[str]] = {}
     with Node(settings, "adversary", 0) as node:
         run_id = node.run
         pub_m = {i: node.publisher(wire.measured_key(run_id, i)) for i in ids}
@@ -115,9 +118,13 @@ def run(args: argparse.Namespace) -> int:
                 pub_m[m.agent].put(wire.encode_dict({
                     "kind": "measured", "agent": m.agent, "tick": m.tick, "t": m.t, "yc": yc, "attacked": bool(active),
                 }))
-                pub_a[m.agent].put(wire.encode_dict({
-                    "kind": "attack", "agent": m.agent, "tick": m.tick, "t": m.t, "ya": ya.tolist(), "active": active,
-                }))
+                # the truth for evaluation: on the sample grid, at the end, and whenever the set of
+                # attacks in force changes (so a short attack is never missed)
+                if m.tick % every == 0 or active != last_active.get(m.agent) or (end_s is not None and m.t >= end_s - 1e-9):
+                    pub_a[m.agent].put(wire.encode_dict({
+                        "kind": "attack", "agent": m.agent, "tick": m.tick, "t": m.t, "ya": ya.tolist(), "active": active,
+                    }))
+                    last_active[m.agent] = active
                 counters["relayed"] += 1
                 if end_s is not None and m.t >= end_s - 1e-9:
                     final.add(m.agent)

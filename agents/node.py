@@ -8,7 +8,8 @@ Subscribes
 Publishes
     ``sensor/<i>``     the plant's true y_i(t_k)
     ``estimate/<i>``   ζ_i(t_k)
-    ``telemetry/<i>``  y_i, y_hi, ζ_i, x̂_i, ŷ^a_i, ε̂_i, u_i, tick, counters (the state *at* tick k)
+    ``telemetry/<i>``  y_i, y_hi, ζ_i, x̂_i, ŷ^a_i, ε̂_i, u_i, tick, counters (the state *at* tick k),
+                      at the ticks of the sample grid (``--sample``) and the last one
     ``status/agent/<i>`` once a second: counters, deadline misses, latencies p50/p99
     ``alive/agent/<i>`` liveliness token
 
@@ -40,6 +41,7 @@ from phalanx.runtime import (
     load,
     log,
     n_ticks,
+    sample_every,
     settings_from_args,
 )
 
@@ -121,8 +123,14 @@ class Agent:
 
     # ---- messages out ------------------------------------------------------------------------
     def publish_inputs(self, k: int, t: float) -> None:
+        self.publish_sensor(k, t)
+        self.publish_estimate(k, t)
+
+    def publish_sensor(self, k: int, t: float) -> None:
         y = self.swarm.output(self.z)[0]
         self.pub_sensor.put(wire.encode_dict({"kind": "sensor", "agent": self.i, "tick": k, "t": t, "y": y.tolist()}))
+
+    def publish_estimate(self, k: int, t: float) -> None:
         zeta = self.swarm.zeta(self.z)[0]
         self.pub_est.put(wire.encode_dict({"kind": "estimate", "agent": self.i, "tick": k, "t": t, "zeta": zeta.tolist()}))
 
@@ -148,9 +156,10 @@ class Agent:
             }
         )
 
-    def step(self, k: int, t: float, yc: np.ndarray, delivery) -> bytes:
+    def step(self, k: int, t: float, yc: np.ndarray, delivery, *, telemetry: bool = True) -> bytes | None:
+        """Step tick k; the telemetry of the state at k when asked for (else None)."""
         s, d = self.neighbour_sum(delivery)
-        tel = self.telemetry(k, t)
+        tel = self.telemetry(k, t) if telemetry else None
         with np.errstate(over="ignore", invalid="ignore"):
             self.z = self.swarm.step(t, self.z, yc[None], s[None], np.array([d]))
         if not np.all(np.isfinite(self.z)):
@@ -201,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _lockstep(node: Node, agent: Agent, settings, dt: float) -> None:
     last = n_ticks(settings, dt)
+    every = sample_every(settings, agent.sc, dt)
     t_start = time.monotonic()
     k = _join_tick(node, agent)
     measured: dict[int, tuple[np.ndarray, int]] = {}
@@ -234,11 +244,12 @@ def _lockstep(node: Node, agent: Agent, settings, dt: float) -> None:
             agent.topology = ""
         else:
             agent.topology = dl.topology
-        tel = agent.step(k, t, yc, dl)
+        tel = agent.step(k, t, yc, dl, telemetry=k % every == 0)
         k += 1
         # the next tick's inputs first: they are on the critical path, the telemetry is not
         agent.publish_inputs(k, k * dt)
-        agent.pub_tel.put(tel)
+        if tel is not None:
+            agent.pub_tel.put(tel)
         agent.status(k, t)
         for book in (measured, delivered):
             for old in [x for x in book if x < k]:
@@ -323,6 +334,7 @@ def _wait_inputs(node: Node, agent: Agent, settings, k: int, measured, delivered
 
 def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
     last = n_ticks(settings, dt)
+    every = sample_every(settings, agent.sc, dt)
     epoch = Epoch.resolve(node)
     ticker = agent.ticker = Ticker(epoch, dt)
     explicit = "sensor_timeout" in settings.model_fields_set
@@ -340,6 +352,7 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
     k = ticker.current()
     t_begin = time.time()
     was_fallback = False
+    estimate_sent = -1
 
     def absorb(item) -> None:
         nonlocal latest_m, latest_d
@@ -378,12 +391,16 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
         if len(sent_at) > 256:
             for old in sorted(sent_at)[:-64]:
                 sent_at.pop(old)
-        agent.publish_inputs(k, t)
+        # the sensor is sampled now; ζ(k) normally left at the end of tick k − 1 (below)
+        agent.publish_sensor(k, t)
+        if estimate_sent < k:
+            agent.publish_estimate(k, t)
+            estimate_sent = k
         if last is not None and k >= last:
             agent.pub_tel.put(agent.telemetry(k, t))
             break
         deadline = ticker.due(k) + wait_s
-        while latest_m is None or latest_m[0] < k:
+        while latest_m is None or latest_m[0] < k or latest_d is None or latest_d[0].tick < k:  # type: ignore[attr-defined]
             left = deadline - time.time()
             if left <= 0:
                 break
@@ -439,8 +456,13 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
             agent.topology = ""
         else:
             agent.topology = dl.topology  # type: ignore[attr-defined]
-        tel = agent.step(k, t, yc, dl)
-        agent.pub_tel.put(tel)
+        tel = agent.step(k, t, yc, dl, telemetry=k % every == 0)
+        # ζ(k + 1) is known now: send it at once, stamped k + 1, so netem holds it when tick k + 1
+        # begins (a time-triggered network: a state is delivered in the slot it belongs to)
+        agent.publish_estimate(k + 1, t + dt)
+        estimate_sent = k + 1
+        if tel is not None:
+            agent.pub_tel.put(tel)
         ticker.finished(k)
         agent.status(k, t)
         k += 1

@@ -8,7 +8,7 @@ Publishes
 
 In lockstep the leader re-publishes its state every 50 ms until the tick is done, and goes on by
 itself after ``--tick-timeout`` when netem is silent or gone. In realtime it publishes on the wall
-clock. A restarted leader resumes exactly: x_k(t) = expm(A0 t) x_k(0).
+clock, one tick ahead (x(k + 1) leaves during slot k, stamped k + 1). A restarted leader resumes exactly: x_k(t) = expm(A0 t) x_k(0).
 """
 
 from __future__ import annotations
@@ -113,19 +113,24 @@ def run(args: argparse.Namespace) -> int:
                 k = ticker.current()
                 x = sla.expm(A0 * dt * k) @ x0
                 last_status = 0.0
-                while last is None or k <= last:
-                    ticker.sleep_until(k)
-                    publish(k, x)
+                # x(k + 1) is sent during slot k, stamped k + 1: netem holds it for its slot
+                ticker.sleep_until(k)
+                publish(k, x)
+                while last is None or k < last:
+                    x_next = (x[None] @ Phi_T)[0]
+                    publish(k + 1, x_next)
                     ticker.finished(k)
-                    x = (x[None] @ Phi_T)[0]
+                    x = x_next
                     k += 1
                     behind = ticker.current() - k
                     if behind > 50:
                         k += behind
                         x = sla.expm(A0 * dt * k) @ x0
+                        publish(k, x)
                     if time.monotonic() - last_status > 1.0:
                         status(k, {"deadline_misses": float(ticker.misses), "ticks": float(ticker.ticks)})
                         last_status = time.monotonic()
+                    ticker.sleep_until(k)
             status(k)
         finally:
             node.linger()

@@ -15,8 +15,10 @@ Publishes
 Lockstep: tick k is delivered once every live follower's ζ(k) and every live leader's x(k) are in
 (a process whose liveliness token is gone is not waited for; one that is alive but silent for
 ``--tick-timeout`` is counted as dropped and then not waited for until it speaks again).
-Realtime: on its own clock, netem delivers the newest state it holds from each in-neighbour
-(a state older than the hold time counts as dropped).
+Realtime: on its own clock, at the start of slot k, netem delivers the newest state it holds from
+each in-neighbour stamped at or before t_k (agents and leaders send the state of tick k + 1 as
+soon as tick k is computed, so on time it is the state of tick k itself; a state older than the
+hold time counts as dropped; a delay impairment shifts the stamp looked for).
 The rules (σ, partitions, loss, delay) are in :mod:`netem.logic`.
 """
 
@@ -134,7 +136,7 @@ class Netem:
         if not force and now - self._last_status < 1.0:
             return
         self._last_status = now
-        stats = self.lat_in.stats("estimate_to_netem")
+        stats = self.lat_in.stats("estimate_lateness")
         if self.ticker is not None:
             stats.update({"deadline_misses": float(self.ticker.misses), "ticks": float(self.ticker.ticks)})
         msg = wire.StatusMsg(role="netem", ident=0, tick=k, t=t, counters=dict(self.counters), stats=stats)
@@ -265,23 +267,25 @@ def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
             src, msg, state = parsed
             recv = recv_ns * 1e-9 - epoch
             net.counters["estimates" if tag == "estimate" else "leader_states"] += 1
+            # lateness: arrival − start of its slot (< 0: in time, it waited for its slot)
             net.lat_in.add(recv - msg.t)
             with net.lock:
-                net.logic.observe(src, recv, state)
+                # stamped with its tick's time, not the arrival: slot k delivers the newest state
+                # of tick <= k (a state sent ahead is held for its slot, never delivered early)
+                net.logic.observe(src, msg.t, state)
         snap = node.alive.snapshot()
         with net.lock:
             for role, ids in (("agent", net.followers), ("leader", net.leaders)):
                 for s in ids:
                     if (role, str(s)) not in snap:
                         net.logic.forget(s)
-        now = time.time() - epoch
-        net.deliver(k, now, max_age=hold_s, t=t)
+        net.deliver(k, t, max_age=hold_s, t=t)
         name = net.last_topology[0]
         if k % top_every == 0 or name != prev_name:
             net.topology(k, t)
             prev_name = name
         with net.lock:
-            net.logic.prune(now, 1.0 + _max_delay_s(net))
+            net.logic.prune(t, 1.0 + _max_delay_s(net))
         ticker.finished(k)
         net.status(k, t)
         k += 1

@@ -76,6 +76,7 @@ class Settings(BaseSettings):
     sensor_timeout: float = Field(5.0, gt=0)
     start_timeout: float = Field(120.0, gt=0)
     seed: int | None = None
+    sample: float | None = Field(None, gt=0)
 
     @property
     def connect(self) -> list[str]:
@@ -116,6 +117,9 @@ def add_common_args(p: argparse.ArgumentParser, *, ident: bool = False) -> None:
     p.add_argument("--sensor-timeout", type=float, default=None, help="fall back to the raw sensor after this long without y^c, s")
     p.add_argument("--start-timeout", type=float, default=None, help="wait this long for the other processes at start, s (default 120)")
     p.add_argument("--seed", type=int, default=None, help="seed of netem's loss/jitter draws (default: the scenario's)")
+    p.add_argument("--sample", type=float, default=None, metavar="S",
+                   help="telemetry and attack messages every S of run time (default: the scenario's sample_s, "
+                        "0.01; every tick when dt is longer); the --json, the recording and the dashboard sample on it")
 
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
@@ -125,13 +129,13 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         "scenario": "scenario", "run": "run", "mode": "mode", "rate": "rate", "duration": "duration",
         "method": "method", "connect": "zenoh_connect", "listen": "zenoh_listen", "zenoh_mode": "zenoh_mode",
         "heartbeat": "heartbeat", "id": "id", "epoch": "epoch", "await_": "await", "tick_timeout": "tick_timeout",
-        "sensor_timeout": "sensor_timeout", "start_timeout": "start_timeout", "seed": "seed",
+        "sensor_timeout": "sensor_timeout", "start_timeout": "start_timeout", "seed": "seed", "sample": "sample",
     }
     for attr, field in names.items():
         v = getattr(args, attr, None)
         if v is not None:
             given[field] = v
-    for name in ("rate", "duration", "tick_timeout", "sensor_timeout", "start_timeout"):
+    for name in ("rate", "duration", "tick_timeout", "sensor_timeout", "start_timeout", "sample"):
         v = getattr(args, name, None)
         if v is not None and (not math.isfinite(v) or v <= 0):
             raise RuntimeError_(f"--{name.replace('_', '-')} must be a positive number, got {v}")
@@ -165,6 +169,17 @@ def load(settings: Settings, *, with_design: bool = True):
     from phalanx.design import design
 
     return sc, design(sc), method, dt
+
+
+def sample_every(settings: Settings, sc, dt: float) -> int:
+    """Telemetry and attack messages go out at ticks k with k % every == 0 (and at the last tick).
+
+    Per-tick telemetry would be most of a swarm's messages (and of its CPU: each message costs
+    ~50–100 µs of Zenoh and kernel work here); everything that reads it samples on this grid, the
+    way ``phalanx simulate`` samples its output, so nothing is lost to the ``--json``.
+    """
+    sample = settings.sample if settings.sample is not None else sc.timing.sample_s
+    return max(1, int(round(sample / dt)))
 
 
 def n_ticks(settings: Settings, dt: float) -> int | None:
@@ -380,6 +395,9 @@ class Node:
         import zenoh
 
         install_signal_handlers()
+        # Zenoh's receive threads need the GIL to run a callback; with CPython's default 5 ms
+        # switch interval a busy main thread delays every received message by up to 5 ms
+        sys.setswitchinterval(float(os.environ.get("PHALANX_SWITCH_INTERVAL_S", "0.0002")))
         zenoh.init_log_from_env_or("error")
         try:
             self.session = zenoh.open(zenoh_config(self.settings))

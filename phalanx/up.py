@@ -40,7 +40,6 @@ ROOT = Path(__file__).resolve().parent.parent
 def configure(p: argparse.ArgumentParser) -> None:
     add_common_args(p)
     p.add_argument("--json", default=None, metavar="FILE", help="write the `phalanx simulate --json` object of the run")
-    p.add_argument("--sample", type=float, default=0.01, help="--json sample period, s (default 0.01)")
     p.add_argument("--record", default=None, metavar="OUT.mcap", help="also record the run (starts `python -m recorder`)")
     p.add_argument("--dashboard", dest="dashboard", action="store_true", default=None, help="start the dashboard (default: when available)")
     p.add_argument("--no-dashboard", dest="dashboard", action="store_false")
@@ -119,8 +118,10 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(settings.scenario)  # (a design error is reported by the agents, one line each)
     method = settings.method or sc.controller.method
     dt = 1.0 / settings.rate if (settings.mode == "realtime" and settings.rate) else sc.timing.dt
-    if args.sample is not None and (not math.isfinite(args.sample) or args.sample < dt * (1 - 1e-9)):
-        raise PhalanxError(f"--sample {args.sample} must be >= dt = {dt}")
+    if settings.sample is not None and settings.sample < dt * (1 - 1e-9):
+        raise PhalanxError(f"--sample {settings.sample} must be >= dt = {dt}")
+    # the grid the processes publish telemetry on (phalanx.runtime.sample_every), and so the --json's
+    sample = max(dt, settings.sample if settings.sample is not None else sc.timing.sample_s)
     if args.record and not _has_module("recorder"):
         raise PhalanxError("--record: the recorder is not available in this build (recorder/__main__.py is missing)")
     want_dash = args.dashboard
@@ -154,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
             common += [flag, repr(getattr(settings, field))]
     if settings.seed is not None:
         common += ["--seed", str(settings.seed)]
+    if settings.sample is not None:
+        common += ["--sample", repr(settings.sample)]
     awaited = ["up/0"] + (["recorder/0"] if args.record else [])
     py = [sys.executable, "-m"]
     children: list[Child] = []
@@ -170,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
             rec += ["--duration", repr(settings.duration)]
         if dt != sc.timing.dt:
             rec += ["--dt", repr(dt)]
+        if sample != sc.timing.sample_s:
+            rec += ["--sample", repr(sample)]
         children.append(Child("recorder", None, rec))
     if want_dash:
         dash = py + ["dashboard", settings.scenario, "--run", settings.run, "--host", args.host, "--port", str(args.port),
@@ -238,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
         if settings.mode == "realtime" and tel:
             # realtime ticks count from the epoch; a swarm that starts late has no early samples
             pass
-        res = results_from_messages(sc, tel, lead, att, top, method=method, dt=dt, sample_s=args.sample, last_tick=last_tick)
+        res = results_from_messages(sc, tel, lead, att, top, method=method, dt=dt, sample_s=sample, last_tick=last_tick)
         res["run"] = {
             "mode": settings.mode, "rate_hz": 1.0 / dt, "telemetry_messages": len(tel), "bad_messages": bad_t,
             "processes": {c.name: c.rc for c in children},
@@ -335,7 +340,7 @@ def _summary(collector: Collector) -> list[str]:
         parts = [f"{m.role + (' ' + str(m.ident) if m.role in ('agent', 'leader') else ''):<12} tick {m.tick:<7}"]
         if "deadline_misses" in st:
             parts.append(f"misses {int(st['deadline_misses'])}/{int(st.get('ticks', 0))}")
-        for name in ("sensor_to_controller", "neighbour", "estimate_to_netem"):
+        for name in ("sensor_to_controller", "neighbour", "estimate_lateness"):
             if f"{name}_p50_ms" in st:
                 parts.append(f"{name} p50 {st[name + '_p50_ms']:.3f} ms p99 {st[name + '_p99_ms']:.3f} ms")
         bad = m.counters.get("dropped_bad", 0)

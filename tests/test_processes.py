@@ -77,19 +77,19 @@ def test_lockstep_up_equals_simulate(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_realtime_converges(tmp_path):
-    """Realtime at 100 Hz (HIL): the run converges and its E level at 20 s is near simulate's.
+    """Realtime at 200 Hz (HIL): the run converges, E at 5, 10 and 20 s within 10 % of simulate's.
 
-    The issue asks for 200 Hz with E(20) within 10 % of simulate. On this 2-core machine the ten
-    processes miss about 70 % of their 5 ms deadlines at 200 Hz and the run diverges, so that
-    target is not met and the issue stays open; 100 Hz (misses ~0.3 %) is what is checked here.
-    E(t) oscillates with the leader (ω = √5 rad/s), so its level is the mean over the last two
-    periods (2.81 s), not one sample.
+    This holds because a state is delivered in the slot it belongs to: agents and the leader send
+    the state of tick k + 1 as soon as tick k is computed, netem delivers for slot k the newest
+    state stamped <= k, and an agent waits up to 0.8 dt for its inputs of tick k. Before, netem
+    forwarded what it held when its own tick began (the neighbours' states of tick k − 1 or k − 2),
+    and at 200 Hz E(20) came out 19 % below simulate's.
     """
     from phalanx.design import design
     from phalanx.scenario import load_scenario
     from phalanx.simulate import simulate
 
-    rate = 100.0
+    rate = 200.0
     out = tmp_path / "c.json"
     r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", str(rate), "--duration", "20", "--json", str(out),
                  "--no-dashboard", "--quiet", "--run", "rt" + str(os.getpid()), timeout=380)
@@ -99,17 +99,16 @@ def test_realtime_converges(tmp_path):
     b = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / rate, sample_s=0.01)
     times = np.array(a["times"], float)
     E_rt = np.array([np.nan if v is None else v for v in a["E"]], float)
-
-    def level(t: np.ndarray, E: np.ndarray, t_end: float) -> float:
-        w = (t >= t_end - 2.81) & (t <= t_end + 1e-9) & np.isfinite(E)
-        assert w.sum() > 100, f"realtime telemetry is missing before t = {t_end} s"
-        return float(E[w].mean())
-
-    early, late = level(times, E_rt, 4.0), level(times, E_rt, 20.0)
-    late_sim = level(b.times, b.E, 20.0)
-    print(f"realtime {rate:g} Hz: E level {early:.3g} at 4 s -> {late:.3g} at 20 s; simulate {late_sim:.3g} at 20 s")
-    assert late < 0.5 * early  # converging
-    assert 0.5 * late_sim < late < 2.0 * late_sim  # and near the reference run
+    misses = [line for line in r.stderr.splitlines() if "misses" in line]
+    print("\n".join(misses))
+    for t in (5.0, 10.0, 20.0):
+        # the sample at t, or the nearest one before it a realtime run has (it ends at its last tick)
+        have = np.flatnonzero(np.isfinite(E_rt) & (times <= t + 1e-9) & (times >= t - 0.05))
+        assert have.size, f"no realtime sample near t = {t} s"
+        i = have[-1]
+        ref = float(b.E[int(round(times[i] / 0.01))])
+        print(f"realtime {rate:g} Hz: E({times[i]:.2f}) = {E_rt[i]:.4g}, simulate {ref:.4g} (ratio {E_rt[i] / ref:.3f})")
+        assert abs(E_rt[i] / ref - 1) < 0.10, (t, E_rt[i], ref)
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,7 +148,26 @@ def test_realtime_faults_kill_and_restart_each_role(harness_factory):
     def zerr(m):
         return float(np.linalg.norm(np.array(m.zeta) - sla.expm(A0 * m.t) @ x00))
 
-    assert zerr(h.latest(3)) < 0.5 * zerr(first), (zerr(first), zerr(h.latest(3)))
+    def others_at(tick):
+        return [m for i in (1, 2, 4, 5, 6) for m in h.telemetry[i][-3000:] if m.tick == tick]
+
+    def gap(m):
+        # how far agent 3's estimate is from the rest of the swarm's at the same tick
+        others = others_at(m.tick)
+        assert len(others) >= 3, f"too few telemetry messages of the other agents at tick {m.tick}"
+        return float(np.linalg.norm(np.array(m.zeta) - np.median([o.zeta for o in others], axis=0)))
+
+    now = h.latest(3)
+    while not others_at(now.tick):
+        now = next(m for m in reversed(h.telemetry[3]) if m.tick < now.tick)
+    print(f"agent 3 restarted: ζ error {zerr(first):.3g} -> {zerr(now):.3g} "
+          f"(others' median {np.median([zerr(o) for o in others_at(first.tick)]):.3g} -> "
+          f"{np.median([zerr(o) for o in others_at(now.tick)]):.3g}); gap to the others {gap(first):.3g} -> {gap(now):.3g}")
+    # it rejoined: 5 s on, its estimate is as good as the swarm's that never stopped (the swarm's
+    # own error is not monotone over a few seconds — the printed K0 gives ~0.1 /s — so "it
+    # shrank by half" is no test of the rejoin; being with the others is)
+    swarm_now = float(np.median([zerr(o) for o in others_at(now.tick)]))
+    assert zerr(now) < 1.5 * swarm_now + 0.05, (zerr(now), swarm_now)
 
     # --- netem dies: agents coast on their open-loop estimates; restarted, deliveries resume
     h.kill("netem")
