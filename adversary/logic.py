@@ -7,7 +7,7 @@ attacks are loaded at start (ids ``scenario-<n>``); attacks started by command (
 the scenario's signal models, start at ``start_s`` (run time; null = now) and, with a
 ``duration_s``, revert by themselves.
 
-Replay attack (command only): ``{"kind": "replay", "file": "run.mcap", "source_agent": 3,
+Replay attack (in the scenario or by command): ``{"kind": "replay", "file": "run.mcap", "source_agent": 3,
 "offset_s": 0.0, "loop": true}`` substitutes agent i's sensor stream with agent ``source_agent``'s
 (default i) recorded y from an MCAP recording, from ``offset_s`` into it, looped:
 y^a_i = y_recorded(t − start + offset) − y_i(t), so y^c_i = y_recorded. The recording is read
@@ -22,12 +22,18 @@ from typing import Any
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
-from phalanx.attacks import AttackSchedule
+from phalanx.attacks import AttackSchedule, load_replay
 from phalanx.errors import PhalanxError, ScenarioError
 from phalanx.scenario import AttackSignal, ReplaySignal, check_signal, format_validation_error
 from phalanx.wire import AdversaryCommand, AttackSpec, CommandReply
 
 _SIGNAL = TypeAdapter(AttackSignal)
+
+
+def _loader():
+    from recorder.mcapio import recorded_sensor_series
+
+    return recorded_sensor_series
 
 
 class AttackError(PhalanxError):
@@ -61,15 +67,25 @@ class AttackBook:
         self._schedules: dict[int, AttackSchedule] = {}
         self._replays: dict[str, Any] = {}  # attack id -> recorded sensor series
         for n, a in enumerate(scenario.attacks):
-            self.attacks[f"scenario-{n}"] = Attack(f"scenario-{n}", a.agent, a.signal, a.start_s, a.stop_s, "scenario")
+            aid = f"scenario-{n}"
+            self.attacks[aid] = Attack(aid, a.agent, a.signal, a.start_s, a.stop_s, "scenario")
+            if isinstance(a.signal, ReplaySignal):
+                try:
+                    self._replays[aid] = load_replay(a.signal, a.agent, p, _loader(), f"attacks[{n}].signal")
+                except ScenarioError as err:
+                    raise AttackError(str(err)) from None
         self._rebuild()
 
     def _rebuild(self) -> None:
         self._schedules = {}
         for i in self.agents:
             s = AttackSchedule(self.p)
-            for a in self.attacks.values():
-                if a.agent == i and not isinstance(a.signal, ReplaySignal):
+            for aid, a in self.attacks.items():
+                if a.agent != i:
+                    continue
+                if isinstance(a.signal, ReplaySignal):
+                    s.add_replay(self._replays[aid], a.start_s, a.stop_s)
+                else:
                     s.add(a.signal, a.start_s, a.stop_s)
             self._schedules[i] = s
         self._active_cache: dict[int, list[Attack]] = {
@@ -78,12 +94,10 @@ class AttackBook:
 
     def value(self, agent: int, t: float, y: Any = None) -> np.ndarray:
         """y^a_i(t); a replay attack in force needs the true y_i(t) (y^a = y_recorded − y)."""
-        out = self._schedules[agent].value(t)
-        for aid, series in self._replays.items():
-            a = self.attacks[aid]
-            if a.agent == agent and a.start_s - 1e-12 <= t < (np.inf if a.stop_s is None else a.stop_s) - 1e-12:
-                y_true = np.zeros(self.p) if y is None else np.asarray(y, dtype=float)
-                out = out + series(t - a.start_s) - y_true
+        sched = self._schedules[agent]
+        out = sched.value(t)
+        if sched.replays:
+            out = out + sched.replay_value(t, np.zeros(self.p) if y is None else np.asarray(y, dtype=float))
         return out
 
     def active_ids(self, agent: int, t: float) -> list[str]:
@@ -93,8 +107,6 @@ class AttackBook:
         ]
 
     def _start_replay(self, spec: AttackSpec, now_s: float) -> list[str]:
-        from recorder.mcapio import RecordingError, recorded_sensor_series
-
         try:
             signal = ReplaySignal.model_validate(spec.signal)
         except ValidationError as err:
@@ -105,13 +117,10 @@ class AttackBook:
                 raise AttackError(f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})")
         series = {}
         for i in spec.agents:
-            src = signal.source_agent if signal.source_agent is not None else i
             try:
-                series[i] = recorded_sensor_series(signal.file, src, signal.offset_s, signal.loop)
-            except RecordingError as err:
-                raise AttackError(f"attack.signal: {err}") from None
-            if series[i].p != self.p:
-                raise AttackError(f"attack.signal: the recorded y of agent {src} has {series[i].p} entries, expected {self.p}")
+                series[i] = load_replay(signal, i, self.p, _loader(), "attack.signal")
+            except ScenarioError as err:
+                raise AttackError(str(err)) from None
         start = now_s if spec.start_s is None else float(spec.start_s)
         stop = None if spec.duration_s is None else start + float(spec.duration_s)
         ids = []

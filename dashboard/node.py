@@ -6,7 +6,7 @@ Sends control commands to the queryables ``ctl/adversary``, ``ctl/netem`` and ``
 
 Zenoh callbacks only append ``(kind, key, bytes, receive time)`` to a bounded deque (a slow reader
 never stalls the session: the oldest message is dropped and counted); one worker thread decodes
-(under overload only the newest message per key of what queued up) and feeds the
+(under overload only the newest message per key and store sample of what queued up) and feeds the
 :class:`dashboard.store.Store`; a second thread polls the adversary's attack list
 every second, so neither a slow HTTP client nor a command timeout can block a callback.
 """
@@ -18,6 +18,7 @@ import threading
 import time
 from typing import Any
 
+import orjson
 import zenoh
 
 from dashboard.store import Source, SourceUnavailable, Store
@@ -42,6 +43,7 @@ from phalanx.wire import (
 )
 
 QUEUE_LEN = 200_000
+COALESCE_ABOVE = 1000  # a batch longer than this is coalesced (see DashboardNode._slot)
 
 
 def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str | None = None) -> zenoh.Config:
@@ -158,16 +160,12 @@ class DashboardNode(Source):
             batch = []
             while q:
                 batch.append(q.popleft())
-            # Overload guard: of a batch, only the newest message per key is decoded (the store
-            # keeps the newest per agent and sample anyway). Batches are a message or two when
-            # the worker keeps up; when it falls behind they grow and the series gets coarser
-            # instead of the latency growing without bound.
-            newest = {item[1]: k for k, item in enumerate(batch) if item[1]}
+            newest = self._newest(batch) if len(batch) > COALESCE_ABOVE else None
             for k, (kind, ke, payload, recv_ns) in enumerate(batch):
                 if kind.startswith("alive:"):
                     st.set_alive(kind[6:], payload == b"1")
                     continue
-                if newest.get(ke) != k:
+                if newest is not None and (slot := self._slot(kind, ke, payload)) is not None and newest.get(slot) != k:
                     self.coalesced += 1
                     continue
                 try:
@@ -179,6 +177,31 @@ class DashboardNode(Source):
                     st.add_telemetry(msg, recv_ns)  # type: ignore[arg-type]
                 else:
                     sinks[kind](msg)  # type: ignore[operator]
+
+    # Overload guard. Batches are a message or two when the worker keeps up; when it falls
+    # behind (a replay at 10x, a burst) only the newest message per key *and per sample of the
+    # store* is decoded. The store keeps just that one of each (newest per agent and sample) and
+    # overwrites its latest values with it, so what it serves is the same as with every message
+    # decoded; leader states are kept per tick and are never skipped.
+    def _slot(self, kind: str, ke: str, payload: bytes) -> tuple[str, int] | None:
+        if kind == "leader":
+            return None
+        if kind in ("telemetry", "attack"):
+            try:
+                t = orjson.loads(payload)["t"]
+                return ke, self.store._bucket(float(t))
+            except Exception:  # noqa: BLE001 - malformed: decoded (and counted) below
+                return None
+        return ke, 0
+
+    def _newest(self, batch: list[tuple[str, str, bytes, int]]) -> dict[tuple[str, int], int]:
+        out: dict[tuple[str, int], int] = {}
+        for k, (kind, ke, payload, _) in enumerate(batch):
+            if ke:
+                slot = self._slot(kind, ke, payload)
+                if slot is not None:
+                    out[slot] = k
+        return out
 
     def _poll(self) -> None:
         payload = encode(AdversaryCommand(op="list"))

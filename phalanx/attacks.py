@@ -1,18 +1,41 @@
-"""FDI attack signals y^a_i(t) (SensorFDIModel): ramp, bias, sine, polynomial, random walk.
+"""FDI attack signals y^a_i(t) (SensorFDIModel): ramp, bias, sine, polynomial, random walk, replay.
 
 A signal is evaluated at time since its start; an :class:`AttackSchedule` sums every attack on an
-agent that is in force at t (start_s <= t < stop_s). Everything is a pure function of t, so the
-simulator and the adversary process compute the same injection.
+agent that is in force at t (start_s <= t < stop_s). Every signal but replay is a pure function of
+t. Replay substitutes a recorded sensor stream, y^a = y_recorded(τ) − y(t): it needs the live
+y_i(t), so it is kept apart (:meth:`AttackSchedule.replay_value`). The simulator and the adversary
+process both use this class, so they inject the same thing.
+
+Recordings are read by a *loader* the caller passes (``recorder.mcapio.recorded_sensor_series``):
+the core does not read MCAP itself.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from phalanx.scenario import Attack
+from phalanx.errors import PhalanxError, ScenarioError
+from phalanx.scenario import Attack, ReplaySignal
+
+# loader(file, source_agent, offset_s, loop) -> series, with series(τ) -> y_recorded (p,) and .p
+ReplayLoader = Callable[[str, int, float, bool], Any]
+
+
+def load_replay(signal: ReplaySignal, agent: int, p: int, loader: ReplayLoader | None, where: str) -> Any:
+    """The recorded stream a replay attack on ``agent`` plays back; errors name ``where``."""
+    if loader is None:
+        raise ScenarioError(where, "a replay attack needs its recording read (no recording loader given)")
+    src = signal.source_agent if signal.source_agent is not None else agent
+    try:
+        series = loader(signal.file, src, signal.offset_s, signal.loop)
+    except PhalanxError as err:
+        raise ScenarioError(where, str(err)) from None
+    if series.p != p:
+        raise ScenarioError(where, f"the recorded y of agent {src} has {series.p} entries, expected {p}")
+    return series
 
 
 @dataclass
@@ -60,20 +83,37 @@ class SignalEval:
 
 @dataclass
 class AttackSchedule:
-    """All attacks on one agent; ``value(t)`` is y^a_i(t) (zero when none is in force)."""
+    """All attacks on one agent; y^a_i(t) = ``value(t)`` + ``replay_value(t, y)``."""
 
     p: int
     attacks: list[tuple[float, float, SignalEval]] = field(default_factory=list)
+    replays: list[tuple[float, float, Any]] = field(default_factory=list)
 
     @classmethod
-    def from_attacks(cls, attacks: list[Attack], p: int) -> "AttackSchedule":
+    def from_attacks(cls, attacks: list[Attack], p: int, loader: ReplayLoader | None = None,
+                     where: list[str] | None = None) -> "AttackSchedule":
         out = cls(p)
-        for a in attacks:
-            out.add(a.signal, a.start_s, a.stop_s)
+        for n, a in enumerate(attacks):
+            if isinstance(a.signal, ReplaySignal):
+                path = where[n] if where else "attack.signal"
+                out.add_replay(load_replay(a.signal, a.agent, p, loader, path), a.start_s, a.stop_s)
+            else:
+                out.add(a.signal, a.start_s, a.stop_s)
         return out
 
     def add(self, signal: Any, start_s: float, stop_s: float | None) -> None:
         self.attacks.append((start_s, np.inf if stop_s is None else stop_s, SignalEval(signal, self.p)))
+
+    def add_replay(self, series: Any, start_s: float, stop_s: float | None) -> None:
+        self.replays.append((start_s, np.inf if stop_s is None else stop_s, series))
+
+    def replay_value(self, t: float, y: np.ndarray) -> np.ndarray:
+        """The replay part of y^a_i(t): Σ over replays in force of y_recorded(t − start) − y."""
+        out = np.zeros(self.p)
+        for start, stop, series in self.replays:
+            if start - 1e-12 <= t < stop - 1e-12:
+                out = out + np.asarray(series(t - start), float) - np.asarray(y, float)
+        return out
 
     def value(self, t: np.ndarray | float) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -85,4 +125,4 @@ class AttackSchedule:
         return out
 
     def active(self, t: float) -> bool:
-        return any(start - 1e-12 <= t < stop - 1e-12 for start, stop, _ in self.attacks)
+        return any(start - 1e-12 <= t < stop - 1e-12 for start, stop, _ in [*self.attacks, *self.replays])

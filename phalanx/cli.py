@@ -176,13 +176,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if sample < dt * (1 - 1e-9):
         raise UsageError(f"--sample {sample} must be >= dt = {dt}")
     methods = list(METHODS) if args.method == "all" else [args.method or sc.controller.method]
+    loader = None
+    if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
+        from recorder.mcapio import recorded_sensor_series as loader  # the recording is read once, here
     d = design(sc)
     results = {}
     show = sys.stderr.isatty() and not args.quiet
     for m in methods:
         cb, close = _progress(f"{sc.name} {m}", show)
         try:
-            results[m] = simulate(d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb)
+            results[m] = simulate(d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb, replay_loader=loader)
         finally:
             close()
         r = results[m]

@@ -369,6 +369,19 @@ class Alive:
             return set(self.now)
 
 
+class CountedPublisher:
+    """A Zenoh publisher that counts its puts (a recording is checked against the counts)."""
+
+    __slots__ = ("_pub", "_key", "_counts")
+
+    def __init__(self, pub: Any, key: str, counts: defaultdict[str, int]):
+        self._pub, self._key, self._counts = pub, key, counts
+
+    def put(self, payload: bytes) -> None:
+        self._counts[self._key] += 1
+        self._pub.put(payload)
+
+
 class Node:
     """A process's Zenoh session, signals, heartbeat and liveliness token (a context manager).
 
@@ -390,6 +403,7 @@ class Node:
         self._handles: list[Any] = []
         self._token: Any = None
         self._heartbeat = Heartbeat(settings.heartbeat)
+        self.published: defaultdict[str, int] = defaultdict(int)
 
     def __enter__(self) -> "Node":
         import zenoh
@@ -432,14 +446,26 @@ class Node:
     def subscribe(self, key: str, tag: str) -> None:
         self.keep(self.session.declare_subscriber(key, self.inbox.callback(tag)))
 
-    def publisher(self, key: str):
+    def publisher(self, key: str) -> "CountedPublisher":
         import zenoh
 
-        return self.keep(
+        pub = self.keep(
             self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
             )
         )
+        return CountedPublisher(pub, key, self.published)
+
+    def publish_counts(self) -> None:
+        """The last word: per-key put counts on ``published/<role>/<id>`` (this message included)."""
+        ident = self.ident if isinstance(self.ident, int) else 0
+        key = wire.published_key(self.run, self.role, ident)
+        counts = dict(self.published)
+        counts[key] = counts.get(key, 0) + 1
+        try:
+            self.session.put(key, wire.encode(wire.PublishedMsg(role=self.role, ident=ident, counts=counts)))
+        except Exception:
+            pass
 
     def ready(self) -> None:
         self._token = self.session.liveliness().declare_token(wire.alive_key(self.run, self.role, self.ident))
@@ -456,6 +482,8 @@ class Node:
             self.alive.changed.clear()
 
     def linger(self) -> None:
+        """Before closing: say what was published, and let the last messages leave the tx queues."""
+        self.publish_counts()
         time.sleep(LINGER_S)
 
 

@@ -151,9 +151,10 @@ class NoSignal(_Model):
 
 
 class ReplaySignal(_Model):
-    """The replay attack, started at run time only (REST, ctl/adversary): y^c_i becomes the
-    sensor stream recorded in an MCAP file, i.e. y^a = y_recorded − y. Not a scenario signal:
-    it needs the live y, which the reference simulator does not model."""
+    """The replay attack: y^c_i becomes a sensor stream recorded in an MCAP file, i.e.
+    y^a = y_recorded − y (it depends on the live y_i, so it is not a function of t alone).
+    In a scenario, a relative ``file`` is taken relative to the scenario file; the adversary and
+    ``phalanx simulate`` both read the recording once, at start."""
 
     kind: Literal["replay"]
     file: str = Field(description="an MCAP recording holding phalanx/<run>/sensor/<source_agent>")
@@ -163,7 +164,7 @@ class ReplaySignal(_Model):
 
 
 AttackSignal = Annotated[
-    Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, NoSignal],
+    Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, NoSignal, ReplaySignal],
     Field(discriminator="kind"),
 ]
 
@@ -537,7 +538,22 @@ def load_scenario(ref: str | Path) -> Scenario:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
         raise ScenarioError("", f"YAML syntax error{where}: {problem}", source) from None
+    if path.suffix.lower() in {".yaml", ".yml", ".json"} or path.exists():
+        _resolve_replay_files(data, path.resolve().parent)
     return scenario_from_dict(data, source)
+
+
+def _resolve_replay_files(data: Any, base: Path) -> None:
+    """A replay attack's relative ``file`` is relative to the scenario file (not the cwd)."""
+    attacks = data.get("attacks") if isinstance(data, dict) else None
+    if not isinstance(attacks, list):
+        return
+    for att in attacks:
+        sig = att.get("signal") if isinstance(att, dict) else None
+        if isinstance(sig, dict) and sig.get("kind") == "replay" and isinstance(sig.get("file"), str):
+            f = Path(sig["file"])
+            if not f.is_absolute():
+                sig["file"] = str(base / f)
 
 
 def scenario_json_schema() -> dict[str, Any]:

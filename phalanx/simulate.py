@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from phalanx.attacks import AttackSchedule
+from phalanx.attacks import AttackSchedule, ReplayLoader
 from phalanx.design import Design
 from phalanx.dynamics import LeaderExosystem, Swarm
 from phalanx.schedule import build_schedule
@@ -111,6 +111,7 @@ def simulate(
     dt: float | None = None,
     sample_s: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    replay_loader: ReplayLoader | None = None,
 ) -> SimResult:
     """Run the closed loop of the paper for one method.
 
@@ -124,6 +125,9 @@ def simulate(
         Override the scenario's timing.
     progress
         Called as ``progress(done_ticks, total_ticks)`` now and then.
+    replay_loader
+        Reads the recording of a replay attack (``recorder.mcapio.recorded_sensor_series``);
+        needed only when the scenario has one.
     """
     sc = design.scenario
     method = method or sc.controller.method
@@ -148,7 +152,11 @@ def simulate(
     by_agent: dict[int, list] = {i: [] for i in ids}
     for a in sc.attacks:
         by_agent[a.agent].append(a)
-    attacks = [AttackSchedule.from_attacks(by_agent[i], p) for i in ids]
+    where = {id(a): f"attacks[{n}].signal" for n, a in enumerate(sc.attacks)}
+    attacks = [
+        AttackSchedule.from_attacks(by_agent[i], p, replay_loader, [where[id(a)] for a in by_agent[i]]) for i in ids
+    ]
+    replayed = [n for n, a in enumerate(attacks) if a.replays]
     # per-topology matrices over the follower order
     import scipy.sparse as sp
 
@@ -193,6 +201,10 @@ def simulate(
             name = sched.names[seg_of_tick[k]]
             y = swarm.output(z)
             ya = attack_at(k)
+            if replayed:
+                ya = ya.copy()
+                for n in replayed:  # y^a = y_recorded − y: a function of the live output
+                    ya[n] += attacks[n].replay_value(t, y[n])
             if k % every == 0:
                 s_idx = k // every
                 yh = swarm.formation_output(z)

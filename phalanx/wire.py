@@ -15,6 +15,7 @@ Data path of one tick k (lockstep and realtime alike)::
     netem    --netem/topology--> (active graph, per-edge counters; in lockstep also "tick k done")
     adversary --attack/i--> (the true injected y^a_i, for evaluation)
 
+Every process's last message is ``published/<role>/<id>``: its per-key put counts.
 Control: ``ctl/<role>`` are Zenoh queryables taking a JSON command and replying with JSON.
 Liveliness tokens: ``alive/<role>/<id>``.
 """
@@ -85,6 +86,10 @@ def alive_key(run: str, role: str, ident: int | str = 0) -> str:
 
 def status_key(run: str, role: str, ident: int | str = 0) -> str:
     return key(run, "status", role, ident)
+
+
+def published_key(run: str, role: str, ident: int | str = 0) -> str:
+    return key(run, "published", role, ident)
 
 
 def all_keys(run: str) -> str:
@@ -218,9 +223,22 @@ class StatusMsg(Message):
     stats: dict[str, float] = Field(default_factory=dict)
 
 
+class PublishedMsg(Message):
+    """A process's last word: how many messages it put on each key (this one included).
+
+    Sent once, as the process stops; a recording's per-key counts are checked against these.
+    """
+
+    kind: Literal["published"] = "published"
+    role: str
+    ident: int = 0
+    counts: dict[str, int] = Field(default_factory=dict)
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     m.model_fields["kind"].default: m
-    for m in (SensorMsg, MeasuredMsg, EstimateMsg, LeaderMsg, DeliveryMsg, TopologyMsg, AttackMsg, TelemetryMsg, StatusMsg)
+    for m in (SensorMsg, MeasuredMsg, EstimateMsg, LeaderMsg, DeliveryMsg, TopologyMsg, AttackMsg, TelemetryMsg, StatusMsg,
+              PublishedMsg)
 }
 
 CHANNEL_KINDS = {
@@ -233,6 +251,7 @@ CHANNEL_KINDS = {
     "attack": AttackMsg,
     "netem": TopologyMsg,
     "status": StatusMsg,
+    "published": PublishedMsg,
 }
 
 

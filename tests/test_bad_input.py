@@ -149,3 +149,14 @@ def test_no_traceback_from_a_real_process(tmp_path):
     assert "Traceback" not in p.stderr
     assert "followers[3].A: expected a square matrix, got 3x2" in p.stderr
     assert p.stdout == ""
+
+
+def test_the_committed_json_schema_is_the_current_one():
+    """docs/scenario.schema.json (linked from the README) is what `phalanx schema` prints."""
+    import json
+    from pathlib import Path
+
+    from phalanx.scenario import scenario_json_schema
+
+    committed = json.loads((Path(__file__).resolve().parents[1] / "docs" / "scenario.schema.json").read_text())
+    assert committed == json.loads(json.dumps(scenario_json_schema())), "run: phalanx schema > docs/scenario.schema.json"

@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PHALANX_ZENOH_CONNECT": "", "PHALANX_ZENOH_LISTEN": ""}
 DURATION = 0.3
 DT = 0.001
+SAMPLE = 0.01  # the preset's timing.sample_s
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +54,14 @@ def test_every_tick_of_every_stream_is_recorded(lockstep_run):
         kinds[topic.split("/")[2]].append(topic)
     for kind in ("sensor", "measured", "estimate", "attack", "telemetry", "net"):
         assert len(kinds[kind]) == 6, kind
-    for topic in [*kinds["sensor"], *kinds["measured"], *kinds["estimate"], *kinds["attack"], *kinds["telemetry"],
-                  *kinds["leader"]]:
+    for topic in [*kinds["sensor"], *kinds["measured"], *kinds["estimate"], *kinds["leader"]]:
         assert set(range(n + 1)) <= ticks[topic], topic  # (lockstep resends may repeat a tick)
+    every = int(round(SAMPLE / DT))
+    grid = set(range(0, n + 1, every)) | {n}
+    for topic in [*kinds["attack"], *kinds["telemetry"]]:
+        # telemetry and the attack truth go out on the sample grid (phalanx.runtime.sample_every)
+        assert grid <= ticks[topic], (topic, sorted(grid - ticks[topic])[:5])
+        assert ticks[topic] == grid, (topic, sorted(ticks[topic] - grid)[:5])
     for topic in [*kinds["net"], *kinds["netem"]]:
         assert set(range(n)) <= ticks[topic], topic
     assert rec.counts == {t: c for t, c in rec.counts.items() if c > 0}
@@ -64,6 +70,26 @@ def test_every_tick_of_every_stream_is_recorded(lockstep_run):
     )
     assert rec.scenario_dict()["timing"]["duration_s"] == DURATION
     assert rec.design_json() is None or rec.design_json()["scenario"] == "paper-case1"
+
+
+def test_per_key_counts_equal_what_every_process_says_it_published(lockstep_run):
+    """Every process's last message (published/<role>/<id>) carries its per-key put counts; the
+    recording holds exactly that many messages on each key (lockstep resends included)."""
+    _, path, _ = lockstep_run
+    rec = mcapio.open_recording(path)
+    said: dict[str, int] = defaultdict(int)
+    speakers = set()
+    for m in rec.messages():
+        if m.topic.split("/")[2] == "published":
+            msg = orjson.loads(m.data)
+            speakers.add((msg["role"], msg["ident"]))
+            for key, c in msg["counts"].items():
+                said[key] += c
+    assert speakers == {("agent", i) for i in range(1, 7)} | {("leader", 0), ("netem", 0), ("adversary", 0)}
+    recorded = {t: c for t, c in rec.counts.items() if t.split("/")[2] not in ("alive", "status") or t in said}
+    # `phalanx up`'s own status/up/0 (the epoch) is not a swarm process's: leave it out
+    recorded.pop("phalanx/lockstep-rec/status/up/0", None)
+    assert recorded == dict(said)
 
 
 def test_the_file_passes_an_independent_reader_with_schemas(lockstep_run):

@@ -208,12 +208,6 @@ def _store_from_recording(path: Path, sample_s: float):
     return store
 
 
-@pytest.mark.xfail(
-    reason="known open defect (issue 6): at rate 10 the replay publishes ~20 k msg/s and the dashboard's "
-    "overload policy decodes only the newest queued telemetry per key, so the first ticks (and some "
-    "samples) are coalesced away and the served series differ slightly from the recorded ones",
-    strict=False,
-)
 def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(recorded, procs):
     pytest.importorskip("dashboard.app")
     out, counts = recorded

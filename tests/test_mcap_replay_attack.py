@@ -1,7 +1,9 @@
 """The replay attack: agent i's sensor stream replaced by one recorded in an MCAP file.
 
-The adversary's :class:`~adversary.logic.AttackBook` takes ``{"kind": "replay", "file", "source_agent",
-"offset_s", "loop"}`` (REST/queryable ``start``); y^a_i = y_recorded − y_i, so y^c_i = y_recorded.
+The replay signal ``{"kind": "replay", "file", "source_agent", "offset_s", "loop"}`` is a scenario attack
+(modelled by ``phalanx simulate``, loaded by the adversary at start) and a run-time one: the
+adversary's :class:`~adversary.logic.AttackBook` takes it by REST/queryable ``start``.
+y^a_i = y_recorded − y_i, so y^c_i = y_recorded.
 The closed-loop test records a nominal (attack-free) Case 1 run's sensors, replays agent 1's
 stream 1.5 s late into the same swarm with the reference simulator's step functions, and shows
 what each method does against it.
@@ -158,3 +160,98 @@ def test_what_the_controllers_do_against_a_replay_attack(nominal):
     assert res["err"][-1, 0] > 10 * std["err"][-1, 0]  # the attack estimator makes it worse
     assert np.abs(res["yah1"][-1] - res["ya1"][-1]).max() > 0.5 * np.abs(res["ya1"][-1]).max()
     print("\nreplay attack on agent 1 (own stream, 1.5 s late, from t = 1 s): " + "; ".join(lines))
+
+
+def _with_replay(sc, file: str, method: str = "standard"):
+    from phalanx.scenario import Attack, ReplaySignal
+
+    attack = Attack(agent=1, signal=ReplaySignal(kind="replay", file=file, offset_s=1.5), start_s=1.0)
+    return sc.model_copy(update={"attacks": [attack], "controller": sc.controller.model_copy(update={"method": method})})
+
+
+def test_a_replay_attack_in_the_scenario_simulates_as_the_adversary_injects_it(nominal):
+    """`simulate` models the replay attack (y^c = y_recorded) and matches the adversary's book
+    driving the same step functions (closed_loop above), tick for tick."""
+    d, path, _ = nominal
+    sc = _with_replay(d.scenario, str(path))
+    d2 = design(sc)
+    for method in ("standard", "resilient"):
+        res = simulate(d2, method, duration_s=DURATION, sample_s=sc.timing.dt, replay_loader=mcapio.recorded_sensor_series)
+        book = AttackBook(sc, 2)  # loads the scenario's replay attack itself
+        assert [a["signal"]["kind"] for a in book.listing(0.0)["attacks"]] == ["replay"]
+        ref = closed_loop(d2, method, book, DURATION)
+        got = np.linalg.norm(res.tracking_error, axis=2).T  # (samples, agents)
+        np.testing.assert_allclose(got, ref["err"], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(res.attack_true[0], ref["ya1"], rtol=1e-9, atol=1e-9)
+    with pytest.raises(Exception, match=r"attacks\[0\]\.signal: a replay attack needs its recording read"):
+        simulate(d2, "standard", duration_s=0.1)
+
+
+def test_phalanx_simulate_reads_a_replay_scenario_relative_to_its_file(nominal, tmp_path):
+    import json
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    d, path, _ = nominal
+    shutil.copy(path, tmp_path / "nominal.mcap")
+    spec = _with_replay(d.scenario, "nominal.mcap").model_dump(mode="json")
+    (tmp_path / "replay.json").write_text(json.dumps(spec))
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = tmp_path / "r.json"
+    r = subprocess.run([sys.executable, "-m", "phalanx", "simulate", str(tmp_path / "replay.json"), "--duration", "2",
+                        "--method", "standard", "--json", str(out), "--quiet"], cwd=root, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ref = simulate(design(_with_replay(d.scenario, str(path))), "standard", duration_s=2.0, sample_s=0.01,
+                   replay_loader=mcapio.recorded_sensor_series)
+    got = json.loads(out.read_text())
+    np.testing.assert_allclose(np.array(got["E"], float), ref.E, rtol=1e-12, atol=1e-12)
+    # a recording that is not there: one line naming the field and the file, exit 2
+    spec["attacks"][0]["signal"]["file"] = "missing.mcap"
+    (tmp_path / "bad.json").write_text(json.dumps(spec))
+    r = subprocess.run([sys.executable, "-m", "phalanx", "simulate", str(tmp_path / "bad.json"), "--duration", "1"],
+                       cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert "attacks[0].signal" in r.stderr and "missing.mcap" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_lockstep_swarm_under_a_scenario_replay_attack_equals_simulate(nominal, tmp_path):
+    """The adversary process reads the scenario's recording and injects what `simulate` models:
+    the lockstep run's --json equals the reference run's within 1e-9."""
+    import json
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    d, path, _ = nominal
+    shutil.copy(path, tmp_path / "nominal.mcap")
+    sc = _with_replay(d.scenario, "nominal.mcap", method="resilient")
+    sc = sc.model_copy(update={"attacks": [sc.attacks[0].model_copy(update={"start_s": 0.2})]})
+    (tmp_path / "replay.json").write_text(json.dumps(sc.model_dump(mode="json")))
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root), "PHALANX_ZENOH_CONNECT": "", "PHALANX_ZENOH_LISTEN": ""}
+    out = tmp_path / "up.json"
+    r = subprocess.run([sys.executable, "-m", "phalanx", "up", str(tmp_path / "replay.json"), "--mode", "lockstep",
+                        "--duration", "0.5", "--json", str(out), "--no-dashboard", "--quiet", "--run", f"rpl{os.getpid()}"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=500)
+    assert r.returncode == 0, r.stderr[-3000:]
+    live = json.loads(out.read_text())
+    ref_sc = _with_replay(d.scenario, str(path), method="resilient")
+    ref_sc = ref_sc.model_copy(update={"attacks": [ref_sc.attacks[0].model_copy(update={"start_s": 0.2})]})
+    ref = simulate(design(ref_sc), "resilient", duration_s=0.5, sample_s=0.01, replay_loader=mcapio.recorded_sensor_series)
+    E = np.array([np.nan if v is None else v for v in live["E"]], float)
+    assert np.isfinite(E).all()
+    np.testing.assert_allclose(E, ref.E, rtol=0, atol=1e-9)
+    ya_live = np.array(live["attack"]["1"]["true"], float)
+    np.testing.assert_allclose(ya_live, ref.attack_true[0], rtol=0, atol=1e-9)
+    assert np.abs(ya_live[-1]).max() > 1e-3  # the replay was in force
