@@ -123,8 +123,9 @@ class Agent:
 
     # ---- messages out ------------------------------------------------------------------------
     def publish_inputs(self, k: int, t: float) -> None:
-        self.publish_sensor(k, t)
+        # ζ first: netem waits for every agent's, the longer path of a lockstep tick
         self.publish_estimate(k, t)
+        self.publish_sensor(k, t)
 
     def publish_sensor(self, k: int, t: float) -> None:
         y = self.swarm.output(self.z)[0]

@@ -6,7 +6,7 @@ Sends control commands to the queryables ``ctl/adversary``, ``ctl/netem`` and ``
 
 Zenoh callbacks only append ``(kind, key, bytes, receive time)`` to a bounded deque (a slow reader
 never stalls the session: the oldest message is dropped and counted); one worker thread decodes
-(under overload only the newest message per key and store sample of what queued up) and feeds the
+(under overload only the first and last message per key and store sample of what queued up) and feeds the
 :class:`dashboard.store.Store`; a second thread polls the adversary's attack list
 every second, so neither a slow HTTP client nor a command timeout can block a callback.
 """
@@ -160,12 +160,12 @@ class DashboardNode(Source):
             batch = []
             while q:
                 batch.append(q.popleft())
-            newest = self._newest(batch) if len(batch) > COALESCE_ABOVE else None
+            keep = self._keep(batch) if len(batch) > COALESCE_ABOVE else None
             for k, (kind, ke, payload, recv_ns) in enumerate(batch):
                 if kind.startswith("alive:"):
                     st.set_alive(kind[6:], payload == b"1")
                     continue
-                if newest is not None and (slot := self._slot(kind, ke, payload)) is not None and newest.get(slot) != k:
+                if keep is not None and k not in keep:
                     self.coalesced += 1
                     continue
                 try:
@@ -179,10 +179,10 @@ class DashboardNode(Source):
                     sinks[kind](msg)  # type: ignore[operator]
 
     # Overload guard. Batches are a message or two when the worker keeps up; when it falls
-    # behind (a replay at 10x, a burst) only the newest message per key *and per sample of the
-    # store* is decoded. The store keeps just that one of each (newest per agent and sample) and
-    # overwrites its latest values with it, so what it serves is the same as with every message
-    # decoded; leader states are kept per tick and are never skipped.
+    # behind (a replay at 10x, a burst) only the first and the last message per key *and per
+    # sample of the store* are decoded: a sample closes on the first message of every agent in
+    # it, and the latest values shown are the last one's, so what the store serves is the same
+    # as with every message decoded. Leader states are kept per tick and never skipped.
     def _slot(self, kind: str, ke: str, payload: bytes) -> tuple[str, int] | None:
         if kind == "leader":
             return None
@@ -194,14 +194,19 @@ class DashboardNode(Source):
                 return None
         return ke, 0
 
-    def _newest(self, batch: list[tuple[str, str, bytes, int]]) -> dict[tuple[str, int], int]:
-        out: dict[tuple[str, int], int] = {}
+    def _keep(self, batch: list[tuple[str, str, bytes, int]]) -> set[int]:
+        """Indices worth decoding: the first and the last message of each (key, sample) slot."""
+        first: dict[tuple[str, int], int] = {}
+        last: dict[tuple[str, int], int] = {}
+        keep: set[int] = set()
         for k, (kind, ke, payload, _) in enumerate(batch):
-            if ke:
-                slot = self._slot(kind, ke, payload)
-                if slot is not None:
-                    out[slot] = k
-        return out
+            slot = self._slot(kind, ke, payload) if ke else None
+            if slot is None:
+                keep.add(k)
+                continue
+            first.setdefault(slot, k)
+            last[slot] = k
+        return keep | set(first.values()) | set(last.values())
 
     def _poll(self) -> None:
         payload = encode(AdversaryCommand(op="list"))

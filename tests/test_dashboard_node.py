@@ -145,3 +145,52 @@ def test_bad_flags_are_one_line_and_exit_2(tmp_path):
         assert p.returncode == 2, p.stderr
         assert words in p.stderr and "Traceback" not in p.stderr
         assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_overload_coalescing_serves_what_every_message_would(tmp_path):
+    """A backlog far above COALESCE_ABOVE (a replay at 10x): the worker decodes only the first and
+    last message per key and store sample, and the store serves exactly the series it serves when
+    fed every message (the recorded run of tests/test_mcap.py's synthetic swarm)."""
+    import numpy as np
+
+    from dashboard import node as dnode
+    from dashboard.store import Store, SwarmShape
+    from phalanx import wire
+
+    sc = load_scenario("paper-case1")
+    rng = np.random.default_rng(3)
+    msgs = []
+    for k in range(3000):  # 3 s at dt = 1 ms: telemetry every tick, 6 agents, the attack truth
+        t = k * 0.001
+        for i in sc.follower_ids:
+            v = lambda n: (rng.normal(size=n) * (1 + t)).tolist()  # noqa: E731
+            tel = wire.TelemetryMsg(agent=i, tick=k, t=t, method="resilient", y=v(2), yh=v(2), zeta=v(2), xhat=v(3),
+                                    ya_hat=v(2), eps_hat=v(1), u=v(1), topology="G1")
+            msgs.append(("telemetry", wire.telemetry_key("c", i), wire.encode(tel)))
+            att = wire.AttackMsg(agent=i, tick=k, t=t, ya=v(2), active=["a1"] if k > 500 else [])
+            msgs.append(("attack", wire.attack_key("c", i), wire.encode(att)))
+        x = [np.cos(t), np.sin(t)]
+        msgs.append(("leader", wire.leader_key("c", 0), wire.encode(wire.LeaderMsg(leader=0, tick=k, t=t, x=x, y=x))))
+    shape = SwarmShape.of(sc)
+    direct = Store(shape, sample_s=0.02)
+    models = {"telemetry": wire.TelemetryMsg, "attack": wire.AttackMsg, "leader": wire.LeaderMsg}
+    sinks = {"telemetry": direct.add_telemetry, "attack": direct.add_attack, "leader": direct.add_leader}
+    for kind, _, payload in msgs:
+        m = wire.decode(payload, models[kind])
+        sinks[kind](m, 0) if kind == "telemetry" else sinks[kind](m)
+
+    store = Store(shape, sample_s=0.02)
+    dn = dnode.DashboardNode(store, None, run="c")  # no session: the worker alone
+    for kind, ke, payload in msgs:
+        dn._q.append((kind, ke, payload, 0))
+    assert len(dn._q) > 10 * dnode.COALESCE_ABOVE
+    worker = threading.Thread(target=dn._work, daemon=True)
+    worker.start()
+    _wait(lambda: not dn._q and store.last_tick == 2999, 30)
+    dn._stop.set()
+    dn._wake.set()
+    worker.join(5)
+    assert dn.coalesced > len(msgs) // 2  # it did skip most of the backlog
+    got = store.series(None, max_points=20000, attack=True)
+    want = direct.series(None, max_points=20000, attack=True)
+    assert got == want
