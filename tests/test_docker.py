@@ -328,9 +328,6 @@ def _status_summary(path: Path) -> dict[str, str]:
     return out
 
 
-MAX_MISS = 0.05
-
-
 def _max_miss_ratio(path: Path) -> float:
     """The largest deadline-miss ratio any agent reported in its last status message."""
     from mcap.reader import make_reader
@@ -384,23 +381,18 @@ def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
 
     ref = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1.0 / RATE, sample_s=0.01)
     assert abs(pts[0][1] - ref.E[0]) <= 1e-6 * ref.E[0], "the recorded run did not start from the scenario's state"
+    # judged always: with the time-triggered network the containers keep their 10 ms deadlines
+    # here (~2 % misses measured); the misses are reported beside the verdict
     miss = _max_miss_ratio(path)
-    if miss > MAX_MISS:
-        # A realtime run whose agents miss their deadlines is a different closed loop (late or
-        # stale measurements); its E(t) says nothing about the compose wiring this test is for.
-        say(
-            f"E(t) NOT JUDGED: the agents missed up to {miss:.0%} of their {1000 / RATE:.0f} ms deadlines in the "
-            f"containers on this machine (limit {MAX_MISS:.0%}); the realtime rate is more than it sustains here"
-        )
-        _check_kill(j, t_end)
-        return
+    say(f"largest agent deadline-miss ratio: {miss:.1%}")
     win = [e for t, e in pts if 18.0 <= t <= 20.0]
     ref_win = [e for t, e in zip(ref.times, ref.E) if 18.0 <= t <= 20.0]
     assert len(win) > 20, f"too few samples in t = 18..20 s: {len(win)}"
     got, want = sum(win) / len(win), sum(ref_win) / len(ref_win)
     say(f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})")
-    assert abs(got - want) <= 0.35 * want, (
-        f"E(18..20) = {got:.3g} is not the reference's {want:.3g} within 35 % (process status: {health})")
+    assert abs(got - want) <= 0.2 * want, (
+        f"E(18..20) = {got:.3g} is not the reference's {want:.3g} within 20 % (agents missed up to {miss:.0%} of "
+        f"their deadlines; process status: {health})")
     after = [e for t, e in pts if t_attack + 1.0 <= t]
     assert after and max(after) < 3.0, f"E blew up under the REST attack: {max(after or [math.nan]):.3g} ({health})"
     say(f"after the REST attack: E in {min(after):.3g}..{max(after):.3g}")
