@@ -2,7 +2,6 @@
 
 Subscribes
     ``sensor/*``        the plants' true y_i
-    ``netem/topology``  lockstep: the final tick, to stop with the swarm
 Queryable
     ``ctl/adversary``   a :class:`phalanx.wire.AdversaryCommand` (start, stop, clear, list) →
                         :class:`phalanx.wire.CommandReply`
@@ -70,8 +69,6 @@ def run(args: argparse.Namespace) -> int:
             query.reply(query.key_expr, wire.encode(reply))
 
         node.subscribe(wire.key(run_id, "sensor", "*"), "sensor")
-        if settings.mode == "lockstep":
-            node.subscribe(wire.topology_key(run_id), "topology")
         node.keep(node.session.declare_queryable(wire.control_key(run_id, "adversary"), on_command))
         node.ready()
         last_status = 0.0
@@ -89,15 +86,6 @@ def run(args: argparse.Namespace) -> int:
                 if item is None:
                     continue
                 tag, key, payload, _recv = item
-                if tag == "topology":
-                    try:
-                        top = wire.decode(payload, wire.TopologyMsg)
-                    except wire.BadMessage as err:
-                        node.drops.drop(key, str(err))
-                        continue
-                    if end_s is not None and top.tick * dt >= end_s - 1e-9 and t_end is None:
-                        t_end = time.monotonic() + 1.0  # answer the last sensor messages, then stop
-                    continue
                 try:
                     m = wire.decode(payload, wire.SensorMsg)
                 except wire.BadMessage as err:
@@ -130,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
                     final.add(m.agent)
                     if final >= set(ids):  # every agent's last sensor message is answered
                         break
-                    if settings.mode == "realtime":
-                        t_end = min(t_end or 1e30, time.monotonic() + 0.5)
+                    # the others' last ones (or resends) come soon after; a dead agent's never
+                    t_end = min(t_end or 1e30, time.monotonic() + (0.5 if settings.mode == "realtime" else 1.0))
         finally:
             node.linger()
     return 0

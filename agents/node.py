@@ -4,7 +4,6 @@ Subscribes
     ``measured/<i>``   y^c_i from the adversary (the controller never reads y_i directly, except
                       as the fallback when the adversary is gone: ``fallback`` in telemetry)
     ``net/<i>``        what netem delivers: in-neighbours' ζ_j and the leader states under σ(t)
-    ``netem/topology`` lockstep: to join a running swarm at the right tick
 Publishes
     ``sensor/<i>``     the plant's true y_i(t_k)
     ``estimate/<i>``   ζ_i(t_k)
@@ -86,7 +85,7 @@ class Agent:
     # ---- messages in -------------------------------------------------------------------------
     def parse(self, tag: str, key: str, payload: bytes):
         """A validated message of the tag's kind addressed to this agent, or None (counted)."""
-        model = {"measured": wire.MeasuredMsg, "delivery": wire.DeliveryMsg, "topology": wire.TopologyMsg}[tag]
+        model = {"measured": wire.MeasuredMsg, "delivery": wire.DeliveryMsg}[tag]
         try:
             msg = wire.decode(payload, model)
         except wire.BadMessage as err:
@@ -196,8 +195,6 @@ def run(args: argparse.Namespace) -> int:
         run_id = node.run
         node.subscribe(wire.measured_key(run_id, ident), "measured")
         node.subscribe(wire.delivery_key(run_id, ident), "delivery")
-        if settings.mode == "lockstep":
-            node.subscribe(wire.topology_key(run_id), "topology")
         node.ready()
         try:
             if settings.mode == "lockstep":
@@ -258,7 +255,11 @@ def _lockstep(node: Node, agent: Agent, settings, dt: float) -> None:
 
 
 def _join_tick(node: Node, agent: Agent) -> int:
-    """0 at a fresh start; the tick after netem's latest when joining a running swarm."""
+    """0 at a fresh start; the tick after netem's latest when joining a running swarm.
+
+    netem delivers to every follower at every tick, alive or not, so the deliveries say where a
+    running swarm is (no subscription to netem/topology: six fewer messages per tick).
+    """
     k = 0
     end = time.monotonic() + 0.2
     early = []
@@ -266,7 +267,7 @@ def _join_tick(node: Node, agent: Agent) -> int:
         item = node.inbox.get(end - time.monotonic())
         if item is None:
             break
-        if item[0] == "topology":
+        if item[0] == "delivery":
             msg = agent.parse(*item[:3])
             if msg is not None and msg.tick + 1 > k:
                 k = msg.tick + 1
@@ -317,11 +318,9 @@ def _wait_inputs(node: Node, agent: Agent, settings, k: int, measured, delivered
         msg = agent.parse(tag, key, payload)
         if msg is None:
             continue
-        if tag == "topology":
-            # netem two ticks ahead went on without us (we were counted as dropped): catch up
-            if msg.tick > k + 1 and k not in delivered:
-                return msg.tick + 1
-            continue
+        if tag == "delivery" and msg.tick > k + 1 and k not in delivered:
+            # netem went on two ticks ahead without us (we were counted as dropped): catch up
+            return msg.tick + 1
         if msg.tick < k or msg.tick > k + 100000:
             agent.counters["stale"] += 1
             continue

@@ -198,7 +198,7 @@ def test_realtime_faults_kill_and_restart_each_role(harness_factory):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_lockstep_survives_a_dead_agent(harness_factory):
+def test_lockstep_survives_a_dead_agent_and_takes_it_back(harness_factory):
     h = harness_factory(mode="lockstep", extra=["--tick-timeout", "2"])
     h.start_swarm()
     h.wait_alive([f"agent/{i}" for i in range(1, 7)] + ["leader/0", "netem/0", "adversary/0"])
@@ -209,6 +209,20 @@ def test_lockstep_survives_a_dead_agent(harness_factory):
     last = h.topology[-1]
     assert last.dropped.get("3->4", 0) > 250 and last.dropped.get("3->5", 0) > 250
     assert h.latest(4).tick > k + 250
+    # restarted with the same id, it joins the running swarm at netem's tick (from the deliveries
+    # it hears) and the lockstep waits for it again: its links deliver, its telemetry resumes
+    n3 = len(h.telemetry[3])
+    h.start("agent", 3)
+    h.wait_until(lambda: len(h.telemetry[3]) > n3 + 20, 120, "agent 3 back in the lockstep")
+    joined = h.telemetry[3][n3]
+    assert joined.tick > k + 300, (joined.tick, k)
+    d0 = h.topology[-1].delivered.get("3->4", 0)
+    t0 = h.topology[-1].tick
+    h.wait_until(lambda: h.topology[-1].tick > t0 + 200, 60, "ticks go on with agent 3")
+    got = h.topology[-1].delivered.get("3->4", 0) - d0
+    # 3->4 is an edge of some of the schedule's topologies: delivered on every tick it is active
+    assert got > 0, "agent 3's links do not deliver after its restart"
+    assert all(h.latest(i).tick > t0 + 150 for i in (1, 2, 3, 4, 5, 6))
 
 
 # --------------------------------------------------------------------------------------------
