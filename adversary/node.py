@@ -71,6 +71,11 @@ def run(args: argparse.Namespace) -> int:
         node.subscribe(wire.key(run_id, "sensor", "*"), "sensor")
         node.keep(node.session.declare_queryable(wire.control_key(run_id, "adversary"), on_command))
         node.ready()
+
+        def status() -> None:
+            msg = wire.StatusMsg(role="adversary", ident=0, tick=int(round(now_s[0] / dt)), t=now_s[0], counters=dict(counters))
+            pub_status.put(wire.encode(msg))
+
         last_status = 0.0
         final: set[int] = set()
         t_end = None if end_s is None or settings.mode == "lockstep" else time.monotonic() + end_s + 60.0
@@ -79,8 +84,7 @@ def run(args: argparse.Namespace) -> int:
                 item = node.inbox.get(0.2)
                 if time.monotonic() - last_status > 1.0:
                     last_status = time.monotonic()
-                    msg = wire.StatusMsg(role="adversary", ident=0, t=now_s[0], counters=dict(counters))
-                    pub_status.put(wire.encode(msg))
+                    status()
                 if t_end is not None and time.monotonic() > t_end:
                     break
                 if item is None:
@@ -120,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
                         break
                     # the others' last ones (or resends) come soon after; a dead agent's never
                     t_end = min(t_end or 1e30, time.monotonic() + (0.5 if settings.mode == "realtime" else 1.0))
+            status()  # the final one: `phalanx up` prints the last status of every process
         finally:
             node.linger()
     return 0
