@@ -76,6 +76,29 @@ def test_lockstep_up_equals_simulate(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(400)
+@pytest.mark.parametrize("method", ["paper", "no-compensation", "standard"])
+def test_lockstep_equals_simulate_for_the_other_methods(tmp_path, method):
+    """The processes step every method's law (the paper's nonlinear compensation included) as the
+    simulator does; 0.3 s, relative to the values (the paper method grows at ~5 /s)."""
+    from phalanx.design import design
+    from phalanx.scenario import load_scenario
+    from phalanx.simulate import simulate
+
+    out = tmp_path / "a.json"
+    r = _phalanx("up", "paper-case1", "--mode", "lockstep", "--duration", "0.3", "--method", method, "--json", str(out),
+                 "--no-dashboard", "--quiet", "--run", f"eq{method}{os.getpid()}", timeout=380)
+    assert r.returncode == 0, r.stderr[-3000:]
+    a = json.loads(out.read_text())
+    b = simulate(design(load_scenario("paper-case1")), method, duration_s=0.3, sample_s=0.01).to_json()
+    assert a["method"] == b["method"] == method
+    for k in ("E", "estimator_error"):
+        x, y = _arr(a[k]), _arr(b[k])
+        assert np.all(np.isfinite(x)), f"{k}: a sample is missing"
+        assert np.max(np.abs(x - y) / np.maximum(1.0, np.abs(y))) < 1e-9, (k, np.max(np.abs(x - y)))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
 def test_realtime_converges(tmp_path):
     """Realtime at 200 Hz (HIL): the run converges, E at 5, 10 and 20 s within 10 % of simulate's.
 
