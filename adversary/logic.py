@@ -106,36 +106,8 @@ class AttackBook:
             if a.start_s - 1e-12 <= t < (np.inf if a.stop_s is None else a.stop_s) - 1e-12
         ]
 
-    def _start_replay(self, spec: AttackSpec, now_s: float) -> list[str]:
-        try:
-            signal = ReplaySignal.model_validate(spec.signal)
-        except ValidationError as err:
-            path, msg = format_validation_error(err)
-            raise AttackError(f"attack.signal{('.' + path) if path else ''}: {msg}") from None
-        for i in spec.agents:
-            if i not in self.agents:
-                raise AttackError(f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})")
-        series = {}
-        for i in spec.agents:
-            try:
-                series[i] = load_replay(signal, i, self.p, _loader(), "attack.signal")
-            except ScenarioError as err:
-                raise AttackError(str(err)) from None
-        start = now_s if spec.start_s is None else float(spec.start_s)
-        stop = None if spec.duration_s is None else start + float(spec.duration_s)
-        ids = []
-        for i in spec.agents:
-            self._n += 1
-            aid = f"a{self._n}"
-            self.attacks[aid] = Attack(aid, i, signal, start, stop, "command")
-            self._replays[aid] = series[i]
-            ids.append(aid)
-        self._rebuild()
-        return ids
-
     def start(self, spec: AttackSpec, now_s: float) -> list[str]:
-        if isinstance(spec.signal, dict) and spec.signal.get("kind") == "replay":
-            return self._start_replay(spec, now_s)
+        """Register ``spec`` on each of its agents (ids ``a<n>``); nothing changes on an error."""
         try:
             signal = _SIGNAL.validate_python(spec.signal)
         except ValidationError as err:
@@ -148,6 +120,13 @@ class AttackBook:
         for i in spec.agents:
             if i not in self.agents:
                 raise AttackError(f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})")
+        series = {}
+        if isinstance(signal, ReplaySignal):  # read every recording before anything is registered
+            for i in spec.agents:
+                try:
+                    series[i] = load_replay(signal, i, self.p, _loader(), "attack.signal")
+                except ScenarioError as err:
+                    raise AttackError(str(err)) from None
         start = now_s if spec.start_s is None else float(spec.start_s)
         stop = None if spec.duration_s is None else start + float(spec.duration_s)
         ids = []
@@ -155,6 +134,8 @@ class AttackBook:
             self._n += 1
             aid = f"a{self._n}"
             self.attacks[aid] = Attack(aid, i, signal, start, stop, "command")
+            if i in series:
+                self._replays[aid] = series[i]
             ids.append(aid)
         self._rebuild()
         return ids

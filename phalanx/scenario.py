@@ -15,7 +15,7 @@ import json
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Union, get_args
 
 import numpy as np
 import yaml
@@ -167,6 +167,9 @@ AttackSignal = Annotated[
     Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, NoSignal, ReplaySignal],
     Field(discriminator="kind"),
 ]
+
+
+SIGNAL_KINDS = frozenset(get_args(m.model_fields["kind"].annotation)[0] for m in get_args(get_args(AttackSignal)[0]))
 
 
 class Attack(_Model):
@@ -468,7 +471,8 @@ def _loc(loc: tuple[Any, ...]) -> str:
 def format_validation_error(err: ValidationError) -> tuple[str, str]:
     """The first error of a pydantic ValidationError as (field path, message)."""
     first = err.errors()[0]
-    loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p in {"ramp", "bias", "sine", "polynomial", "random_walk", "none"}))
+    # a discriminated union puts the tag into the path (signal.ramp.slope): leave it out
+    loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p in SIGNAL_KINDS))
     msg = first["msg"]
     if first["type"] == "extra_forbidden":
         msg = "unknown field"
