@@ -172,7 +172,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if v is not None and (not math.isfinite(v) or v <= 0):
             raise UsageError(f"--{name} must be a positive number, got {v}")
     dt = args.dt if args.dt is not None else sc.timing.dt
-    sample = args.sample if args.sample is not None else 0.01
+    sample = args.sample if args.sample is not None else sc.timing.sample_s
     if sample < dt * (1 - 1e-9):
         raise UsageError(f"--sample {sample} must be >= dt = {dt}")
     methods = list(METHODS) if args.method == "all" else [args.method or sc.controller.method]
@@ -266,7 +266,7 @@ def build_parser(command: str | None) -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["resilient", "paper", "no-compensation", "standard", "all"], default=None)
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--dt", type=float, default=None, help="step, seconds (default: the scenario's)")
-    p.add_argument("--sample", type=float, default=None, help="output sample period, seconds (default 0.01)")
+    p.add_argument("--sample", type=float, default=None, help="output sample period, seconds (default: the scenario's timing.sample_s)")
     p.add_argument("--json", default=None, metavar="FILE")
     p.add_argument("--plots", default=None, metavar="DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
