@@ -27,6 +27,23 @@ from phalanx import wire
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def narrator(tag: str, module: str):
+    """(say, skip) for a long test: timestamped progress lines on stderr, and a module-level skip
+    that says why in the output (not only in pytest's summary)."""
+    import pytest
+
+    t0 = time.monotonic()
+
+    def say(msg: str) -> None:
+        print(f"[{tag} {time.monotonic() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    def skip(reason: str):
+        print(f"\nSKIPPED {module}: {reason}", file=sys.stderr, flush=True)
+        pytest.skip(reason, allow_module_level=True)
+
+    return say, skip
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import pytest
+from procs import narrator
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -38,16 +39,7 @@ AGENTS = [1, 2, 3, 4, 5, 6]
 T_ATTACK = 20.5  # run time of the REST attack, s: after E(18..20) is compared with the reference
 RATE = 100.0  # the compose default PHALANX_RATE
 SERVICES = ["zenoh", "recorder", "leader", "netem", "adversary", "dashboard"] + [f"agent-{i}" for i in AGENTS]
-T0 = time.monotonic()
-
-
-def say(msg: str) -> None:
-    print(f"[docker {time.monotonic() - T0:6.1f} s] {msg}", file=sys.stderr, flush=True)
-
-
-def _skip(reason: str):
-    print(f"\nSKIPPED tests/test_docker.py: {reason}", file=sys.stderr, flush=True)
-    pytest.skip(reason, allow_module_level=True)
+say, _skip = narrator("docker", "tests/test_docker.py")
 
 
 def _compose_cmd() -> list[str] | None:

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import pytest
+from procs import narrator
 
 pytestmark = [pytest.mark.netns, pytest.mark.processes, pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -36,16 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "paper-case1"
 DURATION = 4.0  # s of run time (4000 lockstep ticks)
 AGENTS = [1, 2, 3, 4, 5, 6]
-T0 = time.monotonic()
-
-
-def say(msg: str) -> None:
-    print(f"[netns {time.monotonic() - T0:6.1f} s] {msg}", file=sys.stderr, flush=True)
-
-
-def _skip(reason: str):
-    print(f"\nSKIPPED tests/test_netns.py: {reason}", file=sys.stderr, flush=True)
-    pytest.skip(reason, allow_module_level=True)
+say, _skip = narrator("netns", "tests/test_netns.py")
 
 
 if not sys.platform.startswith("linux"):
