@@ -14,9 +14,12 @@ Publishes
 
 One tick k: publish sensor(k) and estimate(k); with y^c_i(k) and delivery(k) in hand compute
 s_i = Σ a_ij ζ_j + Σ a_ik x_k and d_i = Σ a_ij + Σ a_ik, call :meth:`phalanx.dynamics.Swarm.step`
-(the same control law as ``phalanx simulate``), publish telemetry(k). In lockstep the agent waits
-for its inputs (re-publishing every 50 ms, falling back after the timeouts); in realtime it steps
-on the wall clock with the latest inputs held.
+(the same control law as ``phalanx simulate``), publish telemetry(k) on the sample grid. Both
+modes send ζ(k + 1) as soon as tick k is computed. In lockstep the agent waits for its inputs
+(re-publishing every 50 ms, falling back after the timeouts); in realtime it steps on the wall
+clock, samples its sensor at t_k, waits up to 0.8 dt for y^c(k) and delivery(k) and otherwise uses
+the newest inputs it holds (netem delivers a state in the slot of its tick: a time-triggered
+network, so on time the realtime loop is the simulator's).
 """
 
 from __future__ import annotations

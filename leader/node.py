@@ -8,7 +8,8 @@ Publishes
 
 In lockstep the leader re-publishes its state every 50 ms until the tick is done, and goes on by
 itself after ``--tick-timeout`` when netem is silent or gone. In realtime it publishes on the wall
-clock, one tick ahead (x(k + 1) leaves during slot k, stamped k + 1). A restarted leader resumes exactly: x_k(t) = expm(A0 t) x_k(0).
+clock, one tick ahead (x(k + 1) leaves during slot k, stamped k + 1). A restarted leader resumes
+exactly: x_k(t) = expm(A0 t) x_k(0).
 """
 
 from __future__ import annotations

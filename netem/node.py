@@ -253,6 +253,7 @@ def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
     epoch = Epoch.resolve(node)
     ticker = net.ticker = Ticker(epoch, dt)
     hold_s = max(0.25, 20 * dt)
+    ahead_s = max(0.5, 50 * dt)  # a state may arrive this far before its slot (sent a tick ahead)
     top_every = max(1, int(round(0.05 / dt)))
     k = ticker.current()
     prev_name = None
@@ -266,6 +267,11 @@ def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
                 continue
             src, msg, state = parsed
             recv = recv_ns * 1e-9 - epoch
+            if msg.t > recv + ahead_s or abs(msg.t - msg.tick * dt) > 0.5 * dt:
+                # a state is held for the slot of its stamp: one stamped far ahead (or whose t and
+                # tick disagree) would shadow every later one of its source
+                node.drops.drop(key, f"state stamped t = {msg.t:.6g} s (tick {msg.tick}) at run time {recv:.3f} s")
+                continue
             net.counters["estimates" if tag == "estimate" else "leader_states"] += 1
             # lateness: arrival − start of its slot (< 0: in time, it waited for its slot)
             net.lat_in.add(recv - msg.t)

@@ -308,7 +308,9 @@ class Inbox:
     """One queue for every subscription of a process; callbacks only enqueue."""
 
     def __init__(self) -> None:
-        self.q: queue.Queue[tuple[str, str, bytes, int]] = queue.Queue()
+        # SimpleQueue (C, no Condition): ~25 µs less CPU per received message than queue.Queue
+        # here (paced 3 kHz publisher: 85–92 vs 102–128 µs per message, all costs included)
+        self.q: queue.SimpleQueue[tuple[str, str, bytes, int]] = queue.SimpleQueue()
 
     def callback(self, tag: str):
         put = self.q.put_nowait
@@ -410,7 +412,8 @@ class Node:
 
         install_signal_handlers()
         # Zenoh's receive threads need the GIL to run a callback; with CPython's default 5 ms
-        # switch interval a busy main thread delays every received message by up to 5 ms
+        # switch interval a busy main thread can hold a received message up to 5 ms. Defensive:
+        # these loops mostly wait, and no change in latency or lockstep rate was measured here.
         sys.setswitchinterval(float(os.environ.get("PHALANX_SWITCH_INTERVAL_S", "0.0002")))
         zenoh.init_log_from_env_or("error")
         try:

@@ -290,8 +290,17 @@ def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
     s.put(wire.measured_key(run, 2), wire.encode(wire.MeasuredMsg(agent=5, tick=1, t=0.0, yc=[0.0, 0.0])))
     s.put(wire.delivery_key(run, 2), wire.encode(wire.DeliveryMsg(agent=2, tick=1, t=0.0, topology="G1",
                                                                inputs=[wire.LinkInput(src=77, weight=1.0, state=[0.0, 0.0])])))
+    # a valid state stamped far in the future: netem holds states for the slot of their stamp, so
+    # kept, it would shadow every later state of agent 3 (its links would die after the hold)
+    s.put(wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=10**7, t=10**7 * 0.01, zeta=[0.0, 0.0])))
+    s.put(wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=5, t=1e6, zeta=[0.0, 0.0])))
     t0 = {i: h.latest(i).tick for i in range(1, 7)}
     h.wait_until(lambda: all(h.latest(i).tick > t0[i] + 200 for i in range(1, 7)), 60, "the swarm goes on")
+    # agent 3's links still deliver (3->4 is active in G1 and G2, most of the schedule)
+    d34 = h.topology[-1].delivered.get("3->4", 0)
+    k34 = h.topology[-1].tick
+    h.wait_until(lambda: h.topology[-1].tick > k34 + 100, 30, "netem goes on")
+    assert h.topology[-1].delivered.get("3->4", 0) > d34 + 50, "a future-stamped state shadowed agent 3's"
     for n, p in h.procs.items():
         assert p.poll() is None, (n, h.log(n)[-2000:])
     h.wait_until(lambda: all(h.latest(i).counters.get("dropped_bad", 0) > 0 for i in range(1, 7)), 30, "agents count drops")
