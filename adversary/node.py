@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
             pub_status.put(wire.encode(msg))
 
         last_status = 0.0
+        seen_sensor = False
         final: set[int] = set()
         t_end = None if end_s is None or settings.mode == "lockstep" else time.monotonic() + end_s + 60.0
         try:
@@ -101,6 +102,12 @@ def run(args: argparse.Namespace) -> int:
                 if len(m.y) != p:
                     node.drops.drop(key, f"y has {len(m.y)} entries, expected {p}")
                     continue
+                if abs(m.t - m.tick * dt) > 0.5 * dt or (seen_sensor and m.t > now_s[0] + 1.0):
+                    # "now" (for attacks started by command) is the newest sensor time: one message
+                    # stamped far ahead would postpone every such attack
+                    node.drops.drop(key, f"sensor message stamped t = {m.t:.6g} s (tick {m.tick}), now is {now_s[0]:.3f} s")
+                    continue
+                seen_sensor = True
                 with lock:
                     if m.t > now_s[0]:
                         now_s[0] = m.t

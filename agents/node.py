@@ -356,12 +356,18 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
     t_begin = time.time()
     was_fallback = False
     estimate_sent = -1
+    ahead_ticks = max(60, int(round(0.5 / dt)))
 
     def absorb(item) -> None:
         nonlocal latest_m, latest_d
         tag, key, payload, recv_ns = item
         msg = agent.parse(tag, key, payload)
         if msg is None:
+            return
+        if msg.tick > k + ahead_ticks:
+            # nothing real is that far ahead of this agent's tick; kept, it would be the "newest"
+            # input for good and every real one would count as stale
+            node.drops.drop(key, f"tick {msg.tick} is far ahead of this agent's {k}")
             return
         now = recv_ns * 1e-9
         if tag == "measured":

@@ -112,7 +112,7 @@ def add_common_args(p: argparse.ArgumentParser, *, ident: bool = False) -> None:
     p.add_argument("--zenoh-mode", default=None, choices=["peer", "client", "router"], help="env PHALANX_ZENOH_MODE")
     p.add_argument("--heartbeat", default=None, metavar="FILE", help="touch FILE every second (container healthchecks)")
     p.add_argument("--epoch", default=None, help="realtime: shared time origin, unix seconds; 'auto' (default) takes it from `phalanx up`")
-    p.add_argument("--await", dest="await_", default=None, metavar="ROLE/ID[,..]", help="lockstep: also wait for these liveliness tokens before tick 0")
+    p.add_argument("--await", dest="await_", default=None, metavar="ROLE/ID[,..]", help="wait for these liveliness tokens before the first message (e.g. recorder/0), at most --start-timeout")
     p.add_argument("--tick-timeout", type=float, default=None, help="lockstep: a missing input counts as dropped after this long, s (default 5; a dead process is noticed at once)")
     p.add_argument("--sensor-timeout", type=float, default=None, help="fall back to the raw sensor after this long without y^c, s")
     p.add_argument("--start-timeout", type=float, default=None, help="wait this long for the other processes at start, s (default 120)")
@@ -471,7 +471,14 @@ class Node:
             pass
 
     def ready(self) -> None:
+        """Declare the liveliness token; then wait for the ``--await`` processes (a recorder that
+        must hear this process's first message), at most ``--start-timeout``."""
         self._token = self.session.liveliness().declare_token(wire.alive_key(self.run, self.role, self.ident))
+        if self.settings.awaited:
+            missing = self.wait_alive(self.settings.awaited, self.settings.start_timeout)
+            if missing:
+                log(self.who, f"starting without {', '.join('/'.join(m) for m in missing)} "
+                              f"(not alive after {self.settings.start_timeout:g} s)")
 
     def wait_alive(self, who: list[tuple[str, str]], timeout_s: float, what: str = "") -> list[tuple[str, str]]:
         """Wait until every (role, id) of ``who`` is alive; returns the missing ones at timeout."""

@@ -160,12 +160,15 @@ def run(args: argparse.Namespace) -> int:
     awaited = ["up/0"] + (["recorder/0"] if args.record else [])
     py = [sys.executable, "-m"]
     children: list[Child] = []
+    # with a recording, every process waits for the recorder before its first message (so the
+    # file holds all of them); netem also waits for `up` itself before tick 0
+    rec_wait = ["--await", "recorder/0"] if args.record else []
     for i in sc.follower_ids:
-        children.append(Child("agent", i, py + ["agents", settings.scenario, "--id", str(i), *common]))
+        children.append(Child("agent", i, py + ["agents", settings.scenario, "--id", str(i), *common, *rec_wait]))
     for k in sc.leader_ids:
-        children.append(Child("leader", k, py + ["leader", settings.scenario, "--id", str(k), *common]))
+        children.append(Child("leader", k, py + ["leader", settings.scenario, "--id", str(k), *common, *rec_wait]))
     children.append(Child("netem", None, py + ["netem", settings.scenario, *common, "--await", ",".join(awaited)]))
-    children.append(Child("adversary", None, py + ["adversary", settings.scenario, *common]))
+    children.append(Child("adversary", None, py + ["adversary", settings.scenario, *common, *rec_wait]))
     zflags = (["--connect", child_connect] if child_connect else []) + (["--listen", child_listen] if child_listen else [])
     if args.record:
         rec = py + ["recorder", args.record, "--run", settings.run, "--scenario", settings.scenario, *zflags]

@@ -294,8 +294,22 @@ def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
     # kept, it would shadow every later state of agent 3 (its links would die after the hold)
     s.put(wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=10**7, t=10**7 * 0.01, zeta=[0.0, 0.0])))
     s.put(wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=5, t=1e6, zeta=[0.0, 0.0])))
+    # and for the adversary's clock (it starts attacks "now" = the newest sensor time)
+    s.put(wire.sensor_key(run, 4), wire.encode(wire.SensorMsg(agent=4, tick=10**7, t=10**5, y=[0.0, 0.0])))
+    # the same for an agent's own inputs: a y^c and a delivery from the far future
+    s.put(wire.measured_key(run, 2), wire.encode(wire.MeasuredMsg(agent=2, tick=10**7, t=10**5, yc=[0.0, 0.0])))
+    s.put(wire.delivery_key(run, 2), wire.encode(wire.DeliveryMsg(agent=2, tick=10**7, t=10**5, topology="G1", inputs=[])))
+    stale0 = h.latest(2).counters.get("stale_measurement_ticks", 0)
     t0 = {i: h.latest(i).tick for i in range(1, 7)}
     h.wait_until(lambda: all(h.latest(i).tick > t0[i] + 200 for i in range(1, 7)), 60, "the swarm goes on")
+    # agent 2 still uses its measurements (not "stale" on every tick since)
+    assert h.latest(2).counters.get("stale_measurement_ticks", 0) - stale0 < 50
+    # an attack started now takes effect now, not at the far-future time
+    cmd = wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[1], signal={"kind": "bias", "value": [0.5, 0.5]}))
+    replies = list(s.get(wire.control_key(run, "adversary"), payload=wire.encode(cmd), timeout=10.0))
+    reply = wire.CommandReply.model_validate_json(replies[0].ok.payload.to_bytes())
+    assert reply.ok, reply.error
+    assert reply.data["now_s"] < 1000.0, reply.data["now_s"]
     # agent 3's links still deliver (3->4 is active in G1 and G2, most of the schedule)
     d34 = h.topology[-1].delivered.get("3->4", 0)
     k34 = h.topology[-1].tick
