@@ -23,7 +23,7 @@ import threading
 import time
 
 from phalanx import wire
-from phalanx.runtime import Node, add_common_args, load, log, sample_every, settings_from_args
+from phalanx.runtime import Node, add_common_args, load, log, sample_every, settings_from_args, stamp_problem
 
 from adversary.logic import AttackBook
 
@@ -102,10 +102,11 @@ def run(args: argparse.Namespace) -> int:
                 if len(m.y) != p:
                     node.drops.drop(key, f"y has {len(m.y)} entries, expected {p}")
                     continue
-                if abs(m.t - m.tick * dt) > 0.5 * dt or (seen_sensor and m.t > now_s[0] + 1.0):
+                problem = stamp_problem(m, dt, now_s[0] + 1.0 if seen_sensor else None)
+                if problem is not None:
                     # "now" (for attacks started by command) is the newest sensor time: one message
                     # stamped far ahead would postpone every such attack
-                    node.drops.drop(key, f"sensor message stamped t = {m.t:.6g} s (tick {m.tick}), now is {now_s[0]:.3f} s")
+                    node.drops.drop(key, problem)
                     continue
                 seen_sensor = True
                 with lock:

@@ -45,6 +45,7 @@ from phalanx.runtime import (
     n_ticks,
     sample_every,
     settings_from_args,
+    stamp_problem,
 )
 
 STATUS_EVERY_S = 1.0
@@ -364,10 +365,11 @@ def _realtime(node: Node, agent: Agent, settings, dt: float) -> None:
         msg = agent.parse(tag, key, payload)
         if msg is None:
             return
-        if msg.tick > k + ahead_ticks:
+        problem = stamp_problem(msg, dt, (k + ahead_ticks) * dt)
+        if problem is not None:
             # nothing real is that far ahead of this agent's tick; kept, it would be the "newest"
             # input for good and every real one would count as stale
-            node.drops.drop(key, f"tick {msg.tick} is far ahead of this agent's {k}")
+            node.drops.drop(key, problem)
             return
         now = recv_ns * 1e-9
         if tag == "measured":

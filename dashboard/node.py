@@ -189,7 +189,7 @@ class DashboardNode(Source):
         if kind in ("telemetry", "attack"):
             try:
                 t = orjson.loads(payload)["t"]
-                return ke, self.store._bucket(float(t))
+                return ke, self.store.bucket(float(t))
             except Exception:  # noqa: BLE001 - malformed: decoded (and counted) below
                 return None
         return ke, 0

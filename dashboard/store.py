@@ -124,7 +124,8 @@ class Store:
         self._leader_hist: dict[int, np.ndarray] = {}  # tick -> (M, r): e_i uses x_k at the agent's tick
 
     # ---- ingest (called by the node's worker thread) ----------------------------------------
-    def _bucket(self, t: float) -> int:
+    def bucket(self, t: float) -> int:
+        """The sample a run time falls in (the grid of ``sample_s``)."""
         return int(math.floor(t / self.sample_s + 1e-9))
 
     def add_telemetry(self, msg: TelemetryMsg, recv_ns: int | None = None) -> None:
@@ -148,7 +149,7 @@ class Store:
             self.method = msg.method
             if msg.tick > self.last_tick:
                 self.last_tick, self.last_t = msg.tick, msg.t
-            b = self._bucket(msg.t)
+            b = self.bucket(msg.t)
             if went_back:
                 self._restart()
             if b > self._last_bucket:
@@ -185,7 +186,7 @@ class Store:
             self.counters["attack"] += 1
             self.latest_ya[k] = msg.ya
             self.attack_active[msg.agent] = list(msg.active)
-            b = self._bucket(msg.t)
+            b = self.bucket(msg.t)
             if b > self._last_bucket:
                 self._pending_attack.setdefault(b, {})[msg.agent] = msg.ya
             self.version += 1

@@ -31,7 +31,18 @@ import time
 import numpy as np
 
 from phalanx import wire
-from phalanx.runtime import Epoch, Latency, Node, Ticker, add_common_args, load, log, n_ticks, settings_from_args
+from phalanx.runtime import (
+    Epoch,
+    Latency,
+    Node,
+    Ticker,
+    add_common_args,
+    load,
+    log,
+    n_ticks,
+    settings_from_args,
+    stamp_problem,
+)
 
 from netem.logic import NetemLogic
 
@@ -267,10 +278,11 @@ def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
                 continue
             src, msg, state = parsed
             recv = recv_ns * 1e-9 - epoch
-            if msg.t > recv + ahead_s or abs(msg.t - msg.tick * dt) > 0.5 * dt:
+            problem = stamp_problem(msg, dt, recv + ahead_s)
+            if problem is not None:
                 # a state is held for the slot of its stamp: one stamped far ahead (or whose t and
                 # tick disagree) would shadow every later one of its source
-                node.drops.drop(key, f"state stamped t = {msg.t:.6g} s (tick {msg.tick}) at run time {recv:.3f} s")
+                node.drops.drop(key, problem)
                 continue
             net.counters["estimates" if tag == "estimate" else "leader_states"] += 1
             # lateness: arrival − start of its slot (< 0: in time, it waited for its slot)

@@ -182,6 +182,20 @@ def sample_every(settings: Settings, sc, dt: float) -> int:
     return max(1, int(round(sample / dt)))
 
 
+def stamp_problem(msg: Any, dt: float, latest_ok_t: float | None) -> str | None:
+    """Why a well-formed message's stamp cannot be used, or None.
+
+    Its ``t`` must be its ``tick`` times dt, and (when ``latest_ok_t`` is given) not later than
+    that: a state, measurement or sensor time far in the future would otherwise be a source's
+    "newest" for good and shadow every real one (netem, agents, the adversary's clock).
+    """
+    if abs(msg.t - msg.tick * dt) > 0.5 * dt:
+        return f"stamped t = {msg.t:.6g} s but tick {msg.tick} (dt = {dt:g} s)"
+    if latest_ok_t is not None and msg.t > latest_ok_t:
+        return f"stamped t = {msg.t:.6g} s (tick {msg.tick}), far ahead of {latest_ok_t:.3f} s"
+    return None
+
+
 def n_ticks(settings: Settings, dt: float) -> int | None:
     return None if settings.duration is None else int(round(settings.duration / dt))
 

@@ -32,7 +32,7 @@ from typing import Any
 
 from phalanx import wire
 from phalanx.errors import PhalanxError
-from phalanx.runtime import Node, add_common_args, env_for_children, settings_from_args
+from phalanx.runtime import Node, add_common_args, env_for_children, sample_every, settings_from_args
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if settings.sample is not None and settings.sample < dt * (1 - 1e-9):
         raise PhalanxError(f"--sample {settings.sample} must be >= dt = {dt}")
     # the grid the processes publish telemetry on (phalanx.runtime.sample_every), and so the --json's
-    sample = max(dt, settings.sample if settings.sample is not None else sc.timing.sample_s)
+    sample = sample_every(settings, sc, dt) * dt
     if args.record and not _has_module("recorder"):
         raise PhalanxError("--record: the recorder is not available in this build (recorder/__main__.py is missing)")
     want_dash = args.dashboard
@@ -176,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
             rec += ["--duration", repr(settings.duration)]
         if dt != sc.timing.dt:
             rec += ["--dt", repr(dt)]
-        if sample != sc.timing.sample_s:
+        if not math.isclose(sample, sc.timing.sample_s, rel_tol=1e-9):
             rec += ["--sample", repr(sample)]
         children.append(Child("recorder", None, rec))
     if want_dash:
