@@ -1,7 +1,7 @@
 """The adversary's book of attacks, pure (no Zenoh, no clock).
 
 y^c_i = y_i + φ_i y^a_i(t) (SensorFDIModel): y^a_i(t) is the sum of every attack on agent i in
-force at t, evaluated with :class:`phalanx.attacks.AttackSchedule` — the same code the reference
+force at t, evaluated with :class:`phalanx.core.attacks.AttackSchedule` — the same code the reference
 simulator uses, so a lockstep run injects exactly what ``phalanx simulate`` does. The scenario's
 attacks are loaded at start (ids ``scenario-<n>``); attacks started by command (ids ``a<n>``) use
 the scenario's signal models, start at ``start_s`` (run time; null = now) and, with a
@@ -11,7 +11,7 @@ Replay attack (in the scenario or by command): ``{"kind": "replay", "file": "run
 "offset_s": 0.0, "loop": true}`` substitutes agent i's sensor stream with agent ``source_agent``'s
 (default i) recorded y from an MCAP recording, from ``offset_s`` into it, looped:
 y^a_i = y_recorded(t − start + offset) − y_i(t), so y^c_i = y_recorded. The recording is read
-once at start by :func:`recorder.mcapio.recorded_sensor_series`.
+once at start by :func:`phalanx.core.mcapio.recorded_sensor_series`.
 """
 
 from __future__ import annotations
@@ -22,16 +22,16 @@ from typing import Any
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
-from phalanx.attacks import AttackSchedule, load_replay
-from phalanx.errors import PhalanxError, ScenarioError
-from phalanx.scenario import AttackSignal, ReplaySignal, check_signal, format_validation_error
-from phalanx.wire import AdversaryCommand, AttackSpec, CommandReply
+from phalanx.core.attacks import AttackSchedule, load_replay
+from phalanx.core.errors import PhalanxError, ScenarioError
+from phalanx.core.scenario import AttackSignal, ReplaySignal, check_signal, format_validation_error
+from phalanx.core.wire import AdversaryCommand, AttackSpec, CommandReply
 
 _SIGNAL = TypeAdapter(AttackSignal)
 
 
 def _loader():
-    from recorder.mcapio import recorded_sensor_series
+    from phalanx.core.mcapio import recorded_sensor_series
 
     return recorded_sensor_series
 

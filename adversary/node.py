@@ -3,8 +3,8 @@
 Subscribes
     ``sensor/*``        the plants' true y_i
 Queryable
-    ``ctl/adversary``   a :class:`phalanx.wire.AdversaryCommand` (start, stop, clear, list) →
-                        :class:`phalanx.wire.CommandReply`
+    ``ctl/adversary``   a :class:`phalanx.core.wire.AdversaryCommand` (start, stop, clear, list) →
+                        :class:`phalanx.core.wire.CommandReply`
 Publishes
     ``measured/<i>``    y^c_i = y_i + φ_i y^a_i(t) (pass-through when no attack is in force)
     ``attack/<i>``      the true injected y^a_i(t) and the active attack ids (evaluation only), on the
@@ -22,8 +22,8 @@ import argparse
 import threading
 import time
 
-from phalanx import wire
-from phalanx.runtime import Node, add_common_args, load, log, sample_every, settings_from_args, stamp_problem
+from phalanx.core import wire
+from phalanx.shell.runtime import Node, add_common_args, load, log, sample_every, settings_from_args, stamp_problem
 
 from adversary.logic import AttackBook
 

@@ -11,6 +11,6 @@ def _early_stop(signum, frame):  # until the runtime installs its own handlers (
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
-from phalanx.runtime import exit_now  # noqa: E402
+from phalanx.shell.runtime import exit_now  # noqa: E402
 
 exit_now("agent")

@@ -13,7 +13,7 @@ Publishes
     ``alive/agent/<i>`` liveliness token
 
 One tick k: publish sensor(k) and estimate(k); with y^c_i(k) and delivery(k) in hand compute
-s_i = Σ a_ij ζ_j + Σ a_ik x_k and d_i = Σ a_ij + Σ a_ik, call :meth:`phalanx.dynamics.Swarm.step`
+s_i = Σ a_ij ζ_j + Σ a_ik x_k and d_i = Σ a_ij + Σ a_ik, call :meth:`phalanx.core.dynamics.Swarm.step`
 (the same control law as ``phalanx simulate``), publish telemetry(k) on the sample grid. Both
 modes send ζ(k + 1) as soon as tick k is computed. In lockstep the agent waits for its inputs
 (re-publishing every 50 ms, falling back after the timeouts); in realtime it steps on the wall
@@ -31,8 +31,8 @@ from collections import deque
 
 import numpy as np
 
-from phalanx import wire
-from phalanx.runtime import (
+from phalanx.core import wire
+from phalanx.shell.runtime import (
     RESEND_S,
     Epoch,
     Latency,
@@ -59,7 +59,7 @@ class Agent:
     """The state and the step of one follower; the Zenoh loop is in :func:`run`."""
 
     def __init__(self, node: Node, sc, design, method: str, dt: float, ident: int):
-        from phalanx.dynamics import Swarm
+        from phalanx.core.dynamics import Swarm
 
         self.node = node
         self.sc = sc

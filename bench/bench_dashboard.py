@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dashboard.fake import FakeSwarm  # noqa: E402
-from phalanx.scenario import load_scenario, scenario_from_dict  # noqa: E402
+from phalanx.core.scenario import load_scenario, scenario_from_dict  # noqa: E402
 
 
 def _free_port() -> int:

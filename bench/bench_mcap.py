@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PHALANX_ZENOH_CONNECT": "", "PHALANX_ZENOH_LISTEN": ""}
 
-from recorder import mcapio  # noqa: E402
+from phalanx.core import mcapio  # noqa: E402
 
 
 def free_port() -> int:

@@ -4,7 +4,7 @@
    (bench/raw_chain.py: the same processes and messages per tick, no control code).
 2. Realtime: deadline-miss ratio and sensor→controller / neighbour latency p50/p99 at
    100, 200, 500 and 1000 Hz (Case 1).
-3. Lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.generate.random_scenario).
+3. Lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario).
 
 Rates are measured on the ticks after start-up (netem's TopologyMsg arrival times at the bench's
 seed session), so the seconds of imports per process do not count.
@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from procs import Harness  # noqa: E402
 
-from phalanx import wire  # noqa: E402
+from phalanx.core import wire  # noqa: E402
 
 
 def _rate_from(times: list[tuple[int, float]], skip: int) -> float:
@@ -50,7 +50,7 @@ def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path) -> float:
         wire.topology_key(h.run), lambda s: arrivals.append((_tick(s.payload.to_bytes()), time.perf_counter()))
     )
     try:
-        from phalanx.scenario import load_scenario
+        from phalanx.core.scenario import load_scenario
 
         sc = load_scenario(scenario)
         h.start_swarm(followers=sc.follower_ids, leaders=sc.leader_ids)
@@ -180,9 +180,9 @@ def main() -> int:
             print(f"{r:>8.0f} {st['miss_ratio']:>11.3f} {st['netem_miss_ratio']:>11.3f} {st['sensor_to_controller_p50']:>11.3f} "
                   f"{st['sensor_to_controller_p99']:>11.3f} {st['neighbour_p50']:>11.3f} {st['neighbour_p99']:>11.3f}", flush=True)
     if "scale" not in skip:
-        from phalanx.generate import random_scenario
+        from phalanx.core.generate import random_scenario
 
-        print("\n## Lockstep scale (random heterogeneous swarms, phalanx.generate)")
+        print("\n## Lockstep scale (random heterogeneous swarms, phalanx.core.generate)")
         print(f"{'agents':>7} {'processes':>10} {'ticks/s':>10}")
         for n in [int(x) for x in a.sizes.split(",") if x]:
             sc = random_scenario(n, seed=1)

@@ -19,12 +19,12 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from phalanx.design import design
-from phalanx.dynamics import Swarm
-from phalanx.generate import random_scenario
-from phalanx.scenario import load_scenario
-from phalanx.schedule import build_schedule
-from phalanx.simulate import simulate
+from phalanx.core.design import design
+from phalanx.core.dynamics import Swarm
+from phalanx.core.generate import random_scenario
+from phalanx.core.scenario import load_scenario
+from phalanx.core.schedule import build_schedule
+from phalanx.core.simulate import simulate
 
 
 def global_model(d, method: str = "resilient"):
@@ -93,8 +93,8 @@ def bench_case1(quick: bool) -> None:
     t0 = time.perf_counter()
     zs = sw.z0.copy()
     xl = np.array(d.scenario.leaders[0].x0, float)
-    from phalanx.attacks import AttackSchedule
-    from phalanx.dynamics import LeaderExosystem
+    from phalanx.core.attacks import AttackSchedule
+    from phalanx.core.dynamics import LeaderExosystem
 
     exo = LeaderExosystem(sw.A0, sw.C0, dt)
     atk = [AttackSchedule.from_attacks([a for a in d.scenario.attacks if a.agent == i], 2) for i in sw.ids]

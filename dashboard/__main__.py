@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from dashboard.app import configure, run
-from phalanx.errors import PhalanxError
+from phalanx.core.errors import PhalanxError
 
 
 def main(argv: list[str] | None = None) -> int:

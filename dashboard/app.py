@@ -59,8 +59,8 @@ from dashboard.models import (
     check_network,
 )
 from dashboard.store import Source, SourceUnavailable
-from phalanx.scenario import Scenario
-from phalanx.wire import AdversaryCommand, AttackSpec, NetemCommand, encode, encode_dict
+from phalanx.core.scenario import Scenario
+from phalanx.core.wire import AdversaryCommand, AttackSpec, NetemCommand, encode, encode_dict
 
 MAX_BODY_BYTES = 16 * 1024
 STATIC = Path(__file__).with_name("static")
@@ -227,7 +227,7 @@ def create_app(
             if callable(design_json):
                 design_future.set_result(design_json())
             else:
-                from phalanx.design import design
+                from phalanx.core.design import design
 
                 design_future.set_result(design(sc).to_json())
         except Exception as err:  # a scenario that cannot be designed: report, do not crash
@@ -545,7 +545,7 @@ def _bind(host: str, port: int) -> socket.socket:
         sock.bind((host, port))
     except OSError as err:
         sock.close()
-        from phalanx.errors import PhalanxError
+        from phalanx.core.errors import PhalanxError
 
         raise PhalanxError(f"cannot bind {host}:{port}: {err.strerror}") from None
     sock.listen(128)
@@ -567,9 +567,9 @@ def run(args: argparse.Namespace) -> int:
 
     from dashboard.node import DashboardNode, zenoh_config
     from dashboard.store import Store, SwarmShape
-    from phalanx.errors import PhalanxError
-    from phalanx.scenario import load_scenario
-    from phalanx.wire import _check_run
+    from phalanx.core.errors import PhalanxError
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.wire import _check_run
 
     sc = load_scenario(args.scenario)
     try:

@@ -7,7 +7,7 @@ sizes (48 agents) the 2-core test machine cannot run as real processes.
 Publishes (under ``phalanx/<run>/``) ``telemetry/i``, ``attack/i``, ``leader/k``,
 ``netem/topology`` each tick and declares ``alive/agent/i``, ``alive/leader/k``, ``alive/netem/0``,
 ``alive/adversary/0``; answers ``ctl/adversary`` (start/stop/clear/list) and ``ctl/netem``
-(topology/resume/partition/loss/heal/state) with :class:`phalanx.wire.CommandReply`.
+(topology/resume/partition/loss/heal/state) with :class:`phalanx.core.wire.CommandReply`.
 The tracking error decays like exp(-t) plus, under an attack, ``leak`` times the estimate lag
 (``--method standard`` lets it grow with the attack instead).
 """
@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from phalanx.attacks import SignalEval
-from phalanx.scenario import Scenario, load_scenario
-from phalanx.schedule import build_schedule
-from phalanx.wire import (
+from phalanx.core.attacks import SignalEval
+from phalanx.core.scenario import Scenario, load_scenario
+from phalanx.core.schedule import build_schedule
+from phalanx.core.wire import (
     AdversaryCommand,
     AttackMsg,
     AttackSpec,
@@ -123,7 +123,7 @@ class FakeSwarm:
                 a: AttackSpec = cmd.attack  # type: ignore[assignment]
                 from pydantic import TypeAdapter
 
-                from phalanx.scenario import AttackSignal
+                from phalanx.core.scenario import AttackSignal
 
                 sig = TypeAdapter(AttackSignal).validate_python(a.signal)
                 ident = f"a{next(self._ids)}"

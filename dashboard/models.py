@@ -1,7 +1,7 @@
 """Request and response models of the dashboard's REST API (what /docs shows).
 
 Requests are strict: unknown fields, NaN and inf are refused, the attack signal is one of the
-scenario's signal models (:mod:`phalanx.scenario`), and :func:`check_attack` /
+scenario's signal models (:mod:`phalanx.core.scenario`), and :func:`check_attack` /
 :func:`check_network` check what needs the running scenario (agent ids, vector length p, topology
 names). Every refusal names the field: ``signal.slope: expected length 2, got 3``.
 """
@@ -13,8 +13,8 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from phalanx.errors import ScenarioError
-from phalanx.scenario import (
+from phalanx.core.errors import ScenarioError
+from phalanx.core.scenario import (
     BiasSignal,
     PolynomialSignal,
     RampSignal,

@@ -22,7 +22,7 @@ import orjson
 import zenoh
 
 from dashboard.store import Source, SourceUnavailable, Store
-from phalanx.wire import (
+from phalanx.core.wire import (
     AdversaryCommand,
     AttackMsg,
     BadMessage,
@@ -47,10 +47,10 @@ COALESCE_ABOVE = 1000  # a batch longer than this is coalesced (see DashboardNod
 
 
 def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str | None = None) -> zenoh.Config:
-    """The shared process config of :func:`phalanx.runtime.zenoh_config` (multicast scouting off,
+    """The shared process config of :func:`phalanx.shell.runtime.zenoh_config` (multicast scouting off,
     explicit endpoints, no 500 ms wait at open, 1 s lease) from the dashboard's flags."""
-    from phalanx.runtime import Settings
-    from phalanx.runtime import zenoh_config as shared
+    from phalanx.shell.runtime import Settings
+    from phalanx.shell.runtime import zenoh_config as shared
 
     given: dict[str, Any] = {}
     if connect:

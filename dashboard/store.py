@@ -9,7 +9,7 @@ Telemetry arrives per agent and per tick. Samples are bucketed on a grid of ``sa
 time (server-side downsampling at ingest: an agent publishing every 1 ms tick costs one dict
 assignment per message). A bucket is closed when every follower has reported in it, or when a
 bucket ``max_pending`` later has started; missing agents are filled with their latest values.
-At a closed bucket the paper's metrics are computed (one definition, :func:`phalanx.simulate.metrics`
+At a closed bucket the paper's metrics are computed (one definition, :func:`phalanx.core.simulate.metrics`
 when the agents do not send e_i themselves): E = (1/N) sqrt(Σ‖e_i‖²) and the leader-estimate
 error max_i ‖ζ_i − Σ_k γ_k x_k‖.
 """
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from phalanx.scenario import Scenario
-from phalanx.wire import AttackMsg, LeaderMsg, StatusMsg, TelemetryMsg, TopologyMsg
+from phalanx.core.scenario import Scenario
+from phalanx.core.wire import AttackMsg, LeaderMsg, StatusMsg, TelemetryMsg, TopologyMsg
 
 
 @dataclass(frozen=True)

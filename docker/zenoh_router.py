@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     hb = Path(args.heartbeat) if args.heartbeat else None
     beacon = None
     if not args.no_epoch:
-        from phalanx import wire
+        from phalanx.core import wire
 
         run = args.run or wire.DEFAULT_RUN
         given = os.environ.get("PHALANX_EPOCH", "auto").strip()

@@ -20,8 +20,8 @@ import time
 import numpy as np
 import scipy.linalg as sla
 
-from phalanx import wire
-from phalanx.runtime import (
+from phalanx.core import wire
+from phalanx.shell.runtime import (
     RESEND_S,
     Epoch,
     Node,
@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         )
     A0 = np.array(sc.leader_dynamics.A0, float)
     C0 = np.array(sc.leader_dynamics.C0, float)
-    # the exosystem exactly as phalanx.dynamics.LeaderExosystem steps it (x @ expm(A0 dt)^T),
+    # the exosystem exactly as phalanx.core.dynamics.LeaderExosystem steps it (x @ expm(A0 dt)^T),
     # without importing the design stack
     Phi_T = sla.expm(A0 * dt).T
     x0 = np.array(sc.leaders[sc.leader_ids.index(ident)].x0, float)

@@ -2,7 +2,7 @@
 follower hears, and the per-link impairments.
 
 A link j→i is *active* at tick k when the edge is in the topology in force — σ(t_k) from the
-scenario's schedule (:func:`phalanx.schedule.build_schedule`), or a topology forced by command —
+scenario's schedule (:func:`phalanx.core.schedule.build_schedule`), or a topology forced by command —
 and, under a partition, j and i are in the same group. On top, each link may lose messages
 (Bernoulli, or Gilbert–Elliott: a good state that delivers and a bad state that loses with
 probability p) and delay them (a fixed delay plus a uniform jitter in [0, jitter]). Every draw
@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from phalanx.errors import PhalanxError
-from phalanx.wire import CommandReply, NetemCommand
+from phalanx.core.errors import PhalanxError
+from phalanx.core.wire import CommandReply, NetemCommand
 
 EPS_T = 1e-9
 
@@ -104,7 +104,7 @@ class NetemLogic:
     scenario
         The scenario (its topologies' edges, follower and leader ids).
     schedule
-        The :class:`phalanx.schedule.TickSchedule` of σ.
+        The :class:`phalanx.core.schedule.TickSchedule` of σ.
     rng
         Draws of loss and jitter.
     """

@@ -4,8 +4,8 @@ Subscribes
     ``estimate/*``      ζ_j of every follower
     ``leader/*``        x_k of every leader
 Queryable
-    ``ctl/netem``       a :class:`phalanx.wire.NetemCommand` (topology, resume, partition, loss,
-                        heal, state) → :class:`phalanx.wire.CommandReply`
+    ``ctl/netem``       a :class:`phalanx.core.wire.NetemCommand` (topology, resume, partition, loss,
+                        heal, state) → :class:`phalanx.core.wire.CommandReply`
 Publishes
     ``net/<i>``         DeliveryMsg(k): what follower i hears at tick k, with the edge weights
     ``netem/topology``  TopologyMsg(k): the active topology and per-edge delivered/dropped
@@ -30,8 +30,8 @@ import time
 
 import numpy as np
 
-from phalanx import wire
-from phalanx.runtime import (
+from phalanx.core import wire
+from phalanx.shell.runtime import (
     Epoch,
     Latency,
     Node,
@@ -53,7 +53,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 class Netem:
     def __init__(self, node: Node, sc, d, dt: float, horizon_s: float, seed: int):
-        from phalanx.schedule import build_schedule
+        from phalanx.core.schedule import build_schedule
 
         self.node = node
         self.sc = sc

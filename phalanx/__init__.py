@@ -1,9 +1,13 @@
 """Phalanx: resilient formation tracking of heterogeneous swarms (Feng & Hu) as real processes.
 
-The ``phalanx`` package is the pure core: scenario schema, gain design and the paper's
-conditions, per-agent step functions, the reference simulator, and the wire schemas. It reads no
-clock and opens no socket; the process packages (agents, leader, netem, adversary, dashboard,
-recorder) are thin shells over it.
+Three layers, each importing only the ones below it (``lint-imports`` checks it):
+
+- :mod:`phalanx.core` — pure: scenario schema, graphs and schedule, gain design and the
+  certificate, per-agent step functions, the reference simulator, attacks, wire schemas, metrics,
+  the MCAP reader/writer. No Zenoh, HTTP, processes, clocks or environment.
+- :mod:`phalanx.shell` — settings, the Zenoh node, clocks, ``phalanx up`` and the CLI.
+- the process packages ``agents``, ``leader``, ``netem``, ``adversary``, ``dashboard``,
+  ``recorder``: each a thin loop over the two.
 """
 
 __version__ = "0.1.0"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from phalanx.errors import PhalanxError
+from phalanx.core.errors import PhalanxError
 from recorder import node
 
 

@@ -6,7 +6,7 @@ channel). Publishes nothing; declares the liveliness token ``phalanx/<run>/alive
 once it is subscribed, so ``phalanx up --record`` can wait for it before starting the run.
 
 The Zenoh callbacks only enqueue ``(key, payload bytes, receive time)``; a writer thread owns the
-:class:`~recorder.mcapio.RecordingWriter`, flushes it every ``--flush-s`` (≤ 1 s of data at
+:class:`~phalanx.core.mcapio.RecordingWriter`, flushes it every ``--flush-s`` (≤ 1 s of data at
 risk on SIGKILL) and, on SIGTERM/SIGINT, keeps receiving until nothing is in flight (≤ 1 s),
 drains the queue and finishes the file (summary, per-key counts, stats). With ``--scenario`` the
 (effective: ``--dt``/``--duration``/``--sample`` applied) scenario is attached at start and the
@@ -33,9 +33,10 @@ from typing import Any
 
 import orjson
 
-from phalanx import __version__, wire
-from phalanx.errors import PhalanxError
-from recorder import mcapio
+from phalanx import __version__
+from phalanx.core import wire
+from phalanx.core.errors import PhalanxError
+from phalanx.core import mcapio
 
 log = logging.getLogger("phalanx.recorder")
 
@@ -47,7 +48,7 @@ class RecorderError(PhalanxError):
 
 
 # --------------------------------------------------------------------------------------------
-# Zenoh session helpers (the config is phalanx.runtime's)
+# Zenoh session helpers (the config is phalanx.shell.runtime's)
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -86,9 +87,9 @@ class ZenohSettings:
 
 
 def zenoh_config(s: ZenohSettings):
-    """The processes' Zenoh config (:func:`phalanx.runtime.zenoh_config`: multicast off, gossip on,
+    """The processes' Zenoh config (:func:`phalanx.shell.runtime.zenoh_config`: multicast off, gossip on,
     listen on loopback when connecting, 1 s lease), so the recorder joins the mesh like any peer."""
-    from phalanx import runtime
+    from phalanx.shell import runtime
 
     return runtime.zenoh_config(
         runtime.Settings(run=s.run, zenoh_mode=s.mode, zenoh_connect=",".join(s.connect), zenoh_listen=",".join(s.listen))
@@ -131,7 +132,7 @@ def write_heartbeat(path: str | None, status: dict[str, Any]) -> None:
 
 def effective_scenario(ref: str, *, dt: float | None = None, duration_s: float | None = None,
                        sample_s: float | None = None):
-    from phalanx.scenario import load_scenario
+    from phalanx.core.scenario import load_scenario
 
     sc = load_scenario(ref)
     upd = {k: v for k, v in (("dt", dt), ("duration_s", duration_s), ("sample_s", sample_s)) if v is not None}
@@ -276,7 +277,7 @@ class Recorder:
 def _design_attachment(rec: Recorder, sc) -> None:
     """Compute the design certificate off the hot path and attach it when ready."""
     try:
-        from phalanx.design import design
+        from phalanx.core.design import design
 
         rec.attach_later(mcapio.ATT_DESIGN, orjson.dumps(design(sc).to_json(), option=orjson.OPT_SERIALIZE_NUMPY))
     except Exception as err:  # noqa: BLE001 - a design failure must not stop the recording

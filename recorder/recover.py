@@ -2,7 +2,7 @@
 
 A recorder killed with SIGKILL leaves a file without summary or footer (and its open chunk lost);
 the stock reader refuses it. This copies every complete record into a new, finished file with the
-per-key counts recomputed (see :func:`recorder.mcapio.salvage`). Pure file I/O: no Zenoh.
+per-key counts recomputed (see :func:`phalanx.core.mcapio.salvage`). Pure file I/O: no Zenoh.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from recorder import mcapio
+from phalanx.core import mcapio
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

@@ -8,11 +8,11 @@ the past run as if live. The schedule is the recorded receive times (``log_time`
 lost). Liveliness changes are not replayed.
 
 Subscribes to nothing. Publishes ``phalanx/<replay run>/<kind>/...`` (the recorded keys),
-``status/replay/0`` (a :class:`~phalanx.wire.StatusMsg` every 0.5 s: position, duration, rate,
+``status/replay/0`` (a :class:`~phalanx.core.wire.StatusMsg` every 0.5 s: position, duration, rate,
 paused) and declares ``alive/replay/0``.
 
 Control (the dashboard's REST maps onto it) — the Zenoh queryable ``phalanx/<replay run>/ctl/replay``
-takes a JSON object and replies a :class:`~phalanx.wire.CommandReply` whose ``data`` is the state::
+takes a JSON object and replies a :class:`~phalanx.core.wire.CommandReply` whose ``data`` is the state::
 
     {"op": "pause"} | {"op": "resume"} | {"op": "step", "n": 1} | {"op": "seek", "t": 2.5}
     | {"op": "rate", "rate": 4.0} | {"op": "status"}
@@ -42,9 +42,9 @@ from typing import Any
 import numpy as np
 import orjson
 
-from phalanx import wire
-from phalanx.errors import PhalanxError
-from recorder import mcapio
+from phalanx.core import wire
+from phalanx.core.errors import PhalanxError
+from phalanx.core import mcapio
 from recorder.node import ZenohSettings, add_zenoh_args, install_stop_handlers, open_session, write_heartbeat
 
 

@@ -3,9 +3,9 @@
 Reads the scenario stored in the recording (``scenario.json`` attachment; ``--scenario``
 overrides or replaces it), decodes the ``telemetry/*``, ``leader/*``, ``attack/*`` and
 ``netem/topology`` channels against the wire models, and rebuilds the result with
-:func:`phalanx.telemetry.sim_result_from_messages` — the function ``phalanx up --json`` uses on
+:func:`phalanx.core.telemetry.sim_result_from_messages` — the function ``phalanx up --json`` uses on
 live messages — so the JSON is the ``phalanx simulate --json`` object of the recorded run, and
-the figures are :func:`phalanx.plots.simulation_figures`'. Pure reading: no Zenoh.
+the figures are :func:`phalanx.core.plots.simulation_figures`'. Pure reading: no Zenoh.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from phalanx import wire
-from phalanx.errors import PhalanxError
-from recorder import mcapio
+from phalanx.core import wire
+from phalanx.core.errors import PhalanxError
+from phalanx.core import mcapio
 
 
 class ReportError(PhalanxError):
@@ -64,7 +64,7 @@ def read_run_messages(rec: mcapio.Recording) -> RunMessages:
 
 
 def load_recorded_scenario(rec: mcapio.Recording, override: str | None):
-    from phalanx.scenario import load_scenario, scenario_from_dict
+    from phalanx.core.scenario import load_scenario, scenario_from_dict
 
     if override:
         return load_scenario(override)
@@ -77,7 +77,7 @@ def load_recorded_scenario(rec: mcapio.Recording, override: str | None):
 def results_from_recording(rec: mcapio.Recording, *, scenario: str | None = None, dt: float | None = None,
                            sample_s: float | None = None, last_tick: int | None = None):
     """(scenario, {method: SimResult}, RunMessages) of a recording."""
-    from phalanx.telemetry import sim_result_from_messages
+    from phalanx.core.telemetry import sim_result_from_messages
 
     sc = load_recorded_scenario(rec, scenario)
     msgs = read_run_messages(rec)
@@ -116,7 +116,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from phalanx.simulate import result_json
+    from phalanx.core.simulate import result_json
 
     if not args.out and not args.json:
         raise ReportError("nothing to do: give --out DIR and/or --json FILE")
@@ -144,8 +144,8 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(out))
         print(f"wrote {args.json}", file=sys.stderr)
     if args.out:
-        from phalanx.design import classify_topologies
-        from phalanx.plots import simulation_figures
+        from phalanx.core.graphs import classify_topologies
+        from phalanx.core.plots import simulation_figures
 
         files = simulation_figures(SimpleNamespace(connected=classify_topologies(sc)), results, Path(args.out))
         print(f"wrote {len(files)} figures to {args.out}", file=sys.stderr)

@@ -18,7 +18,7 @@ from collections import Counter
 
 import orjson
 
-from phalanx import wire
+from phalanx.core import wire
 from recorder.node import ZenohSettings, add_zenoh_args, open_session
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phalanx.design import design
-from phalanx.scenario import load_scenario
+from phalanx.core.design import design
+from phalanx.core.scenario import load_scenario
 
 # The paper's Section V parameters (a, b, c, d, e) of agents 1..6, typed in from the paper.
 PAPER_PARAMS = [(-1, 1, 0, 1, 1), (-1.5, 2, 0, 1, 1), (-2, 3, 0, 1, 1), (2.5, 4, 4, 1, 1), (3, 5, 5, 1, 1), (3.5, 6, 6, 1, 1)]

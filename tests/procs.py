@@ -22,7 +22,7 @@ from pathlib import Path
 
 import zenoh
 
-from phalanx import wire
+from phalanx.core import wire
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from adversary.logic import AttackBook
-from phalanx.attacks import AttackSchedule
-from phalanx.scenario import load_scenario
-from phalanx.wire import AdversaryCommand, AttackSpec
+from phalanx.core.attacks import AttackSchedule
+from phalanx.core.scenario import load_scenario
+from phalanx.core.wire import AdversaryCommand, AttackSpec
 
 
 @pytest.fixture

@@ -11,9 +11,9 @@ from importlib import resources
 import pytest
 import yaml
 
-from phalanx.cli import main
+from phalanx.shell.cli import main
 
-BASE = yaml.safe_load(resources.files("phalanx.presets").joinpath("paper-case1.yaml").read_text())
+BASE = yaml.safe_load(resources.files("phalanx.core.presets").joinpath("paper-case1.yaml").read_text())
 
 
 def mutate(path: str, value):
@@ -156,7 +156,7 @@ def test_the_committed_json_schema_is_the_current_one():
     import json
     from pathlib import Path
 
-    from phalanx.scenario import scenario_json_schema
+    from phalanx.core.scenario import scenario_json_schema
 
     committed = json.loads((Path(__file__).resolve().parents[1] / "docs" / "scenario.schema.json").read_text())
     assert committed == json.loads(json.dumps(scenario_json_schema())), "run: phalanx schema > docs/scenario.schema.json"

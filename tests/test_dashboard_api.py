@@ -14,9 +14,9 @@ from fastapi.testclient import TestClient
 
 from dashboard.app import create_app
 from dashboard.store import Source, SourceUnavailable, Store, SwarmShape
-from phalanx.scenario import load_scenario
-from phalanx.simulate import metrics
-from phalanx.wire import AdversaryCommand, AttackMsg, LeaderMsg, NetemCommand, TelemetryMsg, TopologyMsg
+from phalanx.core.scenario import load_scenario
+from phalanx.core.simulate import metrics
+from phalanx.core.wire import AdversaryCommand, AttackMsg, LeaderMsg, NetemCommand, TelemetryMsg, TopologyMsg
 
 TOKEN = "s3cret-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -22,7 +22,7 @@ import pytest
 import zenoh
 
 from dashboard.fake import FakeSwarm
-from phalanx.scenario import load_scenario
+from phalanx.core.scenario import load_scenario
 
 pytestmark = [pytest.mark.processes, pytest.mark.timeout(180)]
 
@@ -155,7 +155,7 @@ def test_overload_coalescing_serves_what_every_message_would(tmp_path):
 
     from dashboard import node as dnode
     from dashboard.store import Store, SwarmShape
-    from phalanx import wire
+    from phalanx.core import wire
 
     sc = load_scenario("paper-case1")
     rng = np.random.default_rng(3)

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 
 from dashboard.app import create_app
-from phalanx.scenario import load_scenario
+from phalanx.core.scenario import load_scenario
 from test_dashboard_api import AUTH, TOKEN, FakeSource, _fill
 
 _sc = load_scenario("paper-case1")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_PARAMS, paper_plant
-from phalanx.design import certify_compensation, design, invariant_zeros
-from phalanx.errors import AssumptionError
-from phalanx.scenario import load_scenario, scenario_from_dict
+from phalanx.core.design import certify_compensation, design, invariant_zeros
+from phalanx.core.errors import AssumptionError
+from phalanx.core.scenario import load_scenario, scenario_from_dict
 
 # Printed in Section V (Case 1)
 K2_PRINTED = [[2, -12], [4.5, -9], [6, -8], [50.25, -74.25], [69.6, -82.8], [90.5, -91.5]]

@@ -367,9 +367,9 @@ def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
     t_first = pts[0][0]
     assert t_first < 2.0, f"the swarm joined late: first complete sample at t = {t_first:.2f} s"
 
-    from phalanx.design import design
-    from phalanx.scenario import load_scenario
-    from phalanx.simulate import simulate
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.simulate import simulate
 
     ref = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1.0 / RATE, sample_s=0.01)
     assert abs(pts[0][1] - ref.E[0]) <= 1e-6 * ref.E[0], "the recorded run did not start from the scenario's state"

@@ -1,5 +1,5 @@
 """The MCAP layer without Zenoh: writing, independent reading, salvage, the sensor series of the
-replay attack, the report's equality with phalanx.telemetry, and the replay player's control."""
+replay attack, the report's equality with phalanx.core.telemetry, and the replay player's control."""
 
 from __future__ import annotations
 
@@ -15,10 +15,11 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
-from phalanx import wire
-from phalanx.scenario import load_scenario
-from phalanx.telemetry import results_from_messages
-from recorder import mcapio, recover, replay, report
+from phalanx.core import wire
+from phalanx.core.scenario import load_scenario
+from phalanx.core.telemetry import results_from_messages
+from phalanx.core import mcapio
+from recorder import recover, replay, report
 from recorder.synth import messages_of_tick
 
 RUN = "rec-test"

@@ -16,7 +16,7 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
-from recorder import mcapio
+from phalanx.core import mcapio
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -29,7 +29,7 @@ SAMPLE = 0.01  # the preset's timing.sample_s
 
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
-    pytest.importorskip("phalanx.up")
+    pytest.importorskip("phalanx.shell.up")
     tmp = tmp_path_factory.mktemp("lockstep")
     rec, live = tmp / "run.mcap", tmp / "live.json"
     r = subprocess.run(
@@ -59,7 +59,7 @@ def test_every_tick_of_every_stream_is_recorded(lockstep_run):
     every = int(round(SAMPLE / DT))
     grid = set(range(0, n + 1, every)) | {n}
     for topic in [*kinds["attack"], *kinds["telemetry"]]:
-        # telemetry and the attack truth go out on the sample grid (phalanx.runtime.sample_every)
+        # telemetry and the attack truth go out on the sample grid (phalanx.shell.runtime.sample_every)
         assert grid <= ticks[topic], (topic, sorted(grid - ticks[topic])[:5])
         assert ticks[topic] == grid, (topic, sorted(ticks[topic] - grid)[:5])
     for topic in [*kinds["net"], *kinds["netem"]]:

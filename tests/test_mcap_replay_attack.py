@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from adversary.logic import AttackBook
-from phalanx import wire
-from phalanx.design import design
-from phalanx.dynamics import LeaderExosystem, Swarm
-from phalanx.scenario import load_scenario
-from phalanx.schedule import build_schedule
-from phalanx.simulate import metrics, simulate
-from recorder import mcapio
+from phalanx.core import wire
+from phalanx.core.design import design
+from phalanx.core.dynamics import LeaderExosystem, Swarm
+from phalanx.core.scenario import load_scenario
+from phalanx.core.schedule import build_schedule
+from phalanx.core.simulate import metrics, simulate
+from phalanx.core import mcapio
 
 T0_NS = 1_790_000_000_000_000_000
 DURATION = 3.0
@@ -83,7 +83,7 @@ def test_replay_attack_bad_inputs_name_the_problem(nominal, tmp_path):
 
 
 def closed_loop(d, method: str, book: AttackBook | None, duration_s: float) -> dict[str, np.ndarray]:
-    """The reference simulator's loop (phalanx.simulate) with y^c from an AttackBook."""
+    """The reference simulator's loop (phalanx.core.simulate) with y^c from an AttackBook."""
     sc = d.scenario
     dt = sc.timing.dt
     n_ticks = int(round(duration_s / dt))
@@ -163,7 +163,7 @@ def test_what_the_controllers_do_against_a_replay_attack(nominal):
 
 
 def _with_replay(sc, file: str, method: str = "standard"):
-    from phalanx.scenario import Attack, ReplaySignal
+    from phalanx.core.scenario import Attack, ReplaySignal
 
     attack = Attack(agent=1, signal=ReplaySignal(kind="replay", file=file, offset_s=1.5), start_s=1.0)
     return sc.model_copy(update={"attacks": [attack], "controller": sc.controller.model_copy(update={"method": method})})

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from netem.logic import NetemLogic
-from phalanx.scenario import load_scenario
-from phalanx.schedule import build_schedule
-from phalanx.wire import NetemCommand
+from phalanx.core.scenario import load_scenario
+from phalanx.core.schedule import build_schedule
+from phalanx.core.wire import NetemCommand
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ import numpy as np
 import orjson
 import pytest
 
-from phalanx import wire
+from phalanx.core import wire
 from procs import ROOT, Harness
 
 pytestmark = [pytest.mark.processes]
@@ -55,9 +55,9 @@ def harness_factory(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_lockstep_up_equals_simulate(tmp_path):
-    from phalanx.design import design
-    from phalanx.scenario import load_scenario
-    from phalanx.simulate import simulate
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.simulate import simulate
 
     out = tmp_path / "a.json"
     r = _phalanx("up", "paper-case1", "--mode", "lockstep", "--duration", "2", "--json", str(out), "--no-dashboard",
@@ -80,9 +80,9 @@ def test_lockstep_up_equals_simulate(tmp_path):
 def test_lockstep_equals_simulate_for_the_other_methods(tmp_path, method):
     """The processes step every method's law (the paper's nonlinear compensation included) as the
     simulator does; 0.3 s, relative to the values (the paper method grows at ~5 /s)."""
-    from phalanx.design import design
-    from phalanx.scenario import load_scenario
-    from phalanx.simulate import simulate
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.simulate import simulate
 
     out = tmp_path / "a.json"
     r = _phalanx("up", "paper-case1", "--mode", "lockstep", "--duration", "0.3", "--method", method, "--json", str(out),
@@ -108,9 +108,9 @@ def test_realtime_converges(tmp_path):
     forwarded what it held when its own tick began (the neighbours' states of tick k − 1 or k − 2),
     and at 200 Hz E(20) came out 19 % below simulate's.
     """
-    from phalanx.design import design
-    from phalanx.scenario import load_scenario
-    from phalanx.simulate import simulate
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.simulate import simulate
 
     rate = 200.0
     out = tmp_path / "c.json"
@@ -161,7 +161,7 @@ def test_realtime_faults_kill_and_restart_each_role(harness_factory):
     h.wait_until(lambda: h.latest(3).tick > first.tick + 500, 60, "agent 3 runs 5 s")
     # its leader estimate reconverges: ζ_3 against x_0 at the same tick, from the leader's
     # exact solution
-    from phalanx.scenario import load_scenario
+    from phalanx.core.scenario import load_scenario
     import scipy.linalg as sla
 
     sc = load_scenario("paper-case1")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phalanx.attacks import AttackSchedule
-from phalanx.design import classify_topologies
-from phalanx.scenario import Attack, load_scenario, scenario_from_dict
-from phalanx.schedule import build_schedule
+from phalanx.core.attacks import AttackSchedule
+from phalanx.core.graphs import classify_topologies
+from phalanx.core.scenario import Attack, load_scenario, scenario_from_dict
+from phalanx.core.schedule import build_schedule
 
 
 def test_explicit_schedule_statistics(case1):

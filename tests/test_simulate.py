@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from phalanx.cli import main
-from phalanx.design import design
-from phalanx.dynamics import Swarm
-from phalanx.scenario import load_scenario
-from phalanx.simulate import fit_rate, simulate
+from phalanx.shell.cli import main
+from phalanx.core.design import design
+from phalanx.core.dynamics import Swarm
+from phalanx.core.scenario import load_scenario
+from phalanx.core.simulate import fit_rate, simulate
 
 METHODS = ("resilient", "paper", "no-compensation", "standard")
 
@@ -22,7 +22,7 @@ def continuous_closed_loop(d, T: float):
 
     Written from the paper's equations (DistributedLeaderEstimator, ResilientObserver, the
     internal-model attack estimator of MATH.md §4, ResilientDistributedSensorAlgorithm), not
-    from phalanx.dynamics, and integrated by solve_ivp with tight tolerances.
+    from phalanx.core.dynamics, and integrated by solve_ivp with tight tolerances.
     """
     sc = d.scenario
     A0 = np.array(sc.leader_dynamics.A0)

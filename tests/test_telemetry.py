@@ -1,17 +1,17 @@
-"""phalanx.telemetry rebuilds `phalanx simulate --json` from per-agent messages."""
+"""phalanx.core.telemetry rebuilds `phalanx simulate --json` from per-agent messages."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from phalanx.attacks import AttackSchedule
-from phalanx.design import design
-from phalanx.dynamics import LeaderExosystem, Swarm
-from phalanx.scenario import load_scenario
-from phalanx.schedule import build_schedule
-from phalanx.simulate import simulate
-from phalanx.telemetry import results_from_messages
-from phalanx.wire import AttackMsg, LeaderMsg, TelemetryMsg, TopologyMsg
+from phalanx.core.attacks import AttackSchedule
+from phalanx.core.design import design
+from phalanx.core.dynamics import LeaderExosystem, Swarm
+from phalanx.core.scenario import load_scenario
+from phalanx.core.schedule import build_schedule
+from phalanx.core.simulate import simulate
+from phalanx.core.telemetry import results_from_messages
+from phalanx.core.wire import AttackMsg, LeaderMsg, TelemetryMsg, TopologyMsg
 
 
 def _messages(d, duration, drop_leader_every=0):

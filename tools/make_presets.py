@@ -1,4 +1,4 @@
-"""Regenerate phalanx/presets/*.yaml (the paper's numbers, plus seeded initial states).
+"""Regenerate phalanx/core/presets/*.yaml (the paper's numbers, plus seeded initial states).
 
 Run: python tools/make_presets.py. The YAML files are the source of truth once written; this
 script documents where every number came from.

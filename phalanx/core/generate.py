@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from phalanx.scenario import Scenario, scenario_from_dict
+from phalanx.core.scenario import Scenario, scenario_from_dict
 
 
 def random_scenario(n_agents: int, *, seed: int = 0, extra_edges: float = 0.5, duration_s: float = 20.0, dt: float = 0.001) -> Scenario:

@@ -4,7 +4,7 @@ Pure (no Zenoh): ``phalanx up --json`` feeds it what it heard live, ``phalanx re
 MCAP recording holds. The sampling rule is the reference simulator's: sample s is tick
 ``k = s·every`` with ``every = round(sample_s / dt)``, and every quantity of sample s is the state
 *at* tick k, before the step from k (an agent's TelemetryMsg(k) carries exactly that). The metrics
-are :func:`phalanx.simulate.metrics`, so the numbers are those of ``phalanx simulate`` whenever the
+are :func:`phalanx.core.simulate.metrics`, so the numbers are those of ``phalanx simulate`` whenever the
 messages are.
 
 Gaps are tolerated: a follower with no TelemetryMsg at a sampled tick (dead, restarting, lost)
@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-from phalanx.scenario import Scenario
-from phalanx.simulate import DIVERGED, SimResult, metrics, result_json
-from phalanx.wire import AttackMsg, LeaderMsg, TelemetryMsg, TopologyMsg
+from phalanx.core.scenario import Scenario
+from phalanx.core.simulate import DIVERGED, SimResult, metrics, result_json
+from phalanx.core.wire import AttackMsg, LeaderMsg, TelemetryMsg, TopologyMsg
 
 
 def _last_by(items: list[Any], key: Any) -> dict[Any, Any]:

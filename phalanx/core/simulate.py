@@ -1,6 +1,6 @@
 """The reference simulator: every follower, leader, the network and the adversary in one process.
 
-It wires the step functions of :mod:`phalanx.dynamics` with the sampled-data information pattern
+It wires the step functions of :mod:`phalanx.core.dynamics` with the sampled-data information pattern
 the distributed runtime uses: at tick k every agent samples y^c_i(t_k) = y_i(t_k) + y^a_i(t_k),
 the estimates ζ_j(t_k) of its in-neighbours under σ(t_k) and the leader states it hears; these
 are held over the step. Results are sampled every ``sample_s`` and carry the paper's metrics:
@@ -16,10 +16,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from phalanx.attacks import AttackSchedule, ReplayLoader
-from phalanx.design import Design
-from phalanx.dynamics import LeaderExosystem, Swarm
-from phalanx.schedule import build_schedule
+from phalanx.core.attacks import AttackSchedule, ReplayLoader
+from phalanx.core.gains import Design
+from phalanx.core.dynamics import LeaderExosystem, Swarm
+from phalanx.core.schedule import build_schedule
 
 DIVERGED = 1e150
 
@@ -126,7 +126,7 @@ def simulate(
     progress
         Called as ``progress(done_ticks, total_ticks)`` now and then.
     replay_loader
-        Reads the recording of a replay attack (``recorder.mcapio.recorded_sensor_series``);
+        Reads the recording of a replay attack (``phalanx.core.mcapio.recorded_sensor_series``);
         needed only when the scenario has one.
     """
     sc = design.scenario

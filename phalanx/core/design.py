@@ -1,12 +1,12 @@
 """Gain design and the paper's conditions, as a certificate.
 
-From a :class:`~phalanx.scenario.Scenario` this module computes, per follower, the regulator
+From a :class:`~phalanx.core.scenario.Scenario` this module computes, per follower, the regulator
 solutions (SystemDynamicRegulatedEquation, FormationRegulatorEquation), K1, K2, K3
 (FormationTrackingCondition), the observer and attack-estimator gains for every method, and, for
 the swarm, K0 (Theorem 1, made well-posed) with the certificate of Theorems 1/3 and the LMI test of
 whether the paper's compensation (SensorCompensationSignal) is sound on each agent (MATH.md §4).
 
-Assumption violations raise :class:`~phalanx.errors.AssumptionError` naming the agent or graph;
+Assumption violations raise :class:`~phalanx.core.errors.AssumptionError` naming the agent or graph;
 sufficient conditions that fail are warnings in the certificate.
 """
 
@@ -14,22 +14,23 @@ from __future__ import annotations
 
 import math
 import warnings as _warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
 from scipy.signal import place_poles
 
-from phalanx.errors import AssumptionError, DesignError
-from phalanx.graphs import (
-    Graph,
+from phalanx.core.errors import AssumptionError, DesignError
+from phalanx.core.graphs import (
     build_graph,
+    classify_topologies,
     containment_target_report,
     graph_certificate,
-    spanning_tree_report,
 )
-from phalanx.scenario import Follower, Scenario
+from phalanx.core.gains import AgentDesign, Design, _cplx
+from phalanx.core.scenario import Follower, Scenario
+from phalanx.core.schedule import build_schedule
 
 TOL = 1e-8
 
@@ -181,69 +182,6 @@ def certify_compensation(A_rho: np.ndarray, B_rho: np.ndarray, C_bar: np.ndarray
 
 # --------------------------------------------------------------------------------------------
 # Results
-
-
-@dataclass(frozen=True)
-class AgentDesign:
-    """Everything designed for one follower; arrays are read-only by convention."""
-
-    id: int
-    n: int
-    m: int
-    p: int
-    nh: int
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    Ah: np.ndarray
-    Ch: np.ndarray
-    X: np.ndarray
-    U: np.ndarray
-    Xh: np.ndarray
-    Uh: np.ndarray
-    K1: np.ndarray
-    K2: np.ndarray
-    K3: np.ndarray
-    L: np.ndarray
-    M: np.ndarray
-    L_im: np.ndarray
-    M_im: np.ndarray
-    N: np.ndarray  # (d, p, p)
-    L_std: np.ndarray
-    paper_G: np.ndarray  # ρ̄ = paper_G ỹ
-    paper_G_source: str
-    A_rho: np.ndarray
-    regulator_residual: float
-    formation_residual: float
-    residual_zeros: np.ndarray
-    paper_certified: bool
-    passified: bool
-    internal_model_observable: bool
-    closed_loop_poles: np.ndarray
-    observer_poles: dict[str, np.ndarray]
-    notes: tuple[str, ...] = ()
-
-
-@dataclass(frozen=True)
-class Design:
-    """The design of a whole scenario: per-agent gains, K0 and the certificate."""
-
-    scenario: Scenario
-    method: str
-    agents: tuple[AgentDesign, ...]
-    K0: np.ndarray
-    graphs: dict[str, Graph]
-    connected: dict[str, bool]
-    certificate: dict[str, Any] = field(default_factory=dict)
-
-    def agent(self, agent_id: int) -> AgentDesign:
-        for a in self.agents:
-            if a.id == agent_id:
-                return a
-        raise KeyError(agent_id)
-
-    def to_json(self) -> dict[str, Any]:
-        return design_to_json(self)
 
 
 # --------------------------------------------------------------------------------------------
@@ -537,22 +475,6 @@ def design_K0(sc: Scenario) -> K0Result:
 # Whole-scenario design and certificate
 
 
-def classify_topologies(sc: Scenario) -> dict[str, bool]:
-    """Membership of Ξ_c for every topology: declared (and checked) or classified."""
-    out: dict[str, bool] = {}
-    for name, topo in sc.topologies.items():
-        g = build_graph(sc, name, topo)
-        ok, unreached = spanning_tree_report(g)
-        if topo.connected is True and not ok:
-            ids = [sc.follower_ids[i] for i in unreached]
-            what = (
-                "has no directed spanning tree rooted at the leader"
-                if len(sc.leaders) == 1
-                else "does not reach every uninformed follower from a well-informed one (Assumption 5)"
-            )
-            raise AssumptionError(f"topology {name}: declared connected but {what}; followers {ids} are not reached")
-        out[name] = ok if topo.connected is None else bool(topo.connected)
-    return out
 
 
 def design(sc: Scenario, *, method: str | None = None) -> Design:
@@ -565,8 +487,6 @@ def design(sc: Scenario, *, method: str | None = None) -> Design:
     DesignError
         A design step fails.
     """
-    from phalanx.schedule import build_schedule
-
     method = method or sc.controller.method
     A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
     bad = pbh_rank_deficiency(A0, C0, stacked="v", unstable_only=True)
@@ -576,7 +496,7 @@ def design(sc: Scenario, *, method: str | None = None) -> Design:
     agents = tuple(design_agent(sc, f) for f in sc.followers)
     connected = classify_topologies(sc)
     graphs = {name: build_graph(sc, name) for name in sc.topologies}
-    sched = build_schedule(sc)
+    sched = build_schedule(sc, connected=connected)
     used = list(dict.fromkeys(sched.names))
     if not any(connected[n] for n in used):
         raise AssumptionError(
@@ -620,7 +540,6 @@ def _certificate(sc, agents, graphs, connected, used, gc, k0: K0Result, sched) -
     if not tau_ok:
         warnings.append(f"the schedule's average dwell time {tau_act:.4g} s is not above τ_a,min = {tau_a_min:.4g} s")
     # Convergence as it is, independent of the sufficient conditions: the error system of each Ξ_c graph.
-    r = np.array(sc.leader_dynamics.A0).shape[0]
     A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
     abscissa = {n: estimator_abscissa(graphs[n].H, A0, k0.K0 @ C0) for n in used}
     for n in used:
@@ -696,66 +615,3 @@ def _certificate(sc, agents, graphs, connected, used, gc, k0: K0Result, sched) -
         "notes": notes,
         "agents": agent_rows,
     }
-
-
-# --------------------------------------------------------------------------------------------
-# JSON
-
-
-def _cplx(z: np.ndarray) -> list[list[float]]:
-    z = np.asarray(z, dtype=complex)
-    order = np.lexsort((z.imag, z.real))
-    return [[float(v.real), float(v.imag)] for v in z[order]]
-
-
-def _clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _clean(v.tolist())
-    if isinstance(v, (np.floating,)):
-        return _clean(float(v))
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
-
-
-def design_to_json(d: Design) -> dict[str, Any]:
-    agents = []
-    for a in d.agents:
-        agents.append(
-            {
-                "id": a.id,
-                "K1": a.K1.tolist(),
-                "K2": a.K2.tolist(),
-                "K3": a.K3.tolist(),
-                "L": a.L.tolist(),
-                "M": a.M.tolist(),
-                "N": a.N.tolist(),
-                "L_im": a.L_im.tolist(),
-                "M_im": a.M_im.tolist(),
-                "L_std": a.L_std.tolist(),
-                "X": a.X.tolist(),
-                "U": a.U.tolist(),
-                "Xh": a.Xh.tolist(),
-                "Uh": a.Uh.tolist(),
-                "closed_loop_poles": _cplx(a.closed_loop_poles),
-                "observer_poles": _cplx(a.observer_poles[d.method]),
-                "observer_poles_by_method": {k: _cplx(v) for k, v in a.observer_poles.items()},
-            }
-        )
-    return _clean(
-        {
-            "scenario": d.scenario.name,
-            "method": d.method,
-            "agents": agents,
-            "K0": d.K0.tolist(),
-            "certificate": d.certificate,
-        }
-    )

@@ -19,11 +19,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from phalanx.errors import PhalanxError
+from phalanx.core.errors import PhalanxError
 
 # name -> (module, help)
 EXTERNAL: dict[str, tuple[str, str]] = {
-    "up": ("phalanx.up", "start the whole swarm as processes over Zenoh"),
+    "up": ("phalanx.shell.up", "start the whole swarm as processes over Zenoh"),
     "agent": ("agents.node", "run one follower process"),
     "leader": ("leader.node", "run one leader process"),
     "netem": ("netem.node", "run the network emulator"),
@@ -129,8 +129,8 @@ def print_design_table(j: dict[str, Any]) -> None:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
-    from phalanx.design import design
-    from phalanx.scenario import load_scenario
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     d = design(sc, method=args.method)
@@ -162,9 +162,9 @@ def _progress(desc: str, enabled: bool):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from phalanx.design import design
-    from phalanx.scenario import METHODS, load_scenario
-    from phalanx.simulate import simulate
+    from phalanx.core.design import design
+    from phalanx.core.scenario import METHODS, load_scenario
+    from phalanx.core.simulate import simulate
 
     sc = load_scenario(args.scenario)
     for name in ("duration", "dt", "sample"):
@@ -178,7 +178,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     methods = list(METHODS) if args.method == "all" else [args.method or sc.controller.method]
     loader = None
     if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
-        from recorder.mcapio import recorded_sensor_series as loader  # the recording is read once, here
+        from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
     d = design(sc)
     results = {}
     show = sys.stderr.isatty() and not args.quiet
@@ -201,7 +201,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out))
         print(f"wrote {args.json}", file=sys.stderr)
-    from phalanx.simulate import fit_rate
+    from phalanx.core.simulate import fit_rate
 
     r0 = next(iter(results.values()))
     t_end = float(r0.times[-1])
@@ -217,7 +217,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             if r.diverged_at is None:
                 print(f"{sc.name} [{m}]: E(t) rate {fit_rate(r.times, r.E, 0.25 * t_end, t_end):.3g} /s", file=sys.stderr)
     if args.plots:
-        from phalanx.plots import paper_divergence_figure, simulation_figures
+        from phalanx.core.plots import paper_divergence_figure, simulation_figures
 
         files = simulation_figures(d, results, Path(args.plots))
         if "paper" in results:
@@ -227,14 +227,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
-    from phalanx.scenario import scenario_json_schema
+    from phalanx.core.scenario import scenario_json_schema
 
     print(json.dumps(scenario_json_schema(), indent=2))
     return 0
 
 
 def cmd_presets(args: argparse.Namespace) -> int:
-    from phalanx.scenario import load_scenario, preset_names
+    from phalanx.core.scenario import load_scenario, preset_names
 
     for name in preset_names():
         sc = load_scenario(name)

@@ -9,7 +9,7 @@ everything at other endpoints instead.
 
 It prints what runs where, a one-line progress status, stops everything on Ctrl-C/SIGTERM or at
 ``--duration``, and exits non-zero when a process failed. ``--json FILE`` writes the
-``phalanx simulate --json`` object computed (by :mod:`phalanx.telemetry`) from the telemetry the
+``phalanx simulate --json`` object computed (by :mod:`phalanx.core.telemetry`) from the telemetry the
 processes published. In realtime it broadcasts the shared epoch once every process is alive
 (``status/up/0``, ``stats.epoch``).
 """
@@ -30,9 +30,9 @@ from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
-from phalanx import wire
-from phalanx.errors import PhalanxError
-from phalanx.runtime import Node, add_common_args, env_for_children, sample_every, settings_from_args
+from phalanx.core import wire
+from phalanx.core.errors import PhalanxError
+from phalanx.shell.runtime import Node, add_common_args, env_for_children, sample_every, settings_from_args
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -112,7 +112,7 @@ class Collector:
 
 
 def run(args: argparse.Namespace) -> int:
-    from phalanx.scenario import load_scenario
+    from phalanx.core.scenario import load_scenario
 
     settings = settings_from_args(args)
     sc = load_scenario(settings.scenario)  # (a design error is reported by the agents, one line each)
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     dt = 1.0 / settings.rate if (settings.mode == "realtime" and settings.rate) else sc.timing.dt
     if settings.sample is not None and settings.sample < dt * (1 - 1e-9):
         raise PhalanxError(f"--sample {settings.sample} must be >= dt = {dt}")
-    # the grid the processes publish telemetry on (phalanx.runtime.sample_every), and so the --json's
+    # the grid the processes publish telemetry on (phalanx.shell.runtime.sample_every), and so the --json's
     sample = sample_every(settings, sc, dt) * dt
     if args.record and not _has_module("recorder"):
         raise PhalanxError("--record: the recorder is not available in this build (recorder/__main__.py is missing)")
@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     for line in summary:
         print(line, file=sys.stderr)
     if args.json:
-        from phalanx.telemetry import results_from_messages
+        from phalanx.core.telemetry import results_from_messages
 
         tel, bad_t = collector.decoded("telemetry", wire.TelemetryMsg)
         lead, _ = collector.decoded("leader", wire.LeaderMsg)

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phalanx.scenario import Scenario
+from phalanx.core.graphs import classify_topologies
+from phalanx.core.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -73,8 +74,11 @@ class TickSchedule:
         return tau, share, switches
 
 
-def build_schedule(sc: Scenario, horizon_s: float | None = None) -> TickSchedule:
-    """The scenario's σ in ticks. A generated schedule is drawn (seeded) to cover the horizon."""
+def build_schedule(sc: Scenario, horizon_s: float | None = None, *, connected: dict[str, bool] | None = None) -> TickSchedule:
+    """The scenario's σ in ticks. A generated schedule is drawn (seeded) to cover the horizon.
+
+    ``connected`` (membership of Ξ_c per topology) is computed when not given.
+    """
     dt = sc.timing.dt
     s = sc.schedule
     if s.segments is not None:
@@ -83,9 +87,8 @@ def build_schedule(sc: Scenario, horizon_s: float | None = None) -> TickSchedule
         return TickSchedule(names, lengths, s.repeat, dt)
     g = s.generate
     assert g is not None
-    from phalanx.design import classify_topologies  # local: design imports schedule
-
-    connected = classify_topologies(sc)
+    if connected is None:
+        connected = classify_topologies(sc)
     conn = [n for n in g.topologies if connected[n]]
     disc = [n for n in g.topologies if not connected[n]]
     rng = np.random.default_rng(g.seed)

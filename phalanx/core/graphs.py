@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phalanx.scenario import Scenario, Topology
+from phalanx.core.errors import AssumptionError
+from phalanx.core.scenario import Scenario, Topology
 
 
 @dataclass(frozen=True)
@@ -168,3 +169,20 @@ def containment_target_report(g: Graph) -> list[int]:
         if 0 < heard.size < row.size or (heard.size and not np.allclose(heard, heard[0])):
             bad.append(i)
     return bad
+
+def classify_topologies(sc: Scenario) -> dict[str, bool]:
+    """Membership of Ξ_c for every topology: declared (and checked) or classified."""
+    out: dict[str, bool] = {}
+    for name, topo in sc.topologies.items():
+        g = build_graph(sc, name, topo)
+        ok, unreached = spanning_tree_report(g)
+        if topo.connected is True and not ok:
+            ids = [sc.follower_ids[i] for i in unreached]
+            what = (
+                "has no directed spanning tree rooted at the leader"
+                if len(sc.leaders) == 1
+                else "does not reach every uninformed follower from a well-informed one (Assumption 5)"
+            )
+            raise AssumptionError(f"topology {name}: declared connected but {what}; followers {ids} are not reached")
+        out[name] = ok if topo.connected is None else bool(topo.connected)
+    return out

@@ -6,7 +6,7 @@ t. Replay substitutes a recorded sensor stream, y^a = y_recorded(τ) − y(t): i
 y_i(t), so it is kept apart (:meth:`AttackSchedule.replay_value`). The simulator and the adversary
 process both use this class, so they inject the same thing.
 
-Recordings are read by a *loader* the caller passes (``recorder.mcapio.recorded_sensor_series``):
+Recordings are read by a *loader* the caller passes (``phalanx.core.mcapio.recorded_sensor_series``):
 the core does not read MCAP itself.
 """
 
@@ -17,8 +17,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from phalanx.errors import PhalanxError, ScenarioError
-from phalanx.scenario import Attack, ReplaySignal
+from phalanx.core.errors import PhalanxError, ScenarioError
+from phalanx.core.scenario import Attack, ReplaySignal
 
 # loader(file, source_agent, offset_s, loop) -> series, with series(τ) -> y_recorded (p,) and .p
 ReplayLoader = Callable[[str, int, float, bool], Any]

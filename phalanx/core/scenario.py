@@ -3,7 +3,7 @@
 A scenario is plain data (pydantic v2), read from YAML or JSON or named by a shipped preset
 (``paper-case1``, ``paper-case2``, ``stable-agents``). Shapes are checked here, once, with the
 field path in every message (``followers[3].A: expected 3x3, got 3x2``); the code that applies a
-scenario lives in :mod:`phalanx.design` and :mod:`phalanx.simulate`.
+scenario lives in :mod:`phalanx.core.design` and :mod:`phalanx.core.simulate`.
 
 Conventions: an edge ``[j, i]`` or ``[j, i, w]`` means *i receives from j* (j→i) with weight w
 (default 1). ``j`` may be a follower or a leader id; ``i`` must be a follower.
@@ -21,7 +21,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from phalanx.errors import ScenarioError
+from phalanx.core.errors import ScenarioError
 
 Matrix = list[list[float]]
 Vector = list[float]
@@ -501,7 +501,7 @@ def scenario_from_dict(data: Any, source: str | None = None) -> Scenario:
 
 
 def preset_names() -> list[str]:
-    files = resources.files("phalanx.presets")
+    files = resources.files("phalanx.core.presets")
     return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".yaml"))
 
 
@@ -529,7 +529,7 @@ def load_scenario(ref: str | Path) -> Scenario:
             raise ScenarioError(
                 "", f"unknown preset (presets: {', '.join(preset_names())}; or give a .yaml/.json file)", source
             )
-        text = resources.files("phalanx.presets").joinpath(f"{ref}.yaml").read_text()
+        text = resources.files("phalanx.core.presets").joinpath(f"{ref}.yaml").read_text()
     try:
         if path.suffix.lower() == ".json":
             data = json.loads(text)

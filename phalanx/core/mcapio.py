@@ -3,7 +3,7 @@
 Layout of a recording (profile ``phalanx``):
 
 - one channel per key expression, ``message_encoding = json``, the schema of the key's message
-  model (``jsonschema`` encoding, named after the model, from :func:`phalanx.wire.json_schema`);
+  model (``jsonschema`` encoding, named after the model, from :func:`phalanx.core.wire.json_schema`);
   the payload is the received bytes, never re-encoded;
 - ``log_time`` = receive time (epoch ns, forced monotonic), ``publish_time`` = the run time ``t``
   of the message (ns), ``sequence`` = its ``tick``;
@@ -34,8 +34,9 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from phalanx import __version__, wire
-from phalanx.errors import PhalanxError
+from phalanx import __version__
+from phalanx.core import wire
+from phalanx.core.errors import PhalanxError
 
 PROFILE = "phalanx"
 LIBRARY = f"phalanx-recorder/{__version__}"
@@ -434,7 +435,7 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
 class SensorSeries:
     """y_recorded(offset_s + τ) by zero-order hold over the recorded samples, looped if asked.
 
-    ``times`` are the recorded run times t of agent ``agent``'s :class:`~phalanx.wire.SensorMsg`
+    ``times`` are the recorded run times t of agent ``agent``'s :class:`~phalanx.core.wire.SensorMsg`
     (sorted, unique ticks), ``values`` the y's. Called with τ (scalar or array, seconds since the
     attack started) it returns shape ``τ.shape + (p,)``.
     """

@@ -46,10 +46,10 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg as sla
 
-from phalanx.design import AgentDesign, Design
-from phalanx.scenario import Follower
+from phalanx.core.gains import AgentDesign, Design
+from phalanx.core.scenario import METHODS, Follower
 
-METHODS = ("resilient", "paper", "no-compensation", "standard")
+
 
 
 @dataclass(frozen=True)

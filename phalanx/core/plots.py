@@ -1,7 +1,7 @@
 """Figures of a run, readable at a glance (matplotlib, PNG).
 
 The same function draws the figures of `phalanx simulate --plots` and `phalanx report`, from
-:class:`~phalanx.simulate.SimResult` objects, so a recording and a simulation look alike.
+:class:`~phalanx.core.simulate.SimResult` objects, so a recording and a simulation look alike.
 Figure numbers in the titles refer to the paper (Case 1: Figs. 3–7; Case 2: Figs. 9, 11).
 """
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phalanx.simulate import SimResult
+from phalanx.core.simulate import SimResult
 
 METHOD_STYLE = {
     "resilient": dict(color="#1b7837", lw=2.0),

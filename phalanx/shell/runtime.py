@@ -1,7 +1,7 @@
 """What every Phalanx process shares: settings, the Zenoh session, liveliness, drop logging, clocks.
 
 The math modules stay Zenoh-free; this module is the edge every process package (``agents``,
-``leader``, ``netem``, ``adversary``, ``phalanx.up``) builds on:
+``leader``, ``netem``, ``adversary``, ``phalanx.shell.up``) builds on:
 
 - :class:`Settings` — the common flags with environment overrides (``PHALANX_RUN``,
   ``PHALANX_MODE``, ``PHALANX_ZENOH_CONNECT``, ``PHALANX_ZENOH_LISTEN``, ``PHALANX_ZENOH_MODE``,
@@ -39,8 +39,8 @@ import numpy as np
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from phalanx import wire
-from phalanx.errors import PhalanxError
+from phalanx.core import wire
+from phalanx.core.errors import PhalanxError
 
 RESEND_S = 0.05  # lockstep: re-publish this tick's messages when nothing moved for this long
 LINGER_S = 0.3  # before closing: let the last messages leave the tx queues
@@ -157,7 +157,7 @@ def load(settings: Settings, *, with_design: bool = True):
     Only the agents need the design (importing it pulls in scipy.signal and cvxpy: seconds of
     start-up on a small machine), so the other processes ask for the scenario alone.
     """
-    from phalanx.scenario import load_scenario
+    from phalanx.core.scenario import load_scenario
 
     sc = load_scenario(settings.scenario)
     method = settings.method or sc.controller.method
@@ -166,7 +166,7 @@ def load(settings: Settings, *, with_design: bool = True):
         sc = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": dt})})
     if not with_design:
         return sc, None, method, dt
-    from phalanx.design import design
+    from phalanx.core.design import design
 
     return sc, design(sc), method, dt
 
@@ -613,7 +613,7 @@ def exit_now(command: str) -> None:
     at once (measured: ~4 s after atexit for nine processes SIGTERMed together). Skipping it keeps
     "exit 0 within 2 s of SIGTERM".
     """
-    from phalanx.cli import main
+    from phalanx.shell.cli import main
 
     try:
         rc = main([command, *sys.argv[1:]])

@@ -1,0 +1,142 @@
+"""The result of a design as frozen data: :class:`AgentDesign` per follower and :class:`Design`.
+
+Kept apart from :mod:`phalanx.core.design` (which needs scipy.signal and cvxpy) so that the
+dynamics, the simulator and every process can hold a design without importing the design stack.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from phalanx.core.graphs import Graph
+from phalanx.core.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class AgentDesign:
+    """Everything designed for one follower; arrays are read-only by convention."""
+
+    id: int
+    n: int
+    m: int
+    p: int
+    nh: int
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Ah: np.ndarray
+    Ch: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    Xh: np.ndarray
+    Uh: np.ndarray
+    K1: np.ndarray
+    K2: np.ndarray
+    K3: np.ndarray
+    L: np.ndarray
+    M: np.ndarray
+    L_im: np.ndarray
+    M_im: np.ndarray
+    N: np.ndarray  # (d, p, p)
+    L_std: np.ndarray
+    paper_G: np.ndarray  # ρ̄ = paper_G ỹ
+    paper_G_source: str
+    A_rho: np.ndarray
+    regulator_residual: float
+    formation_residual: float
+    residual_zeros: np.ndarray
+    paper_certified: bool
+    passified: bool
+    internal_model_observable: bool
+    closed_loop_poles: np.ndarray
+    observer_poles: dict[str, np.ndarray]
+    notes: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Design:
+    """The design of a whole scenario: per-agent gains, K0 and the certificate."""
+
+    scenario: Scenario
+    method: str
+    agents: tuple[AgentDesign, ...]
+    K0: np.ndarray
+    graphs: dict[str, Graph]
+    connected: dict[str, bool]
+    certificate: dict[str, Any] = field(default_factory=dict)
+
+    def agent(self, agent_id: int) -> AgentDesign:
+        for a in self.agents:
+            if a.id == agent_id:
+                return a
+        raise KeyError(agent_id)
+
+    def to_json(self) -> dict[str, Any]:
+        return design_to_json(self)
+
+
+# --------------------------------------------------------------------------------------------
+# JSON
+
+
+def _cplx(z: np.ndarray) -> list[list[float]]:
+    z = np.asarray(z, dtype=complex)
+    order = np.lexsort((z.imag, z.real))
+    return [[float(v.real), float(v.imag)] for v in z[order]]
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, (np.floating,)):
+        return _clean(float(v))
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
+
+
+def design_to_json(d: Design) -> dict[str, Any]:
+    agents = []
+    for a in d.agents:
+        agents.append(
+            {
+                "id": a.id,
+                "K1": a.K1.tolist(),
+                "K2": a.K2.tolist(),
+                "K3": a.K3.tolist(),
+                "L": a.L.tolist(),
+                "M": a.M.tolist(),
+                "N": a.N.tolist(),
+                "L_im": a.L_im.tolist(),
+                "M_im": a.M_im.tolist(),
+                "L_std": a.L_std.tolist(),
+                "X": a.X.tolist(),
+                "U": a.U.tolist(),
+                "Xh": a.Xh.tolist(),
+                "Uh": a.Uh.tolist(),
+                "closed_loop_poles": _cplx(a.closed_loop_poles),
+                "observer_poles": _cplx(a.observer_poles[d.method]),
+                "observer_poles_by_method": {k: _cplx(v) for k, v in a.observer_poles.items()},
+            }
+        )
+    return _clean(
+        {
+            "scenario": d.scenario.name,
+            "method": d.method,
+            "agents": agents,
+            "K0": d.K0.tolist(),
+            "certificate": d.certificate,
+        }
+    )
