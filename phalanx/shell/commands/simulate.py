@@ -1,0 +1,106 @@
+"""``phalanx simulate SCENARIO``: the reference simulator, with a progress bar, JSON and figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from phalanx.core.errors import PhalanxError
+from phalanx.core.scenario import METHODS
+
+
+
+def _progress(desc: str, enabled: bool):
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, desc=desc, unit="%", leave=False, file=sys.stderr, mininterval=0.5)
+
+    def cb(done: int, total: int) -> None:
+        pct = int(100 * done / max(total, 1))
+        if pct > bar.n:
+            bar.update(pct - bar.n)
+
+    return cb, bar.close
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="preset name or .yaml/.json file")
+    p.add_argument("--method", choices=[*METHODS, "all"], default=None)
+    p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--dt", type=float, default=None, help="step, seconds (default: the scenario's)")
+    p.add_argument("--sample", type=float, default=None, help="output sample period, seconds (default: the scenario's timing.sample_s)")
+    p.add_argument("--json", default=None, metavar="FILE")
+    p.add_argument("--plots", default=None, metavar="DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.simulate import simulate
+
+    sc = load_scenario(args.scenario)
+    for name in ("duration", "dt", "sample"):
+        v = getattr(args, name)
+        if v is not None and (not math.isfinite(v) or v <= 0):
+            raise PhalanxError(f"--{name} must be a positive number, got {v}")
+    dt = args.dt if args.dt is not None else sc.timing.dt
+    sample = args.sample if args.sample is not None else sc.timing.sample_s
+    if sample < dt * (1 - 1e-9):
+        raise PhalanxError(f"--sample {sample} must be >= dt = {dt}")
+    methods = list(METHODS) if args.method == "all" else [args.method or sc.controller.method]
+    loader = None
+    if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
+        from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
+    d = design(sc)
+    results = {}
+    show = sys.stderr.isatty() and not args.quiet
+    for m in methods:
+        cb, close = _progress(f"{sc.name} {m}", show)
+        try:
+            results[m] = simulate(d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb, replay_loader=loader)
+        finally:
+            close()
+        r = results[m]
+        tail = f", diverged at t = {r.diverged_at:.3g} s" if r.diverged_at is not None else ""
+        summary = "  ".join(f"E({t:g})={r.E_at(t):.3g}" for t in (5, 10, 20, 60) if t <= r.times[-1] + 1e-9)
+        print(f"{sc.name} [{m}] {summary}{tail}", file=sys.stderr)
+    if args.json:
+        out = (
+            {m: r.to_json() for m, r in results.items()}
+            if args.method == "all"
+            else next(iter(results.values())).to_json()
+        )
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out))
+        print(f"wrote {args.json}", file=sys.stderr)
+    from phalanx.core.simulate import fit_rate
+
+    r0 = next(iter(results.values()))
+    t_end = float(r0.times[-1])
+    if t_end >= 10:
+        rate = fit_rate(r0.times, r0.estimator_error, 0.25 * t_end, t_end)
+        eta = d.certificate["eta"]
+        print(
+            f"{sc.name}: leader-estimate error decays at {rate:.3g} /s (fit on [{0.25 * t_end:g}, {t_end:g}] s); "
+            f"the certificate guarantees η/2 = {eta / 2:.3g} /s" + ("" if d.certificate["holds"] else " (its conditions do not hold)"),
+            file=sys.stderr,
+        )
+        for m, r in results.items():
+            if r.diverged_at is None:
+                print(f"{sc.name} [{m}]: E(t) rate {fit_rate(r.times, r.E, 0.25 * t_end, t_end):.3g} /s", file=sys.stderr)
+    if args.plots:
+        from phalanx.core.plots import paper_divergence_figure, simulation_figures
+
+        files = simulation_figures(d, results, Path(args.plots))
+        if "paper" in results:
+            files.append(paper_divergence_figure(d, Path(args.plots)))
+        print(f"wrote {len(files)} figures to {args.plots}", file=sys.stderr)
+    return 0
+
+
