@@ -102,7 +102,7 @@ def test_converges_to_the_continuous_time_model(case1):
 
 def test_rk4_closed_form_equals_four_stages(case1_design):
     """The linear closed form of Swarm.step is the RK4 step, computed the long way here."""
-    sw = Swarm(case1_design, "resilient")
+    sw = Swarm(case1_design, "resilient", integrator="rk4")
     rng = np.random.default_rng(0)
     z = rng.standard_normal(sw.z0.shape)
     yc = rng.standard_normal((6, 2))

@@ -13,7 +13,7 @@ the tick, from those samples and its own state there, and holds them too:
     ỹ_k = y^c_i(t_k) − C x̂(t_k) − ŷ^a(t_k)        (ResilientIndex)
     ξ_k = d_i ζ_i(t_k) − s_i                        (ConsensusTrackingError)
 
-and the local state integrates with classical RK4 over the step:
+and the local state integrates over the step
 
     ż = F0 z + J ỹ_k + E s − d Dz z_k + g(t, z, ỹ_k)
 
@@ -27,9 +27,15 @@ dt·|ẏ| (E(t) stalls near 1e-2 on Case 1 at dt = 1 ms). With held corrections 
 stays perfect, so E(t) keeps converging; both forms converge to the continuous-time model at first
 order in dt (tests/test_simulate.py checks it against solve_ivp).
 
-For the linear methods the RK4 step is evaluated in closed form: with Φ0 = Σ_{k<=4} (hF0)^k/k! and
-Γ0 = h Σ_{k<=3} (hF0)^k/(k+1)!, z+ = (Φ0 − Γ0 (J Y + d Dz)) z + Γ0 J y^c + Γ0 E s, which is
-algebraically the four RK4 stages; the matrix is cached per in-degree pattern d.
+For the linear methods (g = 0) the step is z+ = (Φ0 − Γ0 (J Y + d Dz)) z + Γ0 J y^c + Γ0 E s, cached
+per in-degree pattern d. By default (``integrator="exact"``) it is the exact zero-order hold of the
+held corrections: Φ0 = exp(hF0) and Γ0 = ∫_0^h exp(sF0) ds, read off one matrix exponential of
+[[F0, I], [0, 0]]·h per agent. ``integrator="rk4"`` gives classical RK4 instead, in closed form:
+Φ0 = Σ_{k<=4} (hF0)^k/k!, Γ0 = h Σ_{k<=3} (hF0)^k/(k+1)! (algebraically the four stages); the two
+differ by O((h‖F0‖)^5) per step, O(h^4‖F0‖^4) over a run. The exact step computes the sampled-data
+model itself, so the simulator can jump over many ticks with powers of it
+(:mod:`phalanx.core.simulate`) and land on what per-tick stepping (an agent process) computes.
+The paper's method is nonlinear (g ≠ 0) and always takes four RK4 stages.
 
 A :class:`Swarm` is a batch of followers padded to common block sizes (padded entries have zero
 dynamics and stay zero), so the reference simulator steps the whole swarm with a few batched
@@ -48,6 +54,8 @@ import scipy.linalg as sla
 
 from phalanx.core.gains import AgentDesign, Design
 from phalanx.core.scenario import METHODS, Follower
+
+INTEGRATORS: tuple[str, ...] = ("exact", "rk4")
 
 
 
@@ -178,10 +186,20 @@ class Swarm:
     """
 
     def __init__(
-        self, design: Design, method: str, ids: list[int] | None = None, *, dt: float | None = None, cache_size: int = 64
+        self,
+        design: Design,
+        method: str,
+        ids: list[int] | None = None,
+        *,
+        dt: float | None = None,
+        cache_size: int = 64,
+        integrator: str = "exact",
     ):
         if method not in METHODS:
             raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"unknown integrator '{integrator}' (choose from {', '.join(INTEGRATORS)})")
+        self.integrator = integrator
         sc = design.scenario
         ids = list(sc.follower_ids) if ids is None else list(ids)
         self.design = design
@@ -220,7 +238,7 @@ class Swarm:
         self._cache_size = cache_size
         sl = lay.slices
         self._ya, self._eps, self._zeta = sl["ya_hat"], sl["eps_hat"], sl["zeta"]
-        self._phi0, self._gam0 = self._rk4_polynomials()
+        self._phi0, self._gam0 = self._rk4_polynomials() if integrator == "rk4" else self._exact_hold()
 
     # ---- linear closed form ----------------------------------------------------------------
     def _discretization(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -238,6 +256,32 @@ class Swarm:
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return out
+
+    def discretization(self, d: np.ndarray) -> np.ndarray:
+        """The (G, nz, nz + p + r) one-tick map [Φ0 − Γ0 (J Y + d Dz) | Γ0 J | Γ0 E] of the linear
+        methods: z+ = M [z; y^c; s] (cached per in-degree pattern d)."""
+        if self.nonlinear:
+            raise ValueError("the paper's method is nonlinear: it has no one-tick matrix")
+        return self._discretization(np.asarray(d, float))[0]
+
+    def _exact_hold(self) -> tuple[np.ndarray, np.ndarray]:
+        """Φ0 = exp(hF0), Γ0 = ∫_0^h exp(sF0) ds: exp([[F0, I], [0, 0]] h) = [[Φ0, Γ0], [0, I]]."""
+        h = self.dt
+        G, nz, _ = self.F.shape
+        Phi, Gam = np.empty_like(self.F), np.empty_like(self.F)
+        aug = np.zeros((2 * nz, 2 * nz))
+        aug[:nz, nz:] = h * np.eye(nz)
+        done: dict[bytes, int] = {}
+        for g in range(G):  # one 2-D expm per distinct agent (scipy's stacked expm is far slower)
+            key = self.F[g].tobytes()
+            if key in done:
+                Phi[g], Gam[g] = Phi[done[key]], Gam[done[key]]
+                continue
+            aug[:nz, :nz] = h * self.F[g]
+            ex = sla.expm(aug)
+            Phi[g], Gam[g] = ex[:nz, :nz], ex[:nz, nz:]
+            done[key] = g
+        return Phi, Gam
 
     def _rk4_polynomials(self) -> tuple[np.ndarray, np.ndarray]:
         """Φ0 = Σ_{k<=4} (hF0)^k/k!, Γ0 = h Σ_{k<=3} (hF0)^k/(k+1)!: RK4 on ż = F0 z + c."""
