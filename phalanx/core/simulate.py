@@ -66,7 +66,8 @@ def _clean_list(a: np.ndarray) -> list[Any]:
             return [fix(x) for x in v]
         return None if (isinstance(v, float) and math.isnan(v)) else v
 
-    return fix(out)
+    cleaned: list[Any] = fix(out)
+    return cleaned
 
 
 def result_json(r: SimResult) -> dict[str, Any]:

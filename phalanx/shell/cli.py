@@ -17,6 +17,8 @@ from phalanx.core.errors import PhalanxError
 COMMANDS: dict[str, tuple[str, str]] = {
     "design": ("phalanx.shell.commands.design", "design gains and check the paper's conditions"),
     "simulate": ("phalanx.shell.commands.simulate", "run the reference simulator"),
+    "sweep": ("phalanx.shell.commands.sweep", "run a campaign of simulations (local pool or Ray), resumable"),
+    "sweep-report": ("phalanx.shell.commands.sweep_report", "figures and a summary of a sweep's results"),
     "schema": ("phalanx.shell.commands.schema", "print the scenario JSON Schema"),
     "presets": ("phalanx.shell.commands.presets", "list the shipped scenario presets"),
     "up": ("phalanx.shell.up", "start the whole swarm as processes over Zenoh"),
