@@ -12,7 +12,9 @@ Publishes
     ``status/adversary/0``, ``alive/adversary/0``
 
 Every sensor message is answered at once with the time it carries (t = tick·dt), so lockstep and
-realtime inject alike; "now" for a command is the latest sensor time seen. The attacks live in
+realtime inject alike; "now" for a command is the latest sensor time seen. In realtime a backlog
+is answered newest-first: of several sensor messages of one agent queued, only the newest is
+relayed (the others are superseded; an agent has moved on from them). The attacks live in
 :mod:`adversary.logic`.
 """
 
@@ -23,116 +25,132 @@ import threading
 import time
 
 from phalanx.core import wire
-from phalanx.shell.runtime import Node, add_common_args, load, log, sample_every, settings_from_args, stamp_problem
+from phalanx.shell.context import SwarmContext
+from phalanx.shell.node import Item, Node, log
+from phalanx.shell.settings import AdversarySettings, add_arguments
 
 from adversary.logic import AttackBook
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    add_common_args(p)
+    add_arguments(p, AdversarySettings)
+
+
+class Adversary:
+    """The relay: sensor in, y^c and the attack truth out; commands from the queryable thread."""
+
+    def __init__(self, node: Node, ctx: SwarmContext, settings: AdversarySettings):
+        self.node, self.ctx, self.settings = node, ctx, settings
+        sc = ctx.scenario
+        self.p = len(sc.leader_dynamics.C0)
+        self.ids = list(sc.follower_ids)
+        self.book = AttackBook(sc, self.p)
+        self.lock = threading.Lock()
+        self.now_s = 0.0
+        self.seen_sensor = False
+        self.last_active: dict[int, list[str]] = {}
+        run = node.run
+        self.pub_m = {i: node.publisher(wire.measured_key(run, i)) for i in self.ids}
+        self.pub_a = {i: node.publisher(wire.attack_key(run, i)) for i in self.ids}
+        self.c = node.counters
+        for c in ("dropped_bad", "relayed", "commands"):
+            self.c.setdefault(c, 0)
+
+    def on_command(self, query) -> None:
+        self.c["commands"] += 1
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            cmd = wire.AdversaryCommand.model_validate_json(payload or b"{}")
+        except Exception as err:  # a malformed command: reply with the reason
+            reply = wire.CommandReply(ok=False, error=wire.error_line(err))
+        else:
+            with self.lock:
+                reply = self.book.command(cmd, self.now_s)
+            if reply.ok and cmd.op in ("start", "stop", "clear"):
+                log(self.node.who, f"command {cmd.op}: applied at t = {self.now_s:.3f} s")
+        query.reply(query.key_expr, wire.encode(reply))
+
+    def relay(self, item: Item) -> wire.SensorMsg | None:
+        """Answer one sensor message with y^c (and the truth on the grid); the message, or None."""
+        _tag, key, payload, _recv = item
+        try:
+            m = wire.decode(payload, wire.SensorMsg)
+        except wire.BadMessage as err:
+            self.node.drops.drop(key, str(err))
+            return None
+        if m.agent not in self.pub_m or key.rsplit("/", 1)[-1] != str(m.agent):
+            self.node.drops.drop(key, f"sensor message of agent {m.agent} on {key}")
+            return None
+        if len(m.y) != self.p:
+            self.node.drops.drop(key, f"y has {len(m.y)} entries, expected {self.p}")
+            return None
+        problem = wire.stamp_problem(m, self.ctx.dt, self.now_s + 1.0 if self.seen_sensor else None)
+        if problem is not None:
+            # "now" (for attacks started by command) is the newest sensor time: one message
+            # stamped far ahead would postpone every such attack
+            self.node.drops.drop(key, problem)
+            return None
+        self.seen_sensor = True
+        with self.lock:
+            if m.t > self.now_s:
+                self.now_s = m.t
+            ya = self.book.value(m.agent, m.t, m.y)
+            active = self.book.active_ids(m.agent, m.t)
+        yc = [a + b for a, b in zip(m.y, ya.tolist())] if active else list(m.y)
+        self.pub_m[m.agent].put(wire.encode_fields(wire.MeasuredMsg, agent=m.agent, tick=m.tick, t=m.t, yc=yc,
+                                                   attacked=bool(active)))
+        # the truth for evaluation: on the sample grid, at the end, and whenever the set of attacks
+        # in force changes (so a short attack is never missed)
+        if self.ctx.on_grid(m.tick) or active != self.last_active.get(m.agent):
+            self.pub_a[m.agent].put(wire.encode_fields(wire.AttackMsg, agent=m.agent, tick=m.tick, t=m.t,
+                                                       ya=ya.tolist(), active=active))
+            self.last_active[m.agent] = active
+        self.c["relayed"] += 1
+        return m
+
+    def status(self, force: bool = False) -> None:
+        self.node.status(int(round(self.now_s / self.ctx.dt)), self.now_s, force=force)
 
 
 def run(args: argparse.Namespace) -> int:
-    settings = settings_from_args(args)
-    sc, _d, _method, dt = load(settings, with_design=False)
-    p = len(sc.leader_dynamics.C0)
-    ids = list(sc.follower_ids)
-    book = AttackBook(sc, p)
-    lock = threading.Lock()
-    now_s = [0.0]
-    end_s = settings.duration
-    every = sample_every(settings, sc, dt)
-    last_active: dict[int, list[str]] = {}
+    settings = AdversarySettings.from_args(args)
+    ctx = SwarmContext.of(settings)
     with Node(settings, "adversary", 0) as node:
-        run_id = node.run
-        pub_m = {i: node.publisher(wire.measured_key(run_id, i)) for i in ids}
-        pub_a = {i: node.publisher(wire.attack_key(run_id, i)) for i in ids}
-        pub_status = node.publisher(wire.status_key(run_id, "adversary", 0))
-        counters = node.drops.counts
-        for c in ("dropped_bad", "relayed", "commands"):
-            counters.setdefault(c, 0)
-
-        def on_command(query) -> None:
-            counters["commands"] += 1
-            try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                cmd = wire.AdversaryCommand.model_validate_json(payload or b"{}")
-            except Exception as err:
-                first = getattr(err, "errors", lambda: [{"loc": (), "msg": str(err)}])()[0]
-                where = ".".join(str(x) for x in first.get("loc", ()))
-                reply = wire.CommandReply(ok=False, error=f"{where + ': ' if where else ''}{first['msg']}")
-            else:
-                with lock:
-                    reply = book.command(cmd, now_s[0])
-                if reply.ok and cmd.op in ("start", "stop", "clear"):
-                    log(node.who, f"command {cmd.op}: applied at t = {now_s[0]:.3f} s")
-            query.reply(query.key_expr, wire.encode(reply))
-
-        node.subscribe(wire.key(run_id, "sensor", "*"), "sensor")
-        node.keep(node.session.declare_queryable(wire.control_key(run_id, "adversary"), on_command))
+        adv = Adversary(node, ctx, settings)
+        node.subscribe(wire.key(node.run, "sensor", "*"), "sensor")
+        node.queryable(wire.control_key(node.run, "adversary"), adv.on_command)
         node.ready()
-
-        def status() -> None:
-            msg = wire.StatusMsg(role="adversary", ident=0, tick=int(round(now_s[0] / dt)), t=now_s[0], counters=dict(counters))
-            pub_status.put(wire.encode(msg))
-
-        last_status = 0.0
-        seen_sensor = False
-        final: set[int] = set()
-        t_end = None if end_s is None or settings.mode == "lockstep" else time.monotonic() + end_s + 60.0
         try:
-            while True:
-                item = node.inbox.get(0.2)
-                if time.monotonic() - last_status > 1.0:
-                    last_status = time.monotonic()
-                    status()
-                if t_end is not None and time.monotonic() > t_end:
-                    break
-                if item is None:
-                    continue
-                tag, key, payload, _recv = item
-                try:
-                    m = wire.decode(payload, wire.SensorMsg)
-                except wire.BadMessage as err:
-                    node.drops.drop(key, str(err))
-                    continue
-                if m.agent not in pub_m or key.rsplit("/", 1)[-1] != str(m.agent):
-                    node.drops.drop(key, f"sensor message of agent {m.agent} on {key}")
-                    continue
-                if len(m.y) != p:
-                    node.drops.drop(key, f"y has {len(m.y)} entries, expected {p}")
-                    continue
-                problem = stamp_problem(m, dt, now_s[0] + 1.0 if seen_sensor else None)
-                if problem is not None:
-                    # "now" (for attacks started by command) is the newest sensor time: one message
-                    # stamped far ahead would postpone every such attack
-                    node.drops.drop(key, problem)
-                    continue
-                seen_sensor = True
-                with lock:
-                    if m.t > now_s[0]:
-                        now_s[0] = m.t
-                    ya = book.value(m.agent, m.t, m.y)
-                    active = book.active_ids(m.agent, m.t)
-                yc = [a + b for a, b in zip(m.y, ya.tolist())] if active else list(m.y)
-                pub_m[m.agent].put(wire.encode_dict({
-                    "kind": "measured", "agent": m.agent, "tick": m.tick, "t": m.t, "yc": yc, "attacked": bool(active),
-                }))
-                # the truth for evaluation: on the sample grid, at the end, and whenever the set of
-                # attacks in force changes (so a short attack is never missed)
-                if m.tick % every == 0 or active != last_active.get(m.agent) or (end_s is not None and m.t >= end_s - 1e-9):
-                    pub_a[m.agent].put(wire.encode_dict({
-                        "kind": "attack", "agent": m.agent, "tick": m.tick, "t": m.t, "ya": ya.tolist(), "active": active,
-                    }))
-                    last_active[m.agent] = active
-                counters["relayed"] += 1
-                if end_s is not None and m.t >= end_s - 1e-9:
-                    final.add(m.agent)
-                    if final >= set(ids):  # every agent's last sensor message is answered
-                        break
-                    # the others' last ones (or resends) come soon after; a dead agent's never
-                    t_end = min(t_end or 1e30, time.monotonic() + (0.5 if settings.mode == "realtime" else 1.0))
-            status()  # the final one: `phalanx up` prints the last status of every process
+            _loop(node, adv, ctx, settings)
+            adv.status(force=True)  # the final one: `phalanx up` prints the last status of every process
         finally:
             node.linger()
     return 0
+
+
+def _loop(node: Node, adv: Adversary, ctx: SwarmContext, settings: AdversarySettings) -> None:
+    realtime = settings.mode == "realtime"
+    end_s = settings.duration
+    final: set[int] = set()
+    t_end = None if end_s is None or not realtime else time.monotonic() + end_s + 60.0
+    while True:
+        first = node.inbox.get(0.2)
+        adv.status()
+        if t_end is not None and time.monotonic() > t_end:
+            return
+        if first is None:
+            continue
+        # realtime: of a backlog, the newest sensor message per agent (the rest are superseded)
+        batch = [first, *node.inbox.drain()]
+        if realtime and len(batch) > 1:
+            node.inbox.put_back(batch)
+            batch = node.inbox.newest()
+        for item in batch:
+            m = adv.relay(item)
+            if m is None or end_s is None or m.t < end_s - 1e-9:
+                continue
+            final.add(m.agent)
+            if final >= set(adv.ids):  # every agent's last sensor message is answered
+                return
+            # the others' last ones (or resends) come soon after; a dead agent's never
+            t_end = min(t_end or 1e30, time.monotonic() + (0.5 if realtime else 1.0))

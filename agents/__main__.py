@@ -1,7 +1,6 @@
 """``python -m agents SCENARIO --id N ...`` = ``phalanx agent SCENARIO --id N ...``."""
 
 import signal
-import sys
 
 
 def _early_stop(signum, frame):  # until the runtime installs its own handlers (slow imports)
@@ -11,6 +10,6 @@ def _early_stop(signum, frame):  # until the runtime installs its own handlers (
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
-from phalanx.shell.runtime import exit_now  # noqa: E402
+from phalanx.shell.node import exit_now  # noqa: E402
 
 exit_now("agent")

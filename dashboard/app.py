@@ -19,7 +19,6 @@ import argparse
 import asyncio
 import contextlib
 import hmac
-import os
 import re
 import secrets
 import signal
@@ -524,17 +523,9 @@ def create_app(
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    env = os.environ
-    parser.add_argument("scenario", help="preset name or .yaml/.json file of the running swarm")
-    parser.add_argument("--run", default=env.get("PHALANX_RUN", "default"), help="run id (env PHALANX_RUN)")
-    parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
-    parser.add_argument("--port", type=int, default=8000, help="port (0: any free one; the address is printed)")
-    parser.add_argument("--connect", default=env.get("PHALANX_ZENOH_CONNECT"), metavar="EP[,EP]", help="Zenoh endpoints to connect to")
-    parser.add_argument("--listen", default=env.get("PHALANX_ZENOH_LISTEN"), metavar="EP[,EP]", help="Zenoh endpoints to listen on")
-    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=env.get("PHALANX_ZENOH_MODE"), help="Zenoh session mode")
-    parser.add_argument("--heartbeat", default=None, metavar="FILE", help="touch FILE every second while serving")
-    parser.add_argument("--mode", choices=["lockstep", "realtime"], default=None, help="how the run is clocked (display only)")
-    parser.add_argument("--sample", type=float, default=0.02, metavar="S", help="series sample period, run seconds (default 0.02)")
+    from phalanx.shell.settings import DashboardSettings, add_arguments
+
+    add_arguments(parser, DashboardSettings)
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -553,38 +544,23 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def _heartbeat(path: Path, stop: threading.Event) -> None:
-    while not stop.is_set():
-        try:
-            path.write_text(f"{time.time():.3f}\n")
-        except OSError:
-            pass
-        stop.wait(1.0)
-
-
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from dashboard.node import DashboardNode, zenoh_config
+    from dashboard.node import DashboardNode
     from dashboard.store import Store, SwarmShape
-    from phalanx.core.errors import PhalanxError
     from phalanx.core.scenario import load_scenario
-    from phalanx.core.wire import _check_run
+    from phalanx.shell.node import Heartbeat, zenoh_config
+    from phalanx.shell.settings import DashboardSettings
 
-    sc = load_scenario(args.scenario)
-    try:
-        _check_run(args.run)
-    except ValueError as err:
-        raise PhalanxError(str(err)) from None
-    if not (args.sample > 0):
-        raise PhalanxError(f"--sample must be > 0, got {args.sample}")
-    env_token = os.environ.get("PHALANX_TOKEN", "")
+    settings = DashboardSettings.from_args(args)
+    sc = load_scenario(settings.scenario)
+    env_token = settings.token
     token = env_token or secrets.token_urlsafe(24)
-    sock = _bind(args.host, args.port)
+    sock = _bind(settings.host, settings.port)
     host, port = sock.getsockname()[:2]
-    store = Store(SwarmShape.of(sc), sample_s=args.sample)
-    cfg = zenoh_config(connect=args.connect, listen=args.listen, mode=args.zenoh_mode)
-    stop = threading.Event()
+    store = Store(SwarmShape.of(sc), sample_s=settings.sample)
+    cfg = zenoh_config(settings)
     server: uvicorn.Server | None = None
 
     def on_signal(signum: int, frame: Any) -> None:  # uvicorn re-raises it after its shutdown
@@ -594,7 +570,7 @@ def run(args: argparse.Namespace) -> int:
     # SIGTERM (docker stop, phalanx up) and SIGINT end the server, then the `with` closes Zenoh
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    with DashboardNode(store, cfg, run=args.run, mode=args.mode) as node:
+    with DashboardNode(store, cfg, run=settings.run, mode=settings.mode) as node:
         loopback = host in ("127.0.0.1", "::1", "localhost")
         app = create_app(
             sc, node, token=token, stopping=lambda: server is not None and server.should_exit,
@@ -608,14 +584,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"dashboard: {url}#token={token}", flush=True)
         if host not in ("127.0.0.1", "::1", "localhost"):
             print(f"dashboard: warning: serving on {host}, reachable from other machines", file=sys.stderr, flush=True)
-        if args.heartbeat:
-            threading.Thread(target=_heartbeat, args=(Path(args.heartbeat), stop), daemon=True).start()
+        beat = Heartbeat(settings.heartbeat)
+        beat.start()
         server = uvicorn.Server(
             uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=1, lifespan="on", access_log=False)
         )
         try:
             server.run(sockets=[sock])
         finally:
-            stop.set()
+            beat.stop()
             sock.close()
     return 0

@@ -46,22 +46,6 @@ QUEUE_LEN = 200_000
 COALESCE_ABOVE = 1000  # a batch longer than this is coalesced (see DashboardNode._slot)
 
 
-def zenoh_config(*, connect: str | None = None, listen: str | None = None, mode: str | None = None) -> zenoh.Config:
-    """The shared process config of :func:`phalanx.shell.runtime.zenoh_config` (multicast scouting off,
-    explicit endpoints, no 500 ms wait at open, 1 s lease) from the dashboard's flags."""
-    from phalanx.shell.runtime import Settings
-    from phalanx.shell.runtime import zenoh_config as shared
-
-    given: dict[str, Any] = {}
-    if connect:
-        given["zenoh_connect"] = connect
-    if listen:
-        given["zenoh_listen"] = listen
-    if mode:
-        given["zenoh_mode"] = mode
-    return shared(Settings(**given))
-
-
 class DashboardNode(Source):
     """A Zenoh session feeding a Store; use as a context manager (closes the session)."""
 
@@ -101,10 +85,12 @@ class DashboardNode(Source):
             ("topology", topology_key(run)),
             ("status", key(run, "status", "**")),
         ):
-            self._handles.append(s.declare_subscriber(ke, self._enqueuer(kind)))
+            # indirect=False: on Zenoh's receive thread (no Python thread per subscription)
+            self._handles.append(s.declare_subscriber(ke, zenoh.handlers.Callback(self._enqueuer(kind), indirect=False)))
         prefix = alive_key(run, "x", 0).rsplit("/", 2)[0] + "/"
         self._alive_prefix = prefix
-        self._handles.append(s.liveliness().declare_subscriber(prefix + "**", self._on_alive, history=True))
+        self._handles.append(s.liveliness().declare_subscriber(
+            prefix + "**", zenoh.handlers.Callback(self._on_alive, indirect=False), history=True))
         for target, name in ((self._work, "dashboard-decode"), (self._poll, "dashboard-poll")):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()

@@ -1,7 +1,6 @@
 """``python -m leader SCENARIO --id K ...`` = ``phalanx leader SCENARIO --id K ...``."""
 
 import signal
-import sys
 
 
 def _early_stop(signum, frame):  # until the runtime installs its own handlers (slow imports)
@@ -11,6 +10,6 @@ def _early_stop(signum, frame):  # until the runtime installs its own handlers (
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
-from phalanx.shell.runtime import exit_now  # noqa: E402
+from phalanx.shell.node import exit_now  # noqa: E402
 
 exit_now("leader")

@@ -31,30 +31,21 @@ import time
 import numpy as np
 
 from phalanx.core import wire
-from phalanx.shell.runtime import (
-    Epoch,
-    Latency,
-    Node,
-    Ticker,
-    add_common_args,
-    load,
-    log,
-    n_ticks,
-    settings_from_args,
-    stamp_problem,
-)
+from phalanx.core.schedule import build_schedule
+from phalanx.shell.clock import Latency, Ticker
+from phalanx.shell.context import SwarmContext
+from phalanx.shell.node import Item, Node, log
+from phalanx.shell.settings import NetemSettings, add_arguments
 
 from netem.logic import NetemLogic
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    add_common_args(p)
+    add_arguments(p, NetemSettings)
 
 
 class Netem:
-    def __init__(self, node: Node, sc, d, dt: float, horizon_s: float, seed: int):
-        from phalanx.core.schedule import build_schedule
-
+    def __init__(self, node: Node, sc, dt: float, horizon_s: float, seed: int):
         self.node = node
         self.sc = sc
         self.dt = dt
@@ -67,13 +58,11 @@ class Netem:
         run = node.run
         self.pub_net = {i: node.publisher(wire.delivery_key(run, i)) for i in self.followers}
         self.pub_top = node.publisher(wire.topology_key(run))
-        self.pub_status = node.publisher(wire.status_key(run, "netem", 0))
-        self.counters = node.drops.counts
+        self.counters = node.counters
         for c in ("dropped_bad", "timeouts", "resends", "estimates", "leader_states", "commands"):
             self.counters.setdefault(c, 0)
         self.lat_in = Latency()
         self.ticker: Ticker | None = None
-        self._last_status = 0.0
 
     def parse(self, tag: str, key: str, payload: bytes):
         model = wire.EstimateMsg if tag == "estimate" else wire.LeaderMsg
@@ -102,9 +91,7 @@ class Netem:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             cmd = wire.NetemCommand.model_validate_json(payload or b"{}")
         except Exception as err:  # a malformed command: reply with the reason
-            first = getattr(err, "errors", lambda: [{"loc": (), "msg": str(err)}])()[0]
-            where = ".".join(str(p) for p in first.get("loc", ()))
-            reply = wire.CommandReply(ok=False, error=f"{where + ': ' if where else ''}{first['msg']}")
+            reply = wire.CommandReply(ok=False, error=wire.error_line(err))
         else:
             with self.lock:
                 reply = self.logic.command(cmd)
@@ -118,9 +105,7 @@ class Netem:
             mode = self.logic.mode
         out = {}
         for i in self.followers:
-            out[i] = payload = wire.encode_dict(
-                {"kind": "delivery", "agent": i, "tick": k, "t": t, "topology": name, "inputs": inputs[i]}
-            )
+            out[i] = payload = wire.encode_fields(wire.DeliveryMsg, agent=i, tick=k, t=t, topology=name, inputs=inputs[i])
             self.pub_net[i].put(payload)
         self.last_topology = (name, edges, mode)
         return out
@@ -131,52 +116,42 @@ class Netem:
                 name, edges, mode = self.last_topology
             else:
                 edges, mode = self.logic.active_edges(k)[1], self.logic.mode
-            payload = wire.encode_dict(
-                {
-                    "kind": "topology", "tick": k, "t": t, "topology": name, "mode": mode,
-                    "edges": [[j, i, w] for j, i, w in edges],
-                    "delivered": dict(self.logic.delivered), "dropped": dict(self.logic.dropped),
-                    "loss": self.logic.loss_map(),
-                }
+            payload = wire.encode_fields(
+                wire.TopologyMsg, tick=k, t=t, topology=name, mode=mode, edges=[[j, i, w] for j, i, w in edges],
+                delivered=dict(self.logic.delivered), dropped=dict(self.logic.dropped), loss=self.logic.loss_map(),
             )
         self.pub_top.put(payload)
         return payload
 
     def status(self, k: int, t: float, force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self._last_status < 1.0:
-            return
-        self._last_status = now
-        stats = self.lat_in.stats("estimate_lateness")
-        if self.ticker is not None:
-            stats.update({"deadline_misses": float(self.ticker.misses), "ticks": float(self.ticker.ticks)})
-        msg = wire.StatusMsg(role="netem", ident=0, tick=k, t=t, counters=dict(self.counters), stats=stats)
-        self.pub_status.put(wire.encode(msg))
+        self.node.status(k, t, load=self.ticker.load if self.ticker else None,
+                         stats=lambda: self.lat_in.stats("estimate_lateness"), force=force)
 
 
 def run(args: argparse.Namespace) -> int:
-    settings = settings_from_args(args)
-    sc, d, _method, dt = load(settings, with_design=False)
+    settings = NetemSettings.from_args(args)
+    ctx = SwarmContext.of(settings)
+    sc, dt = ctx.scenario, ctx.dt
     horizon = settings.duration or sc.timing.duration_s
     seed = settings.seed if settings.seed is not None else sc.seed
     with Node(settings, "netem", 0) as node:
-        net = Netem(node, sc, d, dt, horizon, seed)
+        net = Netem(node, sc, dt, horizon, seed)
         node.subscribe(wire.key(node.run, "estimate", "*"), "estimate")
         node.subscribe(wire.key(node.run, "leader", "*"), "leader")
-        node.keep(node.session.declare_queryable(wire.control_key(node.run, "netem"), net.on_command))
+        node.queryable(wire.control_key(node.run, "netem"), net.on_command)
         node.ready()
         try:
             if settings.mode == "lockstep":
-                _lockstep(node, net, settings, dt)
+                _lockstep(node, net, settings, ctx)
             else:
-                _realtime(node, net, settings, dt)
+                _realtime(node, net, settings, ctx)
         finally:
             node.linger()
     return 0
 
 
-def _lockstep(node: Node, net: Netem, settings, dt: float) -> None:
-    last = n_ticks(settings, dt)
+def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext) -> None:
+    dt, last = ctx.dt, ctx.last_tick
     t_start = time.monotonic()
     who = [("agent", str(i)) for i in net.followers] + [("leader", str(k)) for k in net.leaders] + settings.awaited
     missing = node.wait_alive(who, settings.start_timeout)
@@ -259,9 +234,9 @@ def _max_delay_s(net: Netem) -> float:
     return max((lm.delay_ms + lm.jitter_ms) * 1e-3 for lm in lms)
 
 
-def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
-    last = n_ticks(settings, dt)
-    epoch = Epoch.resolve(node)
+def _realtime(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext) -> None:
+    dt, last = ctx.dt, ctx.last_tick
+    epoch, _ = node.epoch(settings.epoch, settings.start_timeout)
     ticker = net.ticker = Ticker(epoch, dt)
     hold_s = max(0.25, 20 * dt)
     ahead_s = max(0.5, 50 * dt)  # a state may arrive this far before its slot (sent a tick ahead)
@@ -271,14 +246,14 @@ def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
     while last is None or k <= last:
         ticker.sleep_until(k)
         t = k * dt
-        while (item := node.inbox.get(0)) is not None:
+        for item in _recent(node, 2):
             tag, key, payload, recv_ns = item
             parsed = net.parse(tag, key, payload)
             if parsed is None:
                 continue
             src, msg, state = parsed
             recv = recv_ns * 1e-9 - epoch
-            problem = stamp_problem(msg, dt, recv + ahead_s)
+            problem = wire.stamp_problem(msg, dt, recv + ahead_s)
             if problem is not None:
                 # a state is held for the slot of its stamp: one stamped far ahead (or whose t and
                 # tick disagree) would shadow every later one of its source
@@ -306,8 +281,21 @@ def _realtime(node: Node, net: Netem, settings, dt: float) -> None:
             net.logic.prune(t, 1.0 + _max_delay_s(net))
         ticker.finished(k)
         net.status(k, t)
-        k += 1
-        behind = ticker.current() - k
-        if behind > 50:
-            k += behind
+        k = ticker.skip_to_now(k + 1)  # slots that passed while we were busy are not delivered late
     net.status(k, k * dt, force=True)
+
+
+def _recent(node: Node, per_key: int) -> list[Item]:
+    """The last ``per_key`` arrivals of every key queued now (a source's state of this slot and the
+    one it sent ahead); older ones are superseded, never delivered late."""
+    items = node.inbox.drain()
+    if len(items) <= per_key:
+        return items
+    keep: dict[str, list[Item]] = {}
+    for it in items:
+        lst = keep.setdefault(it[1], [])
+        lst.append(it)
+        if len(lst) > per_key:
+            del lst[0]
+            node.inbox.superseded += 1
+    return sorted((it for lst in keep.values() for it in lst), key=lambda it: it[3])

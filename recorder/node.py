@@ -27,16 +27,16 @@ import sys
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import orjson
 
 from phalanx import __version__
-from phalanx.core import wire
+from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
-from phalanx.core import mcapio
+from phalanx.shell.node import zenoh_config
+from phalanx.shell.settings import RecorderSettings, ZenohSettings, add_arguments
 
 log = logging.getLogger("phalanx.recorder")
 
@@ -48,62 +48,18 @@ class RecorderError(PhalanxError):
 
 
 # --------------------------------------------------------------------------------------------
-# Zenoh session helpers (the config is phalanx.shell.runtime's)
+# Zenoh session helpers (the config is phalanx.shell.node's)
 
 
-def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", default=None, help="run id (env PHALANX_RUN, default 'default')")
-    parser.add_argument("--connect", default=None, metavar="EP[,EP]", help="Zenoh endpoints to connect to (env PHALANX_ZENOH_CONNECT)")
-    parser.add_argument("--listen", default=None, metavar="EP[,EP]", help="Zenoh endpoints to listen on (env PHALANX_ZENOH_LISTEN)")
-    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None, help="Zenoh mode (default peer)")
-    parser.add_argument("--heartbeat", default=None, metavar="FILE", help="rewrite FILE with a JSON status line every second")
-
-
-def _split(v: str | None) -> list[str]:
-    return [e.strip() for e in (v or "").split(",") if e.strip()]
-
-
-@dataclass(frozen=True)
-class ZenohSettings:
-    run: str
-    mode: str
-    connect: list[str]
-    listen: list[str]
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace, *, run: str | None = None) -> ZenohSettings:
-        env = os.environ
-        r = run if run is not None else (getattr(args, "run", None) or env.get("PHALANX_RUN") or wire.DEFAULT_RUN)
-        try:
-            wire.key(r)
-        except ValueError as err:
-            raise RecorderError(str(err)) from None
-        return cls(
-            run=r,
-            mode=getattr(args, "zenoh_mode", None) or env.get("PHALANX_ZENOH_MODE") or "peer",
-            connect=_split(getattr(args, "connect", None) or env.get("PHALANX_ZENOH_CONNECT")),
-            listen=_split(getattr(args, "listen", None) or env.get("PHALANX_ZENOH_LISTEN")),
-        )
-
-
-def zenoh_config(s: ZenohSettings):
-    """The processes' Zenoh config (:func:`phalanx.shell.runtime.zenoh_config`: multicast off, gossip on,
-    listen on loopback when connecting, 1 s lease), so the recorder joins the mesh like any peer."""
-    from phalanx.shell import runtime
-
-    return runtime.zenoh_config(
-        runtime.Settings(run=s.run, zenoh_mode=s.mode, zenoh_connect=",".join(s.connect), zenoh_listen=",".join(s.listen))
-    )
-
-
-def open_session(s: ZenohSettings):
+def open_session(settings: ZenohSettings) -> Any:
+    """A session with the processes' Zenoh config (:func:`phalanx.shell.node.zenoh_config`)."""
     import zenoh
 
     zenoh.init_log_from_env_or("error")
     try:
-        return zenoh.open(zenoh_config(s))
+        return zenoh.open(zenoh_config(settings))
     except Exception as err:  # zenoh raises ZError for bad endpoints
-        raise RecorderError(f"cannot open a Zenoh session ({err})") from None
+        raise RecorderError(f"cannot open a Zenoh session ({str(err).split(' at /')[0]})") from None
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
@@ -285,19 +241,18 @@ def _design_attachment(rec: Recorder, sc) -> None:
         log.warning("design certificate not attached: %s", err)
 
 
-def record(args: argparse.Namespace) -> int:
-    zs = ZenohSettings.from_args(args)
-    out = Path(args.out)
+def record(settings: RecorderSettings) -> int:
+    zs = args = settings
+    out = Path(settings.out)
     if out.parent and not out.parent.exists():
         raise RecorderError(f"{out}: directory {out.parent} does not exist")
-    if not (0 < args.flush_s <= 1.0):
-        raise RecorderError(f"--flush-s must be in (0, 1], got {args.flush_s}")
     sc = None
     if args.scenario:
         sc = effective_scenario(args.scenario, dt=args.dt, duration_s=args.duration, sample_s=args.sample)
     stop = threading.Event()
     install_stop_handlers(stop)
-    rec = Recorder(out, zs.run, flush_s=args.flush_s, chunk_size=args.chunk_size, heartbeat=args.heartbeat)
+    rec = Recorder(out, zs.run, flush_s=args.flush_s, chunk_size=args.chunk_size,
+                   heartbeat=str(args.heartbeat) if args.heartbeat else None)
     meta = {
         "run": zs.run,
         "version": __version__,
@@ -314,11 +269,14 @@ def record(args: argparse.Namespace) -> int:
         rec.attach_later(mcapio.ATT_SCENARIO, orjson.dumps(sc.model_dump(mode="json")))
     try:
         with open_session(zs) as session:
-            sub = session.declare_subscriber(wire.all_keys(zs.run), rec.on_sample)
+            import zenoh
+
+            # indirect=False: on Zenoh's receive thread (no Python thread of its own per subscription)
+            sub = session.declare_subscriber(wire.all_keys(zs.run), zenoh.handlers.Callback(rec.on_sample, indirect=False))
             live = None
-            if not args.no_liveliness:
-                live = session.liveliness().declare_subscriber(wire.key(zs.run, "alive", "**"), rec.on_liveliness,
-                                                               history=True)
+            if args.liveliness:
+                live = session.liveliness().declare_subscriber(
+                    wire.key(zs.run, "alive", "**"), zenoh.handlers.Callback(rec.on_liveliness, indirect=False), history=True)
             token = session.liveliness().declare_token(wire.alive_key(zs.run, "recorder"))
             log.info("recording %s to %s", wire.all_keys(zs.run), out)
             if not args.quiet:
@@ -347,18 +305,8 @@ def record(args: argparse.Namespace) -> int:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("out", help="the MCAP file to write")
-    add_zenoh_args(parser)
-    parser.add_argument("--scenario", default=None, metavar="NAME_OR_FILE",
-                        help="store this scenario and its design certificate in the file (needed by report)")
-    parser.add_argument("--dt", type=float, default=None, help="the run's dt if it overrides the scenario's")
-    parser.add_argument("--duration", type=float, default=None, help="the run's duration if it overrides the scenario's")
-    parser.add_argument("--sample", type=float, default=None, help="the run's sample period if it overrides the scenario's")
-    parser.add_argument("--flush-s", type=float, default=0.5, help="flush period, at most 1 s (default 0.5)")
-    parser.add_argument("--chunk-size", type=int, default=1 << 20, help="MCAP chunk size in bytes (default 1 MiB)")
-    parser.add_argument("--no-liveliness", action="store_true", help="do not record liveliness changes")
-    parser.add_argument("--quiet", action="store_true")
+    add_arguments(parser, RecorderSettings)
 
 
 def run(args: argparse.Namespace) -> int:
-    return record(args)
+    return record(RecorderSettings.from_args(args))

@@ -45,7 +45,8 @@ import orjson
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core import mcapio
-from recorder.node import ZenohSettings, add_zenoh_args, install_stop_handlers, open_session, write_heartbeat
+from phalanx.shell.settings import ReplaySettings, add_arguments
+from recorder.node import install_stop_handlers, open_session, write_heartbeat
 
 
 class ReplayError(PhalanxError):
@@ -323,18 +324,6 @@ def _keyboard(player: Player, quit_: threading.Event) -> None:
 # The process
 
 
-def parse_rate(v: str) -> float:
-    if v.strip().lower() in ("max", "inf", "0"):
-        return math.inf
-    try:
-        r = float(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--rate must be a positive number or 'max', got {v!r}") from None
-    if not (r > 0 and math.isfinite(r)):
-        raise argparse.ArgumentTypeError(f"--rate must be a positive number or 'max', got {v!r}")
-    return r
-
-
 def free_replay_run(session) -> str:
     """``replay-<n>`` with the smallest n >= 1 whose replay token nobody holds."""
     used: set[str] = set()
@@ -351,30 +340,19 @@ def free_replay_run(session) -> str:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", help="an MCAP recording")
-    add_zenoh_args(parser)
-    parser.add_argument("--rate", type=parse_rate, default=1.0, help="speed factor > 0, or 'max' (default 1)")
-    parser.add_argument("--loop", action="store_true", help="start over at the end")
-    parser.add_argument("--start", type=float, default=None, metavar="S", help="begin S seconds into the recording")
-    parser.add_argument("--end", type=float, default=None, metavar="S", help="stop S seconds into the recording")
-    parser.add_argument("--topics", action="append", default=None, metavar="GLOB",
-                        help="replay only keys matching GLOB (full key or after phalanx/<run>/; repeat or comma-separate)")
-    parser.add_argument("--paused", action="store_true", help="start paused (resume by key or REST)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--stats-json", default=None, metavar="FILE", help="write counts and lateness here at the end")
-    parser.add_argument("--wait-s", type=float, default=0.0, help="wait this long after opening the session (discovery)")
+    add_arguments(parser, ReplaySettings)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(cli_args: argparse.Namespace) -> int:
     import zenoh
 
+    args = ReplaySettings.from_args(cli_args)
     globs = [g.strip() for item in (args.topics or []) for g in item.split(",") if g.strip()] or None
     tl = load_timeline(args.file, start_s=args.start, end_s=args.end, topics=globs)
     stop = threading.Event()
     install_stop_handlers(stop)
-    zs0 = ZenohSettings.from_args(args, run=args.run or wire.DEFAULT_RUN)
-    with open_session(zs0) as session:
-        run_id = args.run or os.environ.get("PHALANX_REPLAY_RUN") or free_replay_run(session)
+    with open_session(args) as session:
+        run_id = args.replay_run or free_replay_run(session)
         try:
             wire.key(run_id)
         except ValueError as err:
@@ -389,7 +367,7 @@ def run(args: argparse.Namespace) -> int:
         def publish(topic: str, payload: bytes) -> None:
             pubs[topic].put(payload)
 
-        player = Player(tl, publish, rate=args.rate, loop=args.loop, paused=args.paused)
+        player = Player(tl, publish, rate=args.rate_factor, loop=args.loop, paused=args.paused)
 
         def on_query(query) -> None:
             try:
@@ -406,7 +384,7 @@ def run(args: argparse.Namespace) -> int:
         token = session.liveliness().declare_token(wire.alive_key(run_id, "replay"))
         status_pub = session.declare_publisher(wire.status_key(run_id, "replay"))
         src = mcapio.open_recording(args.file).run or "?"
-        rate_s = "max" if not math.isfinite(args.rate) else f"{args.rate:g}"
+        rate_s = "max" if not math.isfinite(args.rate_factor) else f"{args.rate_factor:g}"
         print(f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at rate {rate_s}"
               f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
               file=sys.stderr, flush=True)
@@ -416,7 +394,7 @@ def run(args: argparse.Namespace) -> int:
         if sys.stdin.isatty():
             threading.Thread(target=_keyboard, args=(player, quit_), daemon=True).start()
         bar = None
-        if sys.stderr.isatty() and not args.no_progress:
+        if sys.stderr.isatty() and args.progress:
             from tqdm import tqdm
 
             bar = tqdm(total=round(tl.duration_s, 3), unit="s", desc=f"replay {run_id}", file=sys.stderr,
@@ -440,7 +418,7 @@ def run(args: argparse.Namespace) -> int:
                         stats={"position_s": s["position_s"], "duration_s": s["duration_s"],
                                "rate": s["rate"] or 0.0, "paused": float(s["state"] == "paused")},
                     )))
-                    write_heartbeat(args.heartbeat, {"role": "replay", "run": run_id, **s})
+                    write_heartbeat(str(args.heartbeat) if args.heartbeat else None, {"role": "replay", "run": run_id, **s})
         finally:
             player.stop.set()
             with player.cv:

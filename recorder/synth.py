@@ -19,7 +19,8 @@ from collections import Counter
 import orjson
 
 from phalanx.core import wire
-from recorder.node import ZenohSettings, add_zenoh_args, open_session
+from phalanx.shell.settings import RunSettings, add_arguments
+from recorder.node import open_session
 
 
 def messages_of_tick(k: int, dt: float, agents: list[int], leaders: list[int]) -> list[tuple[str, wire.Message]]:
@@ -48,14 +49,14 @@ def messages_of_tick(k: int, dt: float, agents: list[int], leaders: list[int]) -
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m recorder.synth")
-    add_zenoh_args(ap)
+    add_arguments(ap, RunSettings)
     ap.add_argument("--ticks", type=int, default=1000)
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--agents", type=int, default=6)
     ap.add_argument("--rate", type=float, default=0.0, help="ticks per second (0 = as fast as possible)")
     ap.add_argument("--wait-recorder", action="store_true")
     args = ap.parse_args(argv)
-    zs = ZenohSettings.from_args(args)
+    zs = RunSettings.from_args(args)
     import zenoh
 
     agents = list(range(1, args.agents + 1))

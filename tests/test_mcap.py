@@ -328,8 +328,12 @@ def test_player_loops(recording):
     assert out[: 3 * len(tl)] == tl.topics * 3 and p.st.loops >= 2
 
 
-def test_parse_rate():
-    assert replay.parse_rate("10") == 10.0 and replay.parse_rate("max") == math.inf
+def test_parse_rate(tmp_path):
+    from phalanx.shell.settings import ReplaySettings, SettingsError
+
+    f = tmp_path / "r.mcap"
+    assert ReplaySettings.build(file=f, rate="10").rate_factor == 10.0
+    assert ReplaySettings.build(file=f, rate="max").rate_factor == math.inf
     for bad in ("-1", "nan", "x"):
-        with pytest.raises(argparse.ArgumentTypeError, match="positive number or 'max'"):
-            replay.parse_rate(bad)
+        with pytest.raises(SettingsError, match="positive number or 'max'"):
+            ReplaySettings.build(file=f, rate=bad)

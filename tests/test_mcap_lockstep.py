@@ -59,7 +59,7 @@ def test_every_tick_of_every_stream_is_recorded(lockstep_run):
     every = int(round(SAMPLE / DT))
     grid = set(range(0, n + 1, every)) | {n}
     for topic in [*kinds["attack"], *kinds["telemetry"]]:
-        # telemetry and the attack truth go out on the sample grid (phalanx.shell.runtime.sample_every)
+        # telemetry and the attack truth go out on the sample grid (phalanx.shell.context.SwarmContext.every)
         assert grid <= ticks[topic], (topic, sorted(grid - ticks[topic])[:5])
         assert ticks[topic] == grid, (topic, sorted(ticks[topic] - grid)[:5])
     for topic in [*kinds["net"], *kinds["netem"]]:

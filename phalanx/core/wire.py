@@ -287,8 +287,48 @@ def encode(msg: Message) -> bytes:
     return orjson.dumps(msg.model_dump(mode="python"), option=orjson.OPT_SERIALIZE_NUMPY)
 
 
-def encode_dict(d: dict[str, Any]) -> bytes:
-    return orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY)
+_FIELDS: dict[type[Message], frozenset[str]] = {}
+
+
+def encode_fields(model: type[Message], **fields: Any) -> bytes:
+    """The JSON of a ``model`` message from its field values, without building the model.
+
+    The hot-path encoder (a quarter of :func:`encode`'s cost): every field name is checked against
+    the model's fields, so there is still one definition of each (a round-trip test decodes what
+    every publisher sends). Values must already be JSON types (lists, not arrays).
+    """
+    names = _FIELDS.get(model)
+    if names is None:
+        names = _FIELDS[model] = frozenset(model.model_fields)
+    if not fields.keys() <= names:
+        raise TypeError(f"{model.__name__} has no field {sorted(fields.keys() - names)[0]!r}")
+    kind = model.model_fields["kind"].default if "kind" in names else None
+    obj = {"kind": kind, **fields} if kind is not None else fields
+    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def stamp_problem(msg: Any, dt: float, latest_ok_t: float | None) -> str | None:
+    """Why a well-formed message's stamp cannot be used, or None.
+
+    Its ``t`` must be its ``tick`` times dt, and (when ``latest_ok_t`` is given) not later than
+    that: a state, measurement or sensor time far in the future would otherwise be a source's
+    "newest" for good and shadow every real one (netem, agents, the adversary's clock).
+    """
+    if abs(msg.t - msg.tick * dt) > 0.5 * dt:
+        return f"stamped t = {msg.t:.6g} s but tick {msg.tick} (dt = {dt:g} s)"
+    if latest_ok_t is not None and msg.t > latest_ok_t:
+        return f"stamped t = {msg.t:.6g} s (tick {msg.tick}), far ahead of {latest_ok_t:.3f} s"
+    return None
+
+
+def error_line(err: Exception) -> str:
+    """One line for a command that failed to validate: ``field.path: what is wrong``."""
+    if isinstance(err, ValidationError):
+        from phalanx.core.scenario import format_validation_error
+
+        path, msg = format_validation_error(err)
+        return f"{path}: {msg}" if path else msg
+    return str(err)
 
 
 class BadMessage(ValueError):

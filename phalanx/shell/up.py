@@ -1,17 +1,23 @@
 """``phalanx up SCENARIO``: the whole swarm as processes over Zenoh, supervised.
 
-Starts one ``python -m agents`` per follower, one ``python -m leader`` per leader, ``netem``,
-``adversary`` (and the dashboard and recorder when asked/available) as separate executables. The
-default Zenoh topology is embedded: this process is the seed peer on ``tcp/127.0.0.1:<free port>``,
-every child connects to it and listens on ``tcp/127.0.0.1:0`` (gossip builds the mesh; multicast
-is off). ``--connect``/``--listen`` (or ``PHALANX_ZENOH_CONNECT``/``PHALANX_ZENOH_LISTEN``) point
-everything at other endpoints instead.
+Designs the scenario once and hands the design to the agents (``--design FILE``), then starts one
+``python -m agents`` per follower, one ``python -m leader`` per leader, ``netem``, ``adversary``
+(and the dashboard and recorder when asked/available) as separate executables, each from its
+settings model (:mod:`phalanx.shell.settings`). The default Zenoh topology is embedded: this
+process is the seed peer on ``tcp/127.0.0.1:<free port>``, every child connects to it and listens
+on ``tcp/127.0.0.1:0`` (gossip builds the mesh; multicast is off). ``--connect``/``--listen``
+point everything at other endpoints instead.
 
-It prints what runs where, a one-line progress status, stops everything on Ctrl-C/SIGTERM or at
-``--duration``, and exits non-zero when a process failed. ``--json FILE`` writes the
-``phalanx simulate --json`` object computed (by :mod:`phalanx.core.telemetry`) from the telemetry the
-processes published. In realtime it broadcasts the shared epoch once every process is alive
-(``status/up/0``, ``stats.epoch``).
+It prints what runs where and a one-line progress status, stops everything on Ctrl-C/SIGTERM or
+at ``--duration``, and exits non-zero when a process failed. In realtime it broadcasts the shared
+epoch once every process is alive (``status/up/0``, ``stats.epoch``) and watches every process's
+load: when one cannot keep the rate it prints one line naming it and the rate this machine
+sustains, and a run in which an agent missed more than 5 % of its ticks exits with code 3 (its
+numbers are not a valid realtime result). ``--json FILE`` writes the ``phalanx simulate --json``
+object computed (by :mod:`phalanx.core.telemetry`) from the telemetry the processes published, and,
+in realtime, its health (``"realtime"``).
+
+Exit codes: 0 fine, 1 a process failed, 2 a usage error, 3 a realtime run that overran.
 """
 
 from __future__ import annotations
@@ -24,28 +30,38 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections import defaultdict
+from dataclasses import dataclass
 from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
-from phalanx.shell.runtime import Node, add_common_args, env_for_children, sample_every, settings_from_args
+from phalanx.shell.context import SwarmContext
+from phalanx.shell.node import Node, env_for_children
+from phalanx.shell.settings import (
+    AdversarySettings,
+    AgentSettings,
+    DashboardSettings,
+    LeaderSettings,
+    NetemSettings,
+    NodeSettings,
+    RecorderSettings,
+    UpSettings,
+    add_arguments,
+)
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parent.parent.parent
+EXIT_FAILED = 1
+EXIT_OVERRUN = 3
+OVERRUN_EXIT_RATIO = 0.05  # an agent that missed more of its ticks than this: the run is not valid
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    add_common_args(p)
-    p.add_argument("--json", default=None, metavar="FILE", help="write the `phalanx simulate --json` object of the run")
-    p.add_argument("--record", default=None, metavar="OUT.mcap", help="also record the run (starts `python -m recorder`)")
-    p.add_argument("--dashboard", dest="dashboard", action="store_true", default=None, help="start the dashboard (default: when available)")
-    p.add_argument("--no-dashboard", dest="dashboard", action="store_false")
-    p.add_argument("--host", default="127.0.0.1", help="dashboard bind address")
-    p.add_argument("--port", type=int, default=8000, help="dashboard port")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    add_arguments(p, UpSettings)
 
 
 def _free_port() -> int:
@@ -71,6 +87,10 @@ class Child:
     def name(self) -> str:
         return f"{self.role} {self.ident}" if self.ident is not None else self.role
 
+    @property
+    def key(self) -> str:
+        return f"{self.role}/{self.ident if self.ident is not None else 0}"
+
     def start(self, env: dict[str, str]) -> None:
         self.proc = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL)
 
@@ -86,23 +106,23 @@ class Collector:
     def __init__(self) -> None:
         self.raw: dict[str, list[bytes]] = defaultdict(list)
         self.latest_status: dict[str, bytes] = {}
-        self.latest_tel: dict[str, bytes] = {}
 
-    def cb(self, tag: str):
-        lst = self.raw[tag]
-        append = lst.append
+    def handler(self, tag: str) -> Any:
+        import zenoh
 
-        def f(sample) -> None:
-            append(sample.payload.to_bytes())
+        append = self.raw[tag].append
+        return zenoh.handlers.Callback(lambda sample: append(sample.payload.to_bytes()), indirect=False)
 
-        return f
+    def status_handler(self) -> Any:
+        import zenoh
 
-    def cb_status(self, sample) -> None:
-        self.latest_status[str(sample.key_expr)] = sample.payload.to_bytes()
+        def cb(sample: Any) -> None:
+            self.latest_status[str(sample.key_expr)] = sample.payload.to_bytes()
 
-    def decoded(self, tag: str, model):
-        out = []
-        bad = 0
+        return zenoh.handlers.Callback(cb, indirect=False)
+
+    def decoded(self, tag: str, model: type[wire.M]) -> tuple[list[wire.M], int]:
+        out, bad = [], 0
         for b in self.raw[tag]:
             try:
                 out.append(wire.decode(b, model))
@@ -110,239 +130,342 @@ class Collector:
                 bad += 1
         return out, bad
 
+    def statuses(self) -> dict[str, wire.StatusMsg]:
+        out = {}
+        for key, b in list(self.latest_status.items()):
+            try:
+                m = wire.decode(b, wire.StatusMsg)
+            except wire.BadMessage:
+                continue
+            if m.role != "up":
+                out[f"{m.role}/{m.ident}"] = m
+        return out
 
-def run(args: argparse.Namespace) -> int:
-    from phalanx.core.scenario import load_scenario
 
-    settings = settings_from_args(args)
-    sc = load_scenario(settings.scenario)  # (a design error is reported by the agents, one line each)
-    method = settings.method or sc.controller.method
-    dt = 1.0 / settings.rate if (settings.mode == "realtime" and settings.rate) else sc.timing.dt
-    if settings.sample is not None and settings.sample < dt * (1 - 1e-9):
-        raise PhalanxError(f"--sample {settings.sample} must be >= dt = {dt}")
-    # the grid the processes publish telemetry on (phalanx.shell.runtime.sample_every), and so the --json's
-    sample = sample_every(settings, sc, dt) * dt
-    if args.record and not _has_module("recorder"):
+# --------------------------------------------------------------------------------------------
+# The plan: what runs, with which flags
+
+
+@dataclass
+class Plan:
+    settings: UpSettings
+    ctx: SwarmContext
+    children: list[Child]
+    own: UpSettings  # this process's settings (the seed endpoint when embedded)
+    seed_ep: str | None
+    design_file: Path | None
+
+
+def plan(s: UpSettings, workdir: Path) -> Plan:
+    """Every child's argv, from its settings model (the values up was given that the role has)."""
+    ctx = SwarmContext.of(s)
+    sc = ctx.scenario
+    if s.record and not _has_module("recorder"):
         raise PhalanxError("--record: the recorder is not available in this build (recorder/__main__.py is missing)")
-    want_dash = args.dashboard
+    want_dash = s.dashboard
     if want_dash and not _has_module("dashboard"):
         raise PhalanxError("--dashboard: the dashboard is not available in this build (dashboard/__main__.py is missing)")
     if want_dash is None:
         want_dash = _has_module("dashboard")
+    if s.record is not None and not Path(s.record).parent.exists():
+        raise PhalanxError(f"--record {s.record}: directory {Path(s.record).parent} does not exist")
 
     seed_ep = None
-    own = settings
-    if not settings.listen and not settings.connect:
+    own = s
+    if not s.listen and not s.connect:
         seed_ep = f"tcp/127.0.0.1:{_free_port()}"
-        own = settings.model_copy(update={"zenoh_listen": seed_ep})
-    child_connect = ",".join([e for e in [seed_ep, *settings.connect] if e])
-    child_listen = ",".join(settings.listen) if settings.listen else ("tcp/127.0.0.1:0" if settings.zenoh_mode != "client" else "")
-
-    common: list[str] = ["--run", settings.run, "--mode", settings.mode]
-    if settings.mode == "realtime":
-        common += ["--rate", repr(1.0 / dt)]
-    if settings.duration is not None:
-        common += ["--duration", repr(settings.duration)]
-    if settings.method:
-        common += ["--method", settings.method]
-    if child_connect:
-        common += ["--connect", child_connect]
-    if child_listen:
-        common += ["--listen", child_listen]
-    common += ["--zenoh-mode", settings.zenoh_mode]
-    for flag, field in (("--tick-timeout", "tick_timeout"), ("--sensor-timeout", "sensor_timeout"), ("--start-timeout", "start_timeout")):
-        if field in settings.model_fields_set:
-            common += [flag, repr(getattr(settings, field))]
-    if settings.seed is not None:
-        common += ["--seed", str(settings.seed)]
-    if settings.sample is not None:
-        common += ["--sample", repr(settings.sample)]
-    awaited = ["up/0"] + (["recorder/0"] if args.record else [])
+        own = s.model_copy(update={"zenoh_listen": seed_ep})
+    zenoh_flags: dict[str, Any] = {
+        "zenoh_connect": ",".join([e for e in [seed_ep, *s.connect] if e]),
+        "zenoh_listen": ",".join(s.listen) if s.listen else ("tcp/127.0.0.1:0" if s.zenoh_mode != "client" else ""),
+        "zenoh_mode": s.zenoh_mode,
+    }
+    design_file = _write_design(ctx, workdir)
+    node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
+    node_common.pop("await_for", None)
+    if s.mode == "realtime":
+        node_common["rate"] = 1.0 / ctx.dt
+    rec_wait = "recorder/0" if s.record else ""
     py = [sys.executable, "-m"]
     children: list[Child] = []
-    # with a recording, every process waits for the recorder before its first message (so the
-    # file holds all of them); netem also waits for `up` itself before tick 0
-    rec_wait = ["--await", "recorder/0"] if args.record else []
-    for i in sc.follower_ids:
-        children.append(Child("agent", i, py + ["agents", settings.scenario, "--id", str(i), *common, *rec_wait]))
-    for k in sc.leader_ids:
-        children.append(Child("leader", k, py + ["leader", settings.scenario, "--id", str(k), *common, *rec_wait]))
-    children.append(Child("netem", None, py + ["netem", settings.scenario, *common, "--await", ",".join(awaited)]))
-    children.append(Child("adversary", None, py + ["adversary", settings.scenario, *common, *rec_wait]))
-    zflags = (["--connect", child_connect] if child_connect else []) + (["--listen", child_listen] if child_listen else [])
-    if args.record:
-        rec = py + ["recorder", args.record, "--run", settings.run, "--scenario", settings.scenario, *zflags]
-        if settings.duration is not None:
-            rec += ["--duration", repr(settings.duration)]
-        if dt != sc.timing.dt:
-            rec += ["--dt", repr(dt)]
-        if not math.isclose(sample, sc.timing.sample_s, rel_tol=1e-9):
-            rec += ["--sample", repr(sample)]
-        children.append(Child("recorder", None, rec))
-    if want_dash:
-        dash = py + ["dashboard", settings.scenario, "--run", settings.run, "--host", args.host, "--port", str(args.port),
-                     "--mode", settings.mode, *zflags]
-        children.append(Child("dashboard", None, dash))
-    essential = [c for c in children if c.role in ("agent", "leader", "netem", "adversary", "recorder")]
 
+    def add(role: str, ident: Any, pkg: str, cls: type[NodeSettings], **extra: Any) -> None:
+        child = cls.build(**{k: v for k, v in {**node_common, **extra}.items() if k in cls.model_fields})
+        children.append(Child(role, ident, py + [pkg, *child.argv()]))
+
+    # with a recording, every process waits for the recorder before its first message (so the file
+    # holds all of them); netem also waits for `up` itself before tick 0
+    for i in sc.follower_ids:
+        add("agent", i, "agents", AgentSettings, id=i, await_for=rec_wait)
+    for k in sc.leader_ids:
+        add("leader", k, "leader", LeaderSettings, id=k, await_for=rec_wait)
+    add("netem", None, "netem", NetemSettings, await_for=",".join(["up/0", *([rec_wait] if rec_wait else [])]))
+    add("adversary", None, "adversary", AdversarySettings, await_for=rec_wait)
+    run_common = {"run": s.run, **zenoh_flags, **({"zenoh_config": s.zenoh_config} if s.zenoh_config else {})}
+    if s.record:
+        rec = RecorderSettings.build(out=s.record, scenario=s.scenario, duration=s.duration,
+                                     dt=ctx.dt if ctx.dt != ctx.base_dt else None,
+                                     sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
+                                     **run_common)
+        children.append(Child("recorder", None, py + ["recorder", *rec.argv()]))
+    if want_dash:
+        dash = DashboardSettings.build(scenario=s.scenario, host=s.host, port=s.port, mode=s.mode, **run_common)
+        children.append(Child("dashboard", None, py + ["dashboard", *dash.argv()]))
+    return Plan(s, ctx, children, own, seed_ep, design_file)
+
+
+def _write_design(ctx: SwarmContext, workdir: Path) -> Path:
+    """Design once, here (a violated assumption is one line, exit 2, before anything starts)."""
+    from phalanx.core.design import design
+    from phalanx.core.handoff import design_payload
+
+    d = design(ctx.scenario)
+    path = workdir / "design.json"
+    path.write_bytes(design_payload(d))
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+
+
+def run(args: argparse.Namespace) -> int:
+    s = UpSettings.from_args(args)
+    with tempfile.TemporaryDirectory(prefix="phalanx-up-") as tmp:
+        p = plan(s, Path(tmp))
+        return _run(p)
+
+
+def _run(p: Plan) -> int:
+    s, ctx = p.settings, p.ctx
+    sc, dt = ctx.scenario, ctx.dt
+    essential = [c for c in p.children if c.role in ("agent", "leader", "netem", "adversary", "recorder")]
     collector = Collector()
-    status_rc = 0
     out_lines: list[str] = []
-    with Node(own, "up", 0) as node:
+    rc = 0
+    with Node(p.own, "up", 0) as node:
         run_id = node.run
-        s = node.session
-        for tag, kind in (("telemetry", "telemetry"), ("leader", "leader"), ("attack", "attack")):
-            node.keep(s.declare_subscriber(wire.key(run_id, kind, "*"), collector.cb(tag)))
-        node.keep(s.declare_subscriber(wire.topology_key(run_id), collector.cb("topology")))
-        node.keep(s.declare_subscriber(wire.key(run_id, "status", "**"), collector.cb_status))
+        ses = node.session
+        for tag in ("telemetry", "leader", "attack"):
+            node.keep(ses.declare_subscriber(wire.key(run_id, tag, "*"), collector.handler(tag)))
+        node.keep(ses.declare_subscriber(wire.topology_key(run_id), collector.handler("topology")))
+        node.keep(ses.declare_subscriber(wire.key(run_id, "status", "**"), collector.status_handler()))
         node.ready()
         pub_epoch = node.publisher(wire.status_key(run_id, "up", 0))
         env = env_for_children()
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-        where = seed_ep or child_connect or "(Zenoh defaults)"
-        print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {settings.mode}"
-              + (f" at {1.0 / dt:g} Hz" if settings.mode == "realtime" else f", dt = {dt:g} s")
-              + (f", duration {settings.duration:g} s" if settings.duration else "")
+        where = p.seed_ep or ",".join(s.connect) or "(Zenoh defaults)"
+        print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
+              + (f" at {1.0 / dt:g} Hz" if s.mode == "realtime" else f", dt = {dt:g} s")
+              + (f", duration {s.duration:g} s" if s.duration else "")
               + f"; Zenoh seed {where}", file=sys.stderr)
         stopped_by_signal = False
-        t0 = time.monotonic()
-        epoch: float | None = None
+        sup = Supervisor(node, p, essential, collector, pub_epoch)
         try:
-            for c in children:
+            for c in p.children:
                 c.start(env)
-                extra = f"  http://{args.host}:{args.port}/" if c.role == "dashboard" else ""
+                extra = f"  http://{s.host}:{s.port}/" if c.role == "dashboard" else ""
                 print(f"  {c.name:<12} pid {c.proc.pid:<8} {' '.join(c.argv[2:4])}{extra}", file=sys.stderr)
-            status_rc, epoch = _supervise(node, settings, args, children, essential, collector, pub_epoch, dt, t0)
+            rc = sup.supervise()
         except SystemExit:
             stopped_by_signal = True
             print("\nphalanx up: stopping (signal)", file=sys.stderr)
         finally:
-            _stop_all(children)
-        for c in children:
-            rc = c.poll()
-            if rc not in (0, None) and not (stopped_by_signal and rc in (-signal.SIGTERM, -signal.SIGINT)):
-                out_lines.append(f"phalanx up: {c.name} exited with code {rc}")
-                status_rc = status_rc or 1
+            _stop_all(p.children)
+        for c in p.children:
+            crc = c.poll()
+            if crc not in (0, None) and not (stopped_by_signal and crc in (-signal.SIGTERM, -signal.SIGINT)):
+                out_lines.append(f"phalanx up: {c.name} exited with code {crc}")
+                rc = rc or EXIT_FAILED
         time.sleep(0.2)
-        summary = _summary(collector)
+        statuses = collector.statuses()
     print("", file=sys.stderr)
     for line in out_lines:
         print(line, file=sys.stderr)
-    for line in summary:
+    for line in _summary(statuses):
         print(line, file=sys.stderr)
-    if args.json:
-        from phalanx.core.telemetry import results_from_messages
+    health = realtime_health(statuses, 1.0 / dt) if s.mode == "realtime" else None
+    if health is not None and rc == 0 and health["invalid"]:
+        worst = max(health["processes"].items(), key=lambda kv: kv[1]["miss_ratio"] if kv[0].startswith("agent") else -1)
+        print(f"phalanx up: realtime overrun: {worst[0]} missed {100 * worst[1]['miss_ratio']:.1f} % of its ticks "
+              f"(> {100 * OVERRUN_EXIT_RATIO:g} %); this machine sustained about {health['sustainable_hz']:.0f} Hz for this "
+              f"swarm, not {1.0 / dt:g}: the results are not a valid realtime run (exit code {EXIT_OVERRUN})", file=sys.stderr)
+        rc = EXIT_OVERRUN
+    if s.json_out:
+        _write_json(p, collector, health, rc)
+    return rc
 
-        tel, bad_t = collector.decoded("telemetry", wire.TelemetryMsg)
-        lead, _ = collector.decoded("leader", wire.LeaderMsg)
-        att, _ = collector.decoded("attack", wire.AttackMsg)
-        top, _ = collector.decoded("topology", wire.TopologyMsg)
-        last_tick = None
-        if settings.duration is not None:
-            last_tick = int(round(settings.duration / dt))
-            tel = [m for m in tel if m.tick <= last_tick]
-            if tel and settings.mode == "realtime":
-                last_tick = min(last_tick, max(m.tick for m in tel))
-        if settings.mode == "realtime" and tel:
-            # realtime ticks count from the epoch; a swarm that starts late has no early samples
-            pass
-        res = results_from_messages(sc, tel, lead, att, top, method=method, dt=dt, sample_s=sample, last_tick=last_tick)
-        res["run"] = {
-            "mode": settings.mode, "rate_hz": 1.0 / dt, "telemetry_messages": len(tel), "bad_messages": bad_t,
-            "processes": {c.name: c.rc for c in children},
+
+class Supervisor:
+    """Wait for the run to end; broadcast the realtime epoch; watch the processes' load."""
+
+    def __init__(self, node: Node, p: Plan, essential: list[Child], collector: Collector, pub_epoch: Any):
+        self.node, self.p, self.essential, self.collector, self.pub_epoch = node, p, essential, collector, pub_epoch
+        self.epoch: float | None = None
+        self.overrun_said: set[str] = set()
+
+    def supervise(self) -> int:
+        s, dt = self.p.settings, self.p.ctx.dt
+        expected = [(c.role, str(c.ident if c.ident is not None else 0)) for c in self.essential]
+        t0 = time.monotonic()
+        last_print = last_put = last_load = 0.0
+        tty = sys.stderr.isatty()
+        while True:
+            now = time.monotonic()
+            failed = [c for c in self.essential if c.poll() not in (None, 0)]
+            if failed:
+                for c in failed:
+                    print(f"\nphalanx up: {c.name} failed (exit code {c.rc}); stopping the swarm", file=sys.stderr)
+                return EXIT_FAILED
+            if all(c.poll() == 0 for c in self.essential if c.role != "recorder"):
+                return 0
+            if s.mode == "realtime":
+                if self.epoch is None:
+                    snap = self.node.alive.snapshot()
+                    if all(w in snap for w in expected):
+                        self.epoch = time.time() + 0.5
+                    elif now - t0 > s.start_timeout:
+                        missing = [f"{r}/{i}" for r, i in expected if (r, i) not in snap]
+                        print(f"\nphalanx up: not alive after {s.start_timeout:g} s: {', '.join(missing)}", file=sys.stderr)
+                        return EXIT_FAILED
+                if self.epoch is not None and now - last_put > 0.5:
+                    self.pub_epoch.put(wire.encode(wire.StatusMsg(role="up", stats={"epoch": self.epoch, "rate_hz": 1.0 / dt})))
+                    last_put = now
+                if self.epoch is not None and s.duration is not None and time.time() > self.epoch + s.duration + 15.0:
+                    print("\nphalanx up: the run did not end by itself; stopping it", file=sys.stderr)
+                    return EXIT_FAILED
+                if now - last_load > 0.2:
+                    last_load = now
+                    self.watch_load()
+            if not s.quiet and now - last_print > (0.5 if tty else 2.0):
+                last_print = now
+                line = self.progress()
+                print(("\r" + line + "\033[K") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+            time.sleep(0.05)
+
+    def watch_load(self) -> None:
+        """One line, the first time each process reports that it cannot keep the rate."""
+        statuses = self.collector.statuses()
+        for name, m in statuses.items():
+            if m.stats.get("overrun", 0.0) >= 1.0 and name not in self.overrun_said:
+                self.overrun_said.add(name)
+                h = realtime_health(statuses, 1.0 / self.p.ctx.dt)
+                cpu = m.stats.get("cpu_per_tick_ms")
+                period_ms = 1e3 * self.p.ctx.dt
+                print(f"\nphalanx up: overrun: {name} missed {100 * m.stats.get('window_miss_ratio', 0):.0f} % of its deadlines "
+                      f"in the last 0.5 s" + (f" ({cpu:.2f} ms CPU per {period_ms:g} ms tick)" if cpu is not None else "")
+                      + f"; this machine sustains about {h['sustainable_hz']:.0f} Hz for this swarm "
+                      f"(try --rate {max(1, int(h['sustainable_hz'] / 2))} or --rate auto)", file=sys.stderr, flush=True)
+
+    def progress(self) -> str:
+        s, dt = self.p.settings, self.p.ctx.dt
+        snap = self.node.alive.snapshot()
+        agents = sum(1 for r, _ in snap if r == "agent")
+        leaders = sum(1 for r, _ in snap if r == "leader")
+        others = ",".join(sorted(r for r, _ in snap if r not in ("agent", "leader", "up")))
+        tel = self.collector.raw["telemetry"]
+        tick = 0
+        if tel:
+            try:
+                tick = wire.decode(tel[-1], wire.TelemetryMsg).tick
+            except wire.BadMessage:
+                pass
+        total = f"/{int(round(s.duration / dt))}" if s.duration else ""
+        state = "waiting for the epoch" if s.mode == "realtime" and self.epoch is None else f"tick {tick}{total} t={tick * dt:.2f} s"
+        over = f"  OVERRUN: {', '.join(sorted(self.overrun_said))}" if self.overrun_said else ""
+        return f"[{s.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}  telemetry {len(tel)}{over}"
+
+
+def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float) -> dict[str, Any]:
+    """The ``"realtime"`` object of ``--json``: per process ticks, misses, superseded, CPU per tick
+    and latencies; whether any agent missed more than 5 % of its ticks; and the rate this machine
+    sustains for the swarm (its cores over the swarm's CPU time per tick)."""
+    procs: dict[str, Any] = {}
+    cpu_total = 0.0
+    for name, m in sorted(statuses.items()):
+        st = m.stats
+        if "ticks" not in st and m.role not in ("adversary",):
+            continue
+        ticks = int(st.get("ticks", 0))
+        misses = int(st.get("deadline_misses", 0))
+        row: dict[str, Any] = {
+            "ticks": ticks, "misses": misses, "miss_ratio": misses / ticks if ticks else 0.0,
+            "superseded": int(st.get("superseded", 0)), "cpu_per_tick_ms": st.get("cpu_per_tick_ms"),
         }
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(res))
-        e_last = next((v for v in reversed(res["E"]) if v is not None), None)
-        print(f"wrote {args.json} ({len(res['times'])} samples, E(end) = {e_last if e_last is None else f'{e_last:.4g}'})", file=sys.stderr)
-    return status_rc
+        for label, key in (("sensor_to_controller_ms", "sensor_to_controller"), ("neighbour_ms", "neighbour"),
+                           ("estimate_lateness_ms", "estimate_lateness")):
+            if f"{key}_p50_ms" in st:
+                row[label] = {"p50": st[f"{key}_p50_ms"], "p99": st[f"{key}_p99_ms"]}
+        if st.get("cpu_per_tick_ms") is not None and math.isfinite(st["cpu_per_tick_ms"]):
+            cpu_total += st["cpu_per_tick_ms"]
+        procs[name] = row
+    cores = os.cpu_count() or 1
+    sustainable = cores * 1e3 / cpu_total if cpu_total > 0 else math.inf
+    agents = [r for n, r in procs.items() if n.startswith("agent/")]
+    overrun = any(r["miss_ratio"] > OVERRUN_EXIT_RATIO for r in agents)
+    return {
+        "rate_hz": rate_hz, "overrun": overrun, "invalid": overrun, "cores": cores,
+        "swarm_cpu_per_tick_ms": cpu_total, "sustainable_hz": min(sustainable, 1e6), "processes": procs,
+    }
 
 
-def _supervise(node, settings, args, children, essential, collector, pub_epoch, dt, t0) -> tuple[int, float | None]:
-    """Wait for the run to end; returns (exit code, epoch)."""
-    epoch = None
-    expected = [(c.role, str(c.ident if c.ident is not None else 0)) for c in essential]
-    last_print = 0.0
-    last_epoch_put = 0.0
-    tty = sys.stderr.isatty()
-    while True:
-        now = time.monotonic()
-        failed = [c for c in essential if c.poll() not in (None, 0)]
-        if failed:
-            for c in failed:
-                print(f"\nphalanx up: {c.name} failed (exit code {c.rc}); stopping the swarm", file=sys.stderr)
-            return 1, epoch
-        if all(c.poll() == 0 for c in essential if c.role != "recorder"):
-            return 0, epoch
-        if settings.mode == "realtime":
-            if epoch is None:
-                snap = node.alive.snapshot()
-                if all(w in snap for w in expected):
-                    epoch = time.time() + 0.5
-                elif now - t0 > settings.start_timeout:
-                    missing = [f"{r}/{i}" for r, i in expected if (r, i) not in snap]
-                    print(f"\nphalanx up: not alive after {settings.start_timeout:g} s: {', '.join(missing)}", file=sys.stderr)
-                    return 1, epoch
-            if epoch is not None and now - last_epoch_put > 0.5:
-                pub_epoch.put(wire.encode(wire.StatusMsg(role="up", stats={"epoch": epoch})))
-                last_epoch_put = now
-            if epoch is not None and settings.duration is not None and time.time() > epoch + settings.duration + 15.0:
-                print("\nphalanx up: the run did not end by itself; stopping it", file=sys.stderr)
-                return 1, epoch
-        if not args.quiet and now - last_print > (0.5 if tty else 2.0):
-            last_print = now
-            line = _progress(node, collector, settings, dt, epoch)
-            print(("\r" + line + "\033[K") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
-        time.sleep(0.05)
+def _write_json(p: Plan, collector: Collector, health: dict[str, Any] | None, rc: int) -> None:
+    from phalanx.core.telemetry import results_from_messages
 
-
-def _progress(node, collector, settings, dt, epoch) -> str:
-    snap = node.alive.snapshot()
-    agents = sum(1 for r, _ in snap if r == "agent")
-    leaders = sum(1 for r, _ in snap if r == "leader")
-    others = ",".join(sorted(r for r, _ in snap if r not in ("agent", "leader", "up")))
-    tel = collector.raw["telemetry"]
-    tick = 0
-    if tel:
-        try:
-            tick = wire.decode(tel[-1], wire.TelemetryMsg).tick
-        except wire.BadMessage:
-            pass
-    total = f"/{int(round(settings.duration / dt))}" if settings.duration else ""
-    state = "waiting for the epoch" if settings.mode == "realtime" and epoch is None else f"tick {tick}{total} t={tick * dt:.2f} s"
-    return f"[{settings.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}  telemetry {len(tel)}"
+    s, ctx = p.settings, p.ctx
+    tel, bad_t = collector.decoded("telemetry", wire.TelemetryMsg)
+    lead, _ = collector.decoded("leader", wire.LeaderMsg)
+    att, _ = collector.decoded("attack", wire.AttackMsg)
+    top, _ = collector.decoded("topology", wire.TopologyMsg)
+    last_tick = None
+    if s.duration is not None:
+        last_tick = int(round(s.duration / ctx.dt))
+        tel = [m for m in tel if m.tick <= last_tick]
+        if tel and s.mode == "realtime":
+            last_tick = min(last_tick, max(m.tick for m in tel))
+    res = results_from_messages(ctx.scenario, tel, lead, att, top, method=ctx.method, dt=ctx.dt, sample_s=ctx.sample_s,
+                                last_tick=last_tick)
+    res["run"] = {
+        "mode": s.mode, "rate_hz": 1.0 / ctx.dt, "telemetry_messages": len(tel), "bad_messages": bad_t,
+        "processes": {c.name: c.rc for c in p.children}, "exit_code": rc,
+    }
+    if health is not None:
+        res["realtime"] = health
+    out = Path(s.json_out)  # type: ignore[arg-type]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res))
+    e_last = next((v for v in reversed(res["E"]) if v is not None), None)
+    print(f"wrote {out} ({len(res['times'])} samples, E(end) = {e_last if e_last is None else f'{e_last:.4g}'})", file=sys.stderr)
 
 
 def _stop_all(children: list[Child]) -> None:
     live = [c for c in children if c.proc is not None and c.poll() is None]
     for c in live:
         try:
-            c.proc.send_signal(signal.SIGTERM)
+            c.proc.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
         except ProcessLookupError:
             pass
     end = time.monotonic() + 3.0
     for c in live:
         try:
-            c.rc = c.proc.wait(max(0.05, end - time.monotonic()))
+            c.rc = c.proc.wait(max(0.05, end - time.monotonic()))  # type: ignore[union-attr]
         except subprocess.TimeoutExpired:
-            c.proc.kill()
-            c.rc = c.proc.wait()
+            c.proc.kill()  # type: ignore[union-attr]
+            c.rc = c.proc.wait()  # type: ignore[union-attr]
             print(f"phalanx up: {c.name} did not stop on SIGTERM; killed", file=sys.stderr)
 
 
-def _summary(collector: Collector) -> list[str]:
+def _summary(statuses: dict[str, wire.StatusMsg]) -> list[str]:
     rows = []
-    for key in sorted(collector.latest_status):
-        try:
-            m = wire.decode(collector.latest_status[key], wire.StatusMsg)
-        except wire.BadMessage:
-            continue
-        if m.role == "up":
-            continue
+    for _name, m in sorted(statuses.items()):
         st = m.stats
         parts = [f"{m.role + (' ' + str(m.ident) if m.role in ('agent', 'leader') else ''):<12} tick {m.tick:<7}"]
         if "deadline_misses" in st:
             parts.append(f"misses {int(st['deadline_misses'])}/{int(st.get('ticks', 0))}")
+        if st.get("superseded"):
+            parts.append(f"superseded {int(st['superseded'])}")
+        if "cpu_per_tick_ms" in st:
+            parts.append(f"cpu {st['cpu_per_tick_ms']:.3f} ms/tick")
         for name in ("sensor_to_controller", "neighbour", "estimate_lateness"):
             if f"{name}_p50_ms" in st:
                 parts.append(f"{name} p50 {st[name + '_p50_ms']:.3f} ms p99 {st[name + '_p99_ms']:.3f} ms")
