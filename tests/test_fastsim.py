@@ -93,12 +93,18 @@ def _every_generated_kind(sc):
     return scenario_from_dict(data)
 
 
+@pytest.fixture(scope="module")
+def every_kind_design(case1):
+    return design(_every_generated_kind(case1))
+
+
+@pytest.mark.parametrize("stepper", ("events", "blocks"))
 @pytest.mark.parametrize("method", LINEAR)
-def test_events_equal_ticks_for_every_linear_method_and_attack_kind(case1, method):
-    d = design(_every_generated_kind(case1))
+def test_jumps_equal_ticks_for_every_linear_method_and_attack_kind(every_kind_design, method, stepper):
+    d = every_kind_design
     a = simulate(d, method, duration_s=4.0, stepper="ticks")
-    b = simulate(d, method, duration_s=4.0, stepper="events")
-    assert (a.extra["stepper"], b.extra["stepper"]) == ("ticks", "events")
+    b = simulate(d, method, duration_s=4.0, stepper=stepper)
+    assert (a.extra["stepper"], b.extra["stepper"]) == ("ticks", stepper)
     assert a.topology == b.topology
     np.testing.assert_array_equal(a.times, b.times)
     np.testing.assert_array_equal(a.attack_true, b.attack_true)  # the same function of t
@@ -111,14 +117,15 @@ def test_events_equal_ticks_for_every_linear_method_and_attack_kind(case1, metho
     assert np.all(a.attack_true[1, k] == 0) and np.any(a.attack_true[1, np.searchsorted(a.times, 1.0)] != 0)
 
 
-def test_events_find_the_same_blow_up_tick(case1):
-    """A K0 of the wrong sign and 100x too large makes the leader estimator unstable: both
-    steppers stop the followers at the same tick and keep the leader going."""
+@pytest.mark.parametrize("stepper", ("events", "blocks"))
+def test_jumps_find_the_same_blow_up_tick(case1, stepper):
+    """A K0 of the wrong sign and 100x too large makes the leader estimator unstable: every
+    stepper stops the followers at the same tick and keeps the leader going."""
     K0 = (-100 * np.array(case1.controller.K0)).tolist()
     sc = case1.model_copy(update={"controller": case1.controller.model_copy(update={"K0": K0})})
     d = design(sc)
     a = simulate(d, "no-compensation", duration_s=5.0, stepper="ticks")
-    b = simulate(d, "no-compensation", duration_s=5.0, stepper="events")
+    b = simulate(d, "no-compensation", duration_s=5.0, stepper=stepper)
     assert a.diverged_at is not None and 1.0 < a.diverged_at < 5.0
     assert b.diverged_at == a.diverged_at
     np.testing.assert_array_equal(np.isnan(a.E), np.isnan(b.E))
@@ -132,11 +139,26 @@ def test_events_stepper_says_when_it_does_not_apply(case1, case1_design):
     data = case1.model_dump(mode="json")
     data["attacks"] = [{"agent": 1, "signal": {"kind": "random_walk", "max_rate": [0.1, 0.1]}}]
     d = design(scenario_from_dict(data))
-    with pytest.raises(ValueError, match=r"attacks\[0\] is a random_walk signal"):
-        simulate(d, "resilient", duration_s=0.1, stepper="events")
+    for stepper in ("events", "blocks"):
+        with pytest.raises(ValueError, match=rf"stepper '{stepper}' .*attacks\[0\] is a random_walk signal"):
+            simulate(d, "resilient", duration_s=0.1, stepper=stepper)
     assert simulate(d, "resilient", duration_s=0.1).extra["stepper"] == "ticks"
     with pytest.raises(ValueError, match="method 'paper' is nonlinear"):
         simulate(case1_design, "paper", duration_s=0.1, stepper="events")
     with pytest.raises(ValueError, match="integrator 'rk4'"):
         simulate(case1_design, "resilient", duration_s=0.1, stepper="events", integrator="rk4")
     assert simulate(case1_design, "resilient", duration_s=0.1).extra["stepper"] == "events"
+
+
+def test_large_swarms_take_the_block_stepper_and_agree_with_ticks():
+    """120 random heterogeneous agents (more states than the dense jump takes): auto picks
+    blocks, equal to per-tick stepping."""
+    from phalanx.core.generate import random_scenario
+
+    d = design(random_scenario(120, seed=4, duration_s=1.0))
+    a = simulate(d, "resilient", duration_s=1.0, stepper="ticks")
+    b = simulate(d, "resilient", duration_s=1.0)
+    assert b.extra["stepper"] == "blocks"
+    scale = max(1.0, float(np.abs(a.y).max()))
+    for name in ("E", "estimator_error", "y", "tracking_error", "attack_est"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-10 * scale, err_msg=name)
