@@ -280,3 +280,53 @@ def test_presets_load():
     for name in ("paper-case1", "paper-case2", "stable-agents"):
         sc = load_scenario(name)
         assert len(sc.followers) == 6
+
+
+# ---------------------------------------------------------------------------------------------
+# Batched placement (the design of a whole swarm at once)
+
+
+def test_batched_placement_is_scipys_yang_tits():
+    """place_batch runs scipy's algorithm on a stack: the same gains (to rounding, which the
+    unconverged sweeps can amplify a little) and poles placed as accurately as scipy places them."""
+    import warnings
+
+    from scipy.signal import place_poles
+
+    from phalanx.core.placement import place_batch
+
+    rng = np.random.default_rng(5)
+    for n, m in ((4, 2), (6, 2), (7, 3), (3, 1)):
+        A, B = rng.standard_normal((30, n, n)), rng.standard_normal((30, n, m))
+        poles = -np.linspace(1.5, 1.5 + 0.35 * (n - 1), n)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for maxiter in (3, 30):
+                K = place_batch(A, B, poles, maxiter=maxiter)
+                Ks = np.stack([place_poles(A[g], B[g], poles, maxiter=maxiter).gain_matrix for g in range(30)])
+                err = np.abs(K - Ks).max(axis=(1, 2)) / np.abs(Ks).max(axis=(1, 2))
+                assert np.median(err) < 1e-7 and err.max() < 1e-5, (n, m, maxiter, err.max())
+                ours = np.abs(np.sort(np.linalg.eigvals(A - B @ K).real, axis=1) - np.sort(poles)).max()
+                theirs = np.abs(np.sort(np.linalg.eigvals(A - B @ Ks).real, axis=1) - np.sort(poles)).max()
+                assert ours < 3 * theirs + 1e-10
+
+
+def test_case1_designed_gains_equal_the_per_agent_scipy_design(case1):
+    """The swarm design (batched) equals scipy's placement agent by agent, on Case 1 without the
+    printed gains: the internal-model estimator and the observer (L, M)."""
+    from scipy.signal import place_poles
+
+    from phalanx.core.design import default_poles
+
+    d = design(_strip_printed(case1))
+    for a in d.agents:
+        n, p = a.n, a.p
+        k = n + 2 * p
+        A_aug = np.zeros((k, k))
+        A_aug[:n, :n] = a.A
+        A_aug[n : n + p, n + p :] = np.eye(p)
+        C_aug = np.hstack([a.C, np.eye(p), np.zeros((p, p))])
+        with __import__("warnings").catch_warnings():
+            __import__("warnings").simplefilter("ignore")  # scipy: "convergence was not reached" (3 sweeps)
+            G = place_poles(A_aug.T, C_aug.T, default_poles(k, 1.5, 0.35), maxiter=3).gain_matrix.T
+        np.testing.assert_allclose(np.vstack([a.L_im, a.M_im, a.N[0]]), G, rtol=1e-5, atol=1e-5 * np.abs(G).max())

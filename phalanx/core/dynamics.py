@@ -127,11 +127,15 @@ def _agent_blocks(a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: 
     if method != "standard":
         Y[:, ya] = np.eye(p)
     J += inj  # held innovation: c_k = J ỹ_k, with ỹ_k = y^c_k − Y z_k computed at the tick
-    if method == "resilient":
-        # ŷ̇^a += r̂_1, ṙ̂_k += r̂_{k+1}
-        F[ya, rt.start : rt.start + p] += np.eye(p)
-        for k in range(lay.d - 1):
-            F[rt.start + k * p : rt.start + (k + 1) * p, rt.start + (k + 1) * p : rt.start + (k + 2) * p] += np.eye(p)
+    if method == "resilient" and lay.d:
+        # the attack model χ̇ = (S ⊗ I_p) χ over χ = [ŷ^a, r̂_1..r̂_d, (u_k, v_k) per frequency]:
+        # ŷ̇^a += r̂_1 + Σ u_k, ṙ̂_k += r̂_{k+1}, u̇_k = ω_k v_k, v̇_k = −ω_k u_k (MATH.md §4)
+        S = a.attack_model
+        D = S.shape[0] - 1
+        if D > lay.d:
+            raise ValueError(f"agent {a.id}: its internal model has {D} blocks, the layout {lay.d}")
+        chi = slice(ya.start, ya.start + (1 + D) * p)
+        F[chi, chi] += np.kron(S, np.eye(p))
     # leader estimator: ζ̇ = A0 ζ − K0 C0 (d ζ − s)
     KC = K0 @ C0
     F[ze, ze] = A0
@@ -163,8 +167,6 @@ def initial_state(f: Follower, a: AgentDesign, lay: Layout, method: str) -> np.n
     put("xhat", f.xhat0, a.n)
     if method != "standard":
         put("ya_hat", f.ya_hat0, a.p)
-    if method == "paper":
-        put("eps_hat", f.eps_hat0, a.p)
     if method == "paper":
         put("eps_hat", f.eps_hat0, a.p)
     put("zeta", f.zeta0, lay.r)
@@ -219,7 +221,7 @@ class Swarm:
         lay = Layout(
             n=max(a.n for a in agents),
             p=agents[0].p,
-            d=sc.controller.internal_model_degree if method == "resilient" else 0,
+            d=max(a.N.shape[0] for a in agents) if method == "resilient" else 0,  # internal-model blocks
             r=A0.shape[0],
             nh=max(a.nh for a in agents),
             m=max(a.m for a in agents),

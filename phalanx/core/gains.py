@@ -55,6 +55,19 @@ class AgentDesign:
     closed_loop_poles: np.ndarray
     observer_poles: dict[str, np.ndarray]
     notes: tuple[str, ...] = ()
+    # the resilient estimator's attack model χ̇ = (S ⊗ I_p) χ over χ = [ŷ^a, χ_1..χ_D]
+    # (a chain of integrators, then an oscillator pair per frequency); None: the plain chain
+    im_model: np.ndarray | None = None
+    im_frequencies_hz: tuple[float, ...] = ()
+    internal_model_unobservable_at: complex | None = None
+
+    @property
+    def attack_model(self) -> np.ndarray:
+        """S of the internal model, (1 + D) × (1 + D) with D = N.shape[0]."""
+        if self.im_model is not None:
+            return self.im_model
+        D = self.N.shape[0]
+        return np.eye(1 + D, k=1)
 
 
 @dataclass(frozen=True)
@@ -67,7 +80,9 @@ class Design:
     K0: np.ndarray
     graphs: dict[str, Graph]
     connected: dict[str, bool]
-    certificate: dict[str, Any] = field(default_factory=dict)
+    # a phalanx.core.certificate.Certificate (read-only mapping: d.certificate["eta"]) or,
+    # for a design read back from JSON, the plain dict
+    certificate: Any = field(default_factory=dict)
 
     def agent(self, agent_id: int) -> AgentDesign:
         for a in self.agents:
@@ -129,14 +144,34 @@ def design_to_json(d: Design) -> dict[str, Any]:
                 "closed_loop_poles": _cplx(a.closed_loop_poles),
                 "observer_poles": _cplx(a.observer_poles[d.method]),
                 "observer_poles_by_method": {k: _cplx(v) for k, v in a.observer_poles.items()},
+                # the rest of AgentDesign, so that a design can be read back from its JSON
+                "n": a.n, "m": a.m, "p": a.p, "nh": a.nh,
+                "A": a.A.tolist(), "B": a.B.tolist(), "C": a.C.tolist(), "Ah": a.Ah.tolist(), "Ch": a.Ch.tolist(),
+                "paper_G": a.paper_G.tolist(),
+                "paper_G_source": a.paper_G_source,
+                "A_rho": a.A_rho.tolist(),
+                "regulator_residual": a.regulator_residual,
+                "formation_residual": a.formation_residual,
+                "residual_zeros": _cplx(a.residual_zeros),
+                "paper_certified": bool(a.paper_certified),
+                "passified": bool(a.passified),
+                "internal_model_observable": bool(a.internal_model_observable),
+                "internal_model_unobservable_at": (
+                    None if a.internal_model_unobservable_at is None
+                    else [a.internal_model_unobservable_at.real, a.internal_model_unobservable_at.imag]
+                ),
+                "im_model": a.attack_model.tolist(),
+                "im_frequencies_hz": list(a.im_frequencies_hz),
+                "notes": list(a.notes),
             }
         )
+    cert = d.certificate.to_json() if hasattr(d.certificate, "to_json") else d.certificate
     return _clean(
         {
             "scenario": d.scenario.name,
             "method": d.method,
             "agents": agents,
             "K0": d.K0.tolist(),
-            "certificate": d.certificate,
+            "certificate": cert,
         }
     )

@@ -209,3 +209,62 @@ def paper_divergence_figure(design, outdir: Path, agent_id: int | None = None) -
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def attack_response_figure(design, outdir: Path, *, max_curves: int = 12) -> Path:
+    """Bode-style magnitude of the attack → tracking-error gain, per method and agent.
+
+    σ_max of H(e^{j2πf dt}) for every agent (the certificate's ``attack_response``, computed at the
+    certificate's dt), one panel per method; dots mark each agent's H∞ at its worst frequency,
+    dashed lines the internal model's frequencies (where the resilient estimator's gain is 0), the
+    grey line gain 1 (above it the loop amplifies the attack). Swarms of more than ``max_curves``
+    agents show the first ones and the envelope over all.
+    """
+    from phalanx.core.frequency import attack_response
+
+    plt = _plt()
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    cert = design.certificate
+    dt = float(cert["sampled_data"]["dt"])
+    freqs_im = [float(f) for f in (cert.get("internal_model") or {}).get("frequencies_hz", [])]
+    methods = list(METHOD_STYLE)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, squeeze=False)
+    for ax, m in zip(axes.ravel(), methods, strict=True):
+        rows, bode = attack_response(design.agents, m, dt)
+        G = len(bode.ids)
+        for g in range(min(G, max_curves)):
+            if not bode.stable[g]:
+                continue
+            ax.loglog(bode.freqs_hz, bode.gains[g], lw=1.0, color=f"C{g % 10}", label=f"agent {bode.ids[g]}")
+            r = rows[bode.ids[g]]
+            if r.worst_hz > 0:
+                ax.plot([r.worst_hz], [r.hinf], "o", ms=4, color=f"C{g % 10}")
+        if G > max_curves:
+            env = np.nanmax(np.where(bode.stable[:, None], bode.gains, np.nan), axis=0)
+            ax.loglog(bode.freqs_hz, env, color="k", lw=1.6, label=f"max over {G} agents")
+        unstable = int(np.sum(~bode.stable))
+        ax.axhline(1.0, color="0.5", lw=0.8)
+        if m == "resilient":
+            for f in freqs_im:
+                ax.axvline(f, color="0.3", ls="--", lw=0.8)
+        title = f"{m}" + (" (compensation linearised at f^a = ρ̄)" if m == "paper" else "")
+        if unstable:
+            title += f" — {unstable} agent{'s' if unstable > 1 else ''} unstable at dt"
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel("gain ‖e_i‖ / ‖y^a_i‖")
+        if np.any(bode.stable):
+            ax.legend(fontsize=6, ncol=2)
+        else:
+            ax.text(
+                0.5, 0.5, "unstable at this dt: no frequency response", ha="center", va="center", transform=ax.transAxes
+            )
+            ax.set_yticks([])
+    for ax in axes[-1]:
+        ax.set_xlabel("attack frequency (Hz)")
+    fig.suptitle(f"{design.scenario.name}: attack → tracking-error gain of the loop sampled at dt = {dt:g} s")
+    path = outdir / "attack_response.png"
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal, Union, get_args
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from phalanx.core.errors import ScenarioError
 
@@ -193,17 +193,79 @@ class K0Design(_Model):
     )
 
 
+class InternalModel(_Model):
+    """The attack model the resilient estimator carries (MATH.md §4): a polynomial of ``degree``
+    (a chain of ``degree`` integrators behind ŷ^a) plus one oscillator per frequency. An attack
+    inside the model is rejected exactly; the certificate's ``attack_response`` gives the gain
+    at every other frequency."""
+
+    degree: int = Field(1, ge=0, le=4, description="polynomial degree: 0 bias, 1 ramp, 2 parabola, ...")
+    frequencies_hz: list[float] = Field(
+        default_factory=list, description="sinusoid frequencies (Hz) the estimator rejects exactly"
+    )
+
+    @field_validator("frequencies_hz")
+    @classmethod
+    def _freqs(cls, v: list[float]) -> list[float]:
+        for f in v:
+            if not (math.isfinite(f) and f > 0):
+                raise ValueError(f"frequencies must be finite and > 0 Hz, got {f}")
+        if len(set(v)) != len(v):
+            raise ValueError("frequencies must be distinct")
+        return v
+
+    @property
+    def blocks(self) -> int:
+        """p-sized states behind ŷ^a: ``degree`` rates and two per oscillator."""
+        return self.degree + 2 * len(self.frequencies_hz)
+
+
 class Controller(_Model):
     method: Method = "resilient"
     K0: Matrix | None = Field(None, description="explicit K0; else designed (Theorem 1)")
     K0_design: K0Design = K0Design()
-    internal_model_degree: int = Field(1, ge=1, le=4)
+    internal_model_degree: int = Field(
+        1, ge=1, le=4, description="shorthand for internal_model: {degree: d} (polynomial attacks only)"
+    )
+    internal_model: InternalModel | None = Field(
+        None, description="the resilient estimator's attack model: polynomial degree and sinusoid frequencies"
+    )
     theta0: float = Field(1.0, gt=0, description="ϑ_j(t) = exp(-theta0 t) (paper method)")
     paper_P: Literal["auto", "lyapunov", "identity"] = Field(
         "auto",
         description="P_i of (SensorCompensationSignal): the certified LMI solution when one "
         "exists (auto), else the Lyapunov solution of A_ρ",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _mirror_degree(cls, data: Any) -> Any:
+        # internal_model_degree mirrors internal_model.degree, so a dumped scenario reads back
+        im = data.get("internal_model") if isinstance(data, dict) else None
+        if isinstance(im, dict) and "internal_model_degree" not in data and isinstance(im.get("degree", 1), int):
+            data = {**data, "internal_model_degree": max(1, min(4, im.get("degree", 1)))}
+        return data
+
+    @model_validator(mode="after")
+    def _one_internal_model(self) -> Controller:
+        im = self.internal_model
+        if im is not None and self.internal_model_degree != max(1, im.degree):
+            raise ValueError(
+                f"internal_model_degree = {self.internal_model_degree} contradicts "
+                f"internal_model.degree = {im.degree}; give one"
+            )
+        if im is not None and im.blocks == 0:
+            raise ValueError(
+                "internal_model: degree 0 without frequencies is no internal model (that is method 'no-compensation')"
+            )
+        return self
+
+    @property
+    def attack_model(self) -> InternalModel:
+        """The internal model in force: ``internal_model``, else ``{degree: internal_model_degree}``."""
+        if self.internal_model is not None:
+            return self.internal_model
+        return InternalModel(degree=self.internal_model_degree)
 
 
 class Timing(_Model):

@@ -12,7 +12,6 @@ from phalanx.core.errors import PhalanxError
 from phalanx.core.scenario import METHODS
 
 
-
 def _progress(desc: str, enabled: bool):
     if not enabled:
         return None, lambda: None
@@ -33,7 +32,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=[*METHODS, "all"], default=None)
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--dt", type=float, default=None, help="step, seconds (default: the scenario's)")
-    p.add_argument("--sample", type=float, default=None, help="output sample period, seconds (default: the scenario's timing.sample_s)")
+    p.add_argument(
+        "--sample",
+        type=float,
+        default=None,
+        help="output sample period, seconds (default: the scenario's timing.sample_s)",
+    )
     p.add_argument("--json", default=None, metavar="FILE")
     p.add_argument("--plots", default=None, metavar="DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -57,13 +61,15 @@ def run(args: argparse.Namespace) -> int:
     loader = None
     if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
         from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
-    d = design(sc)
+    d = design(sc, dt=dt)
     results = {}
     show = sys.stderr.isatty() and not args.quiet
     for m in methods:
         cb, close = _progress(f"{sc.name} {m}", show)
         try:
-            results[m] = simulate(d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb, replay_loader=loader)
+            results[m] = simulate(
+                d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb, replay_loader=loader
+            )
         finally:
             close()
         r = results[m]
@@ -79,21 +85,35 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out))
         print(f"wrote {args.json}", file=sys.stderr)
-    from phalanx.core.simulate import fit_rate
+    from phalanx.core.ratefit import fit_rate_window
 
     r0 = next(iter(results.values()))
     t_end = float(r0.times[-1])
     if t_end >= 10:
-        rate = fit_rate(r0.times, r0.estimator_error, 0.25 * t_end, t_end)
+        # the leader estimator does not see the attacks: only schedule events bound its window
+        est = fit_rate_window(r0.times, r0.estimator_error, sc.model_copy(update={"attacks": []}), dt=dt)
         eta = d.certificate["eta"]
         print(
-            f"{sc.name}: leader-estimate error decays at {rate:.3g} /s (fit on [{0.25 * t_end:g}, {t_end:g}] s); "
-            f"the certificate guarantees η/2 = {eta / 2:.3g} /s" + ("" if d.certificate["holds"] else " (its conditions do not hold)"),
+            f"{sc.name}: leader-estimate error decays at {est.rate:.3g} /s ({est.describe()}); "
+            f"the certificate guarantees η/2 = {eta / 2:.3g} /s"
+            + ("" if d.certificate["holds"] else " (its conditions do not hold)"),
             file=sys.stderr,
         )
         for m, r in results.items():
             if r.diverged_at is None:
-                print(f"{sc.name} [{m}]: E(t) rate {fit_rate(r.times, r.E, 0.25 * t_end, t_end):.3g} /s", file=sys.stderr)
+                fit = fit_rate_window(r.times, r.E, sc, dt=dt)
+                print(f"{sc.name} [{m}]: E(t) rate {fit.rate:.3g} /s ({fit.describe()})", file=sys.stderr)
+    sd = d.certificate["sampled_data"]
+    for m in results:
+        s_m = sd["methods"][m]
+        if not s_m["stable"]:
+            h = s_m["max_stable_dt"]
+            print(
+                f"{sc.name} [{m}]: warning: the certificate finds this loop unstable at dt = {dt:g} s "
+                f"(spectral radius {s_m['max_spectral_radius']:.6g}; stable for dt <= {h:.3g} s, "
+                f"limited by {s_m['limited_by']})",
+                file=sys.stderr,
+            )
     if args.plots:
         from phalanx.core.plots import paper_divergence_figure, simulation_figures
 
@@ -102,5 +122,3 @@ def run(args: argparse.Namespace) -> int:
             files.append(paper_divergence_figure(d, Path(args.plots)))
         print(f"wrote {len(files)} figures to {args.plots}", file=sys.stderr)
     return 0
-
-

@@ -1,0 +1,636 @@
+"""The sampled-data loop that runs, as exact discrete-time error systems.
+
+Every Phalanx loop is sampled: at tick k agent i forms its corrections ỹ_k = y^c(t_k) − C x̂ − ŷ^a
+and ξ_k = d_i ζ_i(t_k) − s_i from the samples and *holds* them over the step, while its own state
+integrates continuously (:mod:`phalanx.core.dynamics`). This module writes that loop's linear
+error dynamics and discretises them exactly (zero-order hold by one matrix exponential), so the
+certificate speaks about the loop the simulator and the processes run, at their dt.
+
+Per agent and method (the error state s = [x̄, e_x, χ]: tracking error x̄ = x − X x_0 − X_h h,
+observer error e_x = x − x̂, and the attack estimator χ = [ŷ^a, r̂_1, ..., oscillators]):
+
+    ṡ = F s + J ỹ_k,    ỹ_k = C_y s_k + y^a_k,    e = C_e s
+
+with F = [[A + B K1, −B K1, 0], [0, A, 0], [0, 0, S ⊗ I_p]], J = [0; −L; G_χ], C_y = [0, C, −I 0],
+C_e = [C, 0, 0] (G_χ = [M; N_1; ...] for ``resilient``, M for ``no-compensation``, nothing for
+``standard``, whose ỹ has no ŷ^a). The plant block is driven continuously (u is evaluated inside
+the step), so sampling never destabilises it: the one-tick map is block-triangular and its
+spectral radius is max(e^{dt·α(A+BK1)}, ρ(observer block)).
+
+The leader estimator's error δ = ζ − 1⊗x_0 obeys, under a fixed topology σ with H_σ = L + B,
+δ_{k+1} = (I ⊗ Φ_0 − H_σ ⊗ Γ_0 K_0 C_0) δ_k with Φ_0 = e^{A_0 dt}, Γ_0 = ∫_0^dt e^{A_0 s} ds;
+its eigenvalues are those of Φ_0 − λ_j Γ_0 K_0 C_0 over the eigenvalues λ_j of H_σ (Schur form,
+as :func:`phalanx.core.design.estimator_abscissa`). Under the schedule that runs it is a switched
+system; for a swarm small enough the exact product of the one-tick maps over one period decides it.
+
+The paper's method is nonlinear; :class:`~phalanx.core.certificate.PaperSampled` explains how it
+is judged (its linear part, and the drift of its adaptive gain).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from phalanx.core.certificate import PaperSampled, SampledData, SampledMethod, SwitchedCheck, TopologyRadius
+from phalanx.core.gains import AgentDesign, Design
+from phalanx.core.graphs import Graph
+from phalanx.core.schedule import TickSchedule
+
+# dense monodromy of the leader estimator up to this many states (N·r); above, per-mode only
+MONODROMY_MAX_STATES = 160
+# max_stable_dt is searched on dt·2^k for k in this range, then bisected
+_GRID_LO, _GRID_HI = -12, 14
+
+
+# --------------------------------------------------------------------------------------------
+# Per-agent error loops
+
+
+@dataclass(frozen=True)
+class ErrorLoop:
+    """The linear error loop of one method for a batch of agents of one shape (see the module)."""
+
+    ids: tuple[int, ...]
+    F: np.ndarray  # (G, k, k)
+    J: np.ndarray  # (G, k, p)
+    Cy: np.ndarray  # (G, p, k)
+    Ce: np.ndarray  # (G, p, k)
+    n: int  # size of the x̄ block; the observer block is s[n:]
+    plant_abscissa: np.ndarray  # (G,) max Re eig(A + B K1)
+
+    @property
+    def observer(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(F, J, C_y) of the observer block alone (what decides sampled stability)."""
+        n = self.n
+        return self.F[:, n:, n:], self.J[:, n:], self.Cy[:, :, n:]
+
+
+def _one_loop(a: AgentDesign, method: str, *, paper_gain: float = 0.0) -> tuple[np.ndarray, ...]:
+    n, p = a.n, a.p
+    if method == "resilient":
+        S = a.attack_model
+        Gchi = np.vstack([a.M_im, a.N.reshape(-1, p)])
+        L = a.L_im
+    elif method == "standard":
+        S = np.zeros((0, 0))
+        Gchi = np.zeros((0, p))
+        L = a.L_std
+    else:  # no-compensation, and the paper's loop (its compensation f^a ≈ paper_gain · ρ̄)
+        S = np.zeros((1, 1))
+        Gchi = a.M + paper_gain * a.paper_G
+        L = a.L
+    q = S.shape[0] * p
+    k = 2 * n + q
+    F = np.zeros((k, k))
+    BK1 = a.B @ a.K1
+    F[:n, :n] = a.A + BK1
+    F[:n, n : 2 * n] = -BK1
+    F[n : 2 * n, n : 2 * n] = a.A
+    if q:
+        F[2 * n :, 2 * n :] = np.kron(S, np.eye(p))
+    J = np.zeros((k, p))
+    J[n : 2 * n] = -L
+    J[2 * n :] = Gchi
+    Cy = np.zeros((p, k))
+    Cy[:, n : 2 * n] = a.C
+    if q:
+        Cy[:, 2 * n : 2 * n + p] = -np.eye(p)
+    Ce = np.zeros((p, k))
+    Ce[:, :n] = a.C
+    return F, J, Cy, Ce
+
+
+def error_loops(agents: Sequence[AgentDesign], method: str, *, paper_gain: float = 0.0) -> list[ErrorLoop]:
+    """The error loops of ``method`` for ``agents``, one :class:`ErrorLoop` per shape.
+
+    For ``paper`` this is its linear part (f^a = 0: the no-compensation loop with the paper's L, M)
+    unless ``paper_gain`` > 0 linearises the compensation as f^a = paper_gain · ρ̄.
+    """
+    groups: dict[tuple[int, int], list[AgentDesign]] = {}
+    for a in agents:
+        groups.setdefault((a.n, a.N.shape[0] if method == "resilient" else -1), []).append(a)
+    out = []
+    for (n, _), members in groups.items():
+        if len(members) < 4:
+            parts = [_one_loop(a, method, paper_gain=paper_gain) for a in members]
+            F, J, Cy, Ce = (np.stack([pt[i] for pt in parts]) for i in range(4))
+        else:
+            F, J, Cy, Ce = _stacked_loops(members, method, paper_gain)
+        absc = np.array([float(np.max(a.closed_loop_poles.real)) for a in members])
+        out.append(ErrorLoop(tuple(a.id for a in members), F, J, Cy, Ce, n, absc))
+    return out
+
+
+def _stacked_loops(members: Sequence[AgentDesign], method: str, paper_gain: float) -> tuple[np.ndarray, ...]:
+    """:func:`_one_loop` for many agents of one shape at once (the same matrices)."""
+    a0 = members[0]
+    n, p, G = a0.n, a0.p, len(members)
+    A = np.stack([a.A for a in members])
+    BK1 = np.stack([a.B @ a.K1 for a in members])
+    C = np.stack([a.C for a in members])
+    if method == "resilient":
+        S = a0.attack_model
+        L = np.stack([a.L_im for a in members])
+        Gchi = np.stack([np.vstack([a.M_im, a.N.reshape(-1, p)]) for a in members])
+    elif method == "standard":
+        S = np.zeros((0, 0))
+        L = np.stack([a.L_std for a in members])
+        Gchi = np.zeros((G, 0, p))
+    else:
+        S = np.zeros((1, 1))
+        L = np.stack([a.L for a in members])
+        Gchi = np.stack([a.M + paper_gain * a.paper_G for a in members])
+    q = S.shape[0] * p
+    k = 2 * n + q
+    F = np.zeros((G, k, k))
+    F[:, :n, :n] = A + BK1
+    F[:, :n, n : 2 * n] = -BK1
+    F[:, n : 2 * n, n : 2 * n] = A
+    if q:
+        F[:, 2 * n :, 2 * n :] = np.kron(S, np.eye(p))
+    J = np.zeros((G, k, p))
+    J[:, n : 2 * n] = -L
+    J[:, 2 * n :] = Gchi
+    Cy = np.zeros((G, p, k))
+    Cy[:, :, n : 2 * n] = C
+    if q:
+        Cy[:, :, 2 * n : 2 * n + p] = -np.eye(p)
+    Ce = np.zeros((G, p, k))
+    Ce[:, :, :n] = C
+    return F, J, Cy, Ce
+
+
+def hold_map(F: np.ndarray, J: np.ndarray, Cy: np.ndarray, h: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact one-tick map of ṡ = F s + J ỹ_k, ỹ_k = C_y s_k + w_k held: s+ = A_d s + B_d w.
+
+    exp([[F, J], [0, 0]] h) = [[Φ, Γ J], [0, I]] with Φ = e^{Fh}, Γ = ∫_0^h e^{Fs} ds, so
+    A_d = Φ + ΓJ C_y and B_d = ΓJ. ``h`` may be one step or one per batch item.
+    """
+    G, k, _ = F.shape
+    p = J.shape[2]
+    hh = np.broadcast_to(np.asarray(h, float), (G,))[:, None, None]
+    Z = np.zeros((G, k + p, k + p))
+    Z[:, :k, :k] = F * hh
+    Z[:, :k, k:] = J * hh
+    with np.errstate(over="ignore", invalid="ignore"):
+        E = sla.expm(Z)
+        Bd = E[:, :k, k:]
+        Ad = E[:, :k, :k] + Bd @ Cy
+    return Ad, Bd
+
+
+def spectral_radius(M: np.ndarray) -> np.ndarray:
+    """max |eig| per batch item; inf when the matrix is not finite (an overflowed exponential)."""
+    ok = np.all(np.isfinite(M), axis=(-2, -1))
+    out = np.full(M.shape[:-2], np.inf)
+    if not np.any(ok):
+        return out
+    Mk = M[ok]
+    if Mk.shape[-1] == 2:  # closed form: λ = tr/2 ± √(tr²/4 − det)
+        tr = Mk[..., 0, 0] + Mk[..., 1, 1]
+        det = Mk[..., 0, 0] * Mk[..., 1, 1] - Mk[..., 0, 1] * Mk[..., 1, 0]
+        disc = np.sqrt((0.25 * tr * tr - det).astype(complex))
+        out[ok] = np.maximum(np.abs(0.5 * tr + disc), np.abs(0.5 * tr - disc))
+    else:
+        out[ok] = np.max(np.abs(np.linalg.eigvals(Mk)), axis=-1)
+    return out
+
+
+def schur_stable(M: np.ndarray, squarings: int = 16) -> np.ndarray:
+    """ρ(M) < 1 for each matrix of a stack, decided mostly without eigenvalues.
+
+    ρ(M) <= ‖M^N‖^(1/N) for every N (Gelfand), so ‖M^(2^s)‖^(2^-s) < 1 proves stability; it is
+    computed by s rescaled squarings. The items it cannot prove stable (unstable, or ρ within
+    about log(cond)/2^s of 1) are decided by their eigenvalues.
+    """
+    finite = np.all(np.isfinite(M), axis=(-2, -1))
+    out = np.zeros(M.shape[:-2], dtype=bool)
+    idx = np.flatnonzero(finite.reshape(-1))
+    if idx.size == 0:
+        return out
+    B = M.reshape((-1,) + M.shape[-2:])[idx]
+    logn = np.zeros(idx.size)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for _ in range(squarings):
+            s = np.abs(B).max(axis=(1, 2))
+            s = np.where(s > 0, s, 1.0)
+            B = B / s[:, None, None]
+            logn = 2.0 * (logn + np.log(s))
+            B = B @ B
+        bound = (logn + np.log(np.maximum(np.abs(B).max(axis=(1, 2)), 1e-300))) / 2.0**squarings
+    proven = np.isfinite(bound) & (bound < -1e-12)
+    flat = out.reshape(-1)
+    flat[idx[proven]] = True
+    rest = idx[~proven]
+    if rest.size:
+        flat[rest] = spectral_radius(M.reshape((-1,) + M.shape[-2:])[rest]) < 1.0
+    return out
+
+
+def loop_radius(loop: ErrorLoop, h: float | np.ndarray) -> np.ndarray:
+    """Spectral radius of each agent's one-tick map at step h (the observer block and the plant)."""
+    F, J, Cy = loop.observer
+    Ad, _ = hold_map(F, J, Cy, h)
+    plant = np.exp(np.asarray(h, float) * loop.plant_abscissa)
+    return np.maximum(spectral_radius(Ad), plant)
+
+
+def _continuous_stable(loop: ErrorLoop) -> np.ndarray:
+    F, J, Cy = loop.observer
+    return np.max(np.linalg.eigvals(F + J @ Cy).real, axis=-1) < 0
+
+
+# --------------------------------------------------------------------------------------------
+# The leader estimator
+
+
+def _leader_hold(A0: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Φ0 = e^{A0 h}, Γ0 = ∫_0^h e^{A0 s} ds for each h (H, r, r)."""
+    r = A0.shape[0]
+    hh = np.asarray(h, float).reshape(-1)
+    Z = np.zeros((hh.size, 2 * r, 2 * r))
+    Z[:, :r, :r] = A0[None] * hh[:, None, None]
+    Z[:, :r, r:] = np.eye(r)[None] * hh[:, None, None]
+    with np.errstate(over="ignore", invalid="ignore"):
+        E = sla.expm(Z)
+    return E[:, :r, :r], E[:, :r, r:]
+
+
+def leader_radius(eig_H: np.ndarray, A0: np.ndarray, KC: np.ndarray, h: float | np.ndarray) -> np.ndarray:
+    """ρ(I ⊗ Φ0 − H ⊗ Γ0 K0 C0) from the eigenvalues of H, for each step h: shape of ``h``."""
+    hh = np.asarray(h, float)
+    Phi, Gam = _leader_hold(A0, hh)
+    GK = Gam @ KC  # (H, r, r)
+    blocks = Phi[:, None] - eig_H[None, :, None, None] * GK[:, None]  # (H, N, r, r)
+    rho = spectral_radius(blocks).max(axis=1)
+    return rho.reshape(hh.shape)
+
+
+def leader_monodromy(
+    graphs: dict[str, Graph], sched: TickSchedule, A0: np.ndarray, KC: np.ndarray, h: float, n_ticks: int
+) -> SwitchedCheck:
+    """The leader estimator under the schedule that runs: one period (repeating) or the horizon."""
+    N = next(iter(graphs.values())).H.shape[0]
+    r = A0.shape[0]
+    if sched.repeat:
+        segs = list(zip(sched.names, sched.lengths, strict=True))
+        where = "one period of the repeating schedule"
+    else:
+        segs, left = [], n_ticks
+        for name, ln in zip(sched.names, sched.lengths, strict=True):
+            if left <= 0:
+                break
+            segs.append((name, min(ln, left)))
+            left -= ln
+        if left > 0 and segs:
+            segs[-1] = (segs[-1][0], segs[-1][1] + left)
+        where = "the horizon (as if it repeated)"
+    ticks = int(sum(ln for _, ln in segs))
+    if N * r > MONODROMY_MAX_STATES:
+        return SwitchedCheck(
+            "per-mode",
+            math.nan,
+            None,
+            ticks,
+            f"the exact product over the schedule is not formed for N·r = {N * r} > {MONODROMY_MAX_STATES} states; "
+            "stability is checked per connected topology only",
+        )
+    Phi, Gam = _leader_hold(A0, np.array([h]))
+    GK = Gam[0] @ KC
+    one = {name: np.kron(np.eye(N), Phi[0]) - np.kron(graphs[name].H, GK) for name in {s for s, _ in segs}}
+    rho = _product_radius_per_tick(one, segs)
+    return SwitchedCheck("monodromy", rho, bool(rho < 1.0), ticks, f"exact product of the one-tick maps over {where}")
+
+
+def _power_log(M: np.ndarray, e: int) -> tuple[np.ndarray, float]:
+    """M^e = exp(log_scale) · R by squaring, rescaled at every product (no overflow)."""
+    n = M.shape[0]
+    R, lr = np.eye(n), 0.0
+    B, lb = M.copy(), 0.0
+    while e:
+        if e & 1:
+            R = B @ R
+            lr += lb
+            s = float(np.abs(R).max())
+            if not (math.isfinite(s) and s > 0):
+                return R, (math.inf if not math.isfinite(s) else -math.inf)
+            R /= s
+            lr += math.log(s)
+        e >>= 1
+        if e:
+            B = B @ B
+            lb *= 2.0
+            s = float(np.abs(B).max())
+            if not (math.isfinite(s) and s > 0):
+                return R, (math.inf if not math.isfinite(s) else -math.inf)
+            B /= s
+            lb += math.log(s)
+    return R, lr
+
+
+def _product_radius_per_tick(one: dict[str, np.ndarray], segs: list[tuple[str, int]]) -> float:
+    """ρ(Π)^(1/ticks) for Π = Π_s M_s^{l_s} (later segments on the left), scale kept in logs."""
+    n = next(iter(one.values())).shape[0]
+    Pi, log_scale, ticks = np.eye(n), 0.0, 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        for name, ln in segs:
+            R, lr = _power_log(one[name], int(ln))
+            if not math.isfinite(lr):
+                return math.inf if lr > 0 else 0.0
+            Pi = R @ Pi
+            s = float(np.abs(Pi).max())
+            if not (math.isfinite(s) and s > 0):
+                return math.inf if not math.isfinite(s) else 0.0
+            Pi /= s
+            log_scale += lr + math.log(s)
+            ticks += int(ln)
+    rho = float(np.max(np.abs(np.linalg.eigvals(Pi))))
+    if rho == 0.0:
+        return 0.0
+    return math.exp((math.log(rho) + log_scale) / max(ticks, 1))
+
+
+# --------------------------------------------------------------------------------------------
+# The largest stable step
+
+
+def _expm(Z: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore", invalid="ignore"):
+        return sla.expm(Z)
+
+
+Stable = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+def _bracket(Z: np.ndarray, stable: Stable, dt: float, only_min: bool) -> np.ndarray:
+    """Per item, h with the loop stable at h and unstable at 2h (NaN: not the first to fail, with
+    ``only_min``; inf: stable up to dt·2^14; 0: unstable down to dt·2^-12)."""
+    B = Z.shape[0]
+    lo = np.full(B, np.nan)
+    every = np.arange(B)
+    E_dt = _expm(Z * dt)
+    ok_dt = stable(E_dt, every, np.full(B, dt))
+    up = every[ok_dt]
+    E, h = E_dt[up], dt
+    for _ in range(_GRID_HI):
+        if up.size == 0 or (only_min and not np.all(ok_dt)):
+            break
+        E2 = E @ E  # exp(2Zh) = exp(Zh)²
+        bad = ~stable(E2, up, np.full(up.size, 2 * h))
+        if np.any(bad):
+            lo[up[bad]] = h
+            up, E = (up[:0], E2[:0]) if only_min else (up[~bad], E2[~bad])
+        else:
+            E = E2
+        h *= 2
+    lo[up] = math.inf
+    down = every[~ok_dt]
+    h = dt
+    for _ in range(-_GRID_LO):
+        if down.size == 0:
+            break
+        h /= 2
+        good = stable(_expm(Z[down] * h), down, np.full(down.size, h))
+        lo[down[good]] = h
+        down = down[~good]
+    lo[down] = 0.0
+    return lo
+
+
+def _refine(Z: np.ndarray, stable: Stable, idx: np.ndarray, lo: np.ndarray, *, only_min: bool = False) -> np.ndarray:
+    """Within [lo, 2 lo] (stable at lo, unstable at 2 lo): two rounds of 16 sub-steps, by the
+    semigroup property exp(Z(h + s)) = exp(Zh) exp(Zs); stable and within lo/256 of the edge.
+    With ``only_min`` the items that cannot hold the minimum are dropped after the first round
+    (their value is then only a lower bound)."""
+    x, span = lo.astype(float).copy(), lo.astype(float).copy()
+    live = np.arange(idx.size)
+    Ex = _expm(Z[idx] * x[:, None, None])
+    for rnd in range(2):
+        step = span[live] / 16.0
+        Es = _expm(Z[idx[live]] * step[:, None, None])
+        cur, keep, found = Ex[live].copy(), Ex[live].copy(), np.zeros(live.size, bool)
+        best = x[live].copy()
+        for j in range(1, 17):
+            if found.all():
+                break
+            cur = cur @ Es
+            st = stable(cur, idx[live], x[live] + j * step)
+            adv = st & ~found
+            best = np.where(adv, x[live] + j * step, best)
+            keep[adv] = cur[adv]
+            found |= ~st
+        x[live], Ex[live], span[live] = best, keep, step
+        if only_min and rnd == 0:
+            live = live[x[live] <= np.min(x[live] + span[live]) * (1 + 1e-12)]
+    return x
+
+
+def largest_stable_step(Z: np.ndarray, stable: Stable, dt: float, *, only_min: bool = True) -> np.ndarray:
+    """Per item, the largest h at which the one-tick map from exp(Z h) is Schur-stable, from dt.
+
+    ``Z`` (B, K, K) are the augmented generators (exp(Z h) is the one-tick map's block matrix), and
+    ``stable(E, idx, h)`` says whether the one-tick maps of items ``idx`` built from their
+    exp(Z h) = E are Schur-stable. Upward from dt by squaring, downward by halving, then refined
+    (:func:`_refine`): stable, and within dt/256 relative of the first unstable step. inf: stable
+    up to dt·2^14; 0: unstable down to dt·2^-12. With ``only_min`` the upward search stops at the
+    first level where an item fails (the others get NaN: they are not the minimum).
+    """
+    lo = _bracket(Z, stable, dt, only_min)
+    out = lo.copy()
+    todo = np.flatnonzero(np.isfinite(lo) & (lo > 0))
+    if todo.size:
+        out[todo] = _refine(Z, stable, todo, lo[todo])
+    return out
+
+
+def _min_step(h: np.ndarray, ids: Sequence[object], label: str) -> tuple[float, str]:
+    finite = np.where(np.isnan(h), np.inf, h)
+    g = int(np.argmin(finite))
+    return float(finite[g]), f"{label} {ids[g]}"
+
+
+def loops_max_stable_dt(loops: Sequence[ErrorLoop], dt: float) -> tuple[float, str]:
+    """Largest h at which every agent's loop stays Schur-stable, and the agent that limits it.
+
+    (0, ...) when a loop is unstable in continuous time; (inf, "") when none fails up to dt·2^14.
+    Every group is bracketed first; only the items at the smallest bracket are refined.
+    """
+    prepared = []
+    for loop in loops:
+        F, J, Cy = loop.observer
+        G, k, _ = F.shape
+        p = J.shape[2]
+        cont = _continuous_stable(loop)
+        if not np.all(cont):
+            g = int(np.flatnonzero(~cont)[0])
+            return 0.0, f"agent {loop.ids[g]} (its continuous-time loop is unstable)"
+        Z = np.zeros((G, k + p, k + p))
+        Z[:, :k, :k] = F
+        Z[:, :k, k:] = J
+
+        def stable(E: np.ndarray, idx: np.ndarray, h: np.ndarray, k: int = k, Cy: np.ndarray = Cy) -> np.ndarray:
+            # the plant block e^{(A+BK1)h} is stable at every h: only the observer block decides
+            Ad = E[:, :k, :k] + E[:, :k, k:] @ Cy[idx]
+            return schur_stable(Ad) if idx.size > 16 else spectral_radius(Ad) < 1.0
+
+        prepared.append((loop, Z, stable, _bracket(Z, stable, dt, True)))
+    lows = [np.nanmin(np.where(np.isnan(lo), np.inf, lo)) for *_, lo in prepared]
+    if not prepared or min(lows) == math.inf:
+        return math.inf, ""
+    low = min(lows)
+    best, who = math.inf, ""
+    for (loop, Z, stable, lo), m in zip(prepared, lows, strict=True):
+        if m != low:
+            continue
+        todo = np.flatnonzero(lo == low)
+        h = _refine(Z, stable, todo, lo[todo], only_min=True) if low > 0 else np.zeros(todo.size)
+        g = int(np.argmin(h))
+        if h[g] < best or not who:
+            best, who = float(h[g]), f"agent {loop.ids[int(todo[g])]}"
+    return best, who
+
+
+def leader_max_stable_dt(eig_H: dict[str, np.ndarray], A0: np.ndarray, KC: np.ndarray, dt: float) -> tuple[float, str]:
+    """Largest h at which every given (connected) topology's leader estimator stays Schur-stable."""
+    names = list(eig_H)
+    if not names:
+        return math.inf, ""
+    r = A0.shape[0]
+    Z1 = np.zeros((2 * r, 2 * r))
+    Z1[:r, :r] = A0
+    Z1[:r, r:] = np.eye(r)
+    Z = np.broadcast_to(Z1, (len(names), 2 * r, 2 * r)).copy()
+
+    def stable(E: np.ndarray, idx: np.ndarray, h: np.ndarray) -> np.ndarray:
+        out = np.empty(idx.size, dtype=bool)
+        for j, t in enumerate(idx):
+            Phi, GK = E[j, :r, :r], E[j, :r, r:] @ KC
+            out[j] = bool(spectral_radius(Phi[None] - eig_H[names[t]][:, None, None] * GK[None]).max() < 1.0)
+        return out
+
+    h, w = _min_step(largest_stable_step(Z, stable, dt), names, "topology")
+    return h, (w if math.isfinite(h) else "")
+
+
+# --------------------------------------------------------------------------------------------
+# The paper's method, sampled
+
+
+def gamma_norms(agents: Sequence[AgentDesign]) -> dict[int, float]:
+    """‖paper_G‖_2 per agent (the compensation's gain ρ̄ = paper_G ỹ), batched."""
+    out: dict[int, float] = {}
+    by_shape: dict[tuple[int, ...], list[AgentDesign]] = {}
+    for a in agents:
+        by_shape.setdefault(a.paper_G.shape, []).append(a)
+    for members in by_shape.values():
+        sv = np.linalg.svd(np.stack([a.paper_G for a in members]), compute_uv=False)[:, 0]
+        out.update({a.id: float(v) for a, v in zip(members, sv, strict=True)})
+    return out
+
+
+def paper_sampled(agents: Sequence[AgentDesign], dt: float, horizon_s: float) -> dict[int, PaperSampled]:
+    """Per agent: the paper's loop at dt (see :class:`~phalanx.core.certificate.PaperSampled`)."""
+    out: dict[int, PaperSampled] = {}
+    lin = {i: float(r) for lp in error_loops(agents, "paper") for i, r in zip(lp.ids, loop_radius(lp, dt), strict=True)}
+    lz = {
+        i: float(r)
+        for lp in error_loops(agents, "paper", paper_gain=1.0)
+        for i, r in zip(lp.ids, loop_radius(lp, dt), strict=True)
+    }
+    gammas = gamma_norms(agents)
+    for a in agents:
+        gamma = gammas[a.id]
+        drift = 0.5 * gamma * dt
+        # the drift bound over the horizon: ε̂ grows by at most e, i.e. dt <= 2 / (‖Γ‖ T)
+        drift_dt = 2.0 / (gamma * horizon_s) if gamma > 0 else math.inf
+        ok = bool(a.paper_certified and lin[a.id] < 1.0 and drift * horizon_s <= 1.0)
+        out[a.id] = PaperSampled(lin[a.id], lz[a.id], drift, horizon_s, drift_dt if a.paper_certified else 0.0, ok)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The sampled-data certificate
+
+
+def sampled_certificate(
+    agents: Sequence[AgentDesign],
+    methods: Sequence[str],
+    own_method: str,
+    graphs: dict[str, Graph],
+    connected: dict[str, bool],
+    used: Sequence[str],
+    eig_H: dict[str, np.ndarray],
+    sched: TickSchedule,
+    A0: np.ndarray,
+    KC: np.ndarray,
+    dt: float,
+    horizon_s: float,
+    n_ticks: int,
+) -> tuple[SampledData, dict[int, PaperSampled]]:
+    """Every method's sampled loop at dt; and the paper's per-agent verdicts."""
+    lead = {name: float(leader_radius(eig_H[name], A0, KC, dt)) for name in used}
+    conn_used = [n for n in used if connected[n]]
+    switched = leader_monodromy({n: graphs[n] for n in used}, sched, A0, KC, dt, n_ticks)
+    lead_dt, lead_who = leader_max_stable_dt({n: eig_H[n] for n in conn_used}, A0, KC, dt)
+    paper = paper_sampled(agents, dt, horizon_s) if "paper" in methods else {}
+    out: dict[str, SampledMethod] = {}
+    for m in methods:
+        loops = error_loops(agents, m)
+        radii: dict[int, float] = {}
+        cont = True
+        for lp in loops:
+            for i, r in zip(lp.ids, loop_radius(lp, dt), strict=True):
+                radii[i] = float(r)
+            cont = cont and bool(np.all(_continuous_stable(lp)))
+        agent_max = max(radii.values())
+        per_topo = {n: TopologyRadius(max(agent_max, lead[n]), lead[n], connected[n]) for n in used}
+        max_rho = max([agent_max] + [lead[n] for n in conn_used])
+        a_dt, a_who = loops_max_stable_dt(loops, dt)
+        note = ""
+        if m == "paper":
+            cont = all(a.paper_certified for a in agents)
+            note = (
+                "nonlinear: judged by its linear part (f^a = 0) and the drift of its adaptive gain over "
+                f"the {horizon_s:g} s horizon (the agents' paper_sampled rows)"
+            )
+            worst = min(paper.values(), key=lambda ps: ps.max_dt)
+            if worst.max_dt < a_dt:
+                a_dt = worst.max_dt
+                a_who = f"agent {next(i for i, ps in paper.items() if ps is worst)} (adaptive-gain drift)"
+            if not cont:
+                a_dt, a_who = 0.0, "the continuous-time loop (the compensation is not certified)"
+        h_max, who = (a_dt, a_who) if a_dt <= lead_dt else (lead_dt, lead_who)
+        stable = bool(cont and max_rho < 1.0 and switched.stable is not False)
+        if m == "paper":
+            stable = stable and all(ps.certified for ps in paper.values())
+        out[m] = SampledMethod(stable, max_rho, h_max, who, radii, per_topo, switched, cont, note)
+    return SampledData(dt, own_method, out), paper
+
+
+def max_stable_dt(design: Design, method: str) -> float:
+    """The largest step (s) at which ``method``'s sampled loop stays stable (``phalanx up --rate``
+    warns below 1/this): every agent's loop and every connected topology's leader estimator
+    Schur-stable, and for ``paper`` its compensation within bounds over the horizon. 0: unstable
+    at any dt; inf: stable up to dt·2^14. Read from the certificate when it has it."""
+    cert = design.certificate
+    try:
+        v = cert["sampled_data"]["methods"][method]["max_stable_dt"]
+        return float({"inf": math.inf}.get(v, v)) if isinstance(v, str) else float(v)
+    except (KeyError, TypeError):
+        pass
+    sc = design.scenario
+    dt = sc.timing.dt
+    A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
+    h, _ = loops_max_stable_dt(error_loops(design.agents, method), dt)
+    if method == "paper":
+        if not all(a.paper_certified for a in design.agents):
+            return 0.0
+        h = min([h] + [ps.max_dt for ps in paper_sampled(design.agents, dt, sc.timing.duration_s).values()])
+    eig = {n: np.linalg.eigvals(g.H) for n, g in design.graphs.items() if design.connected.get(n)}
+    hl, _ = leader_max_stable_dt(eig, A0, design.K0 @ C0, dt)
+    return min(h, hl)
