@@ -14,11 +14,20 @@ design certificate as soon as it is computed (off the hot path; waited for ≤ 1
 ``--heartbeat`` file is rewritten after every flush with the number of messages on disk.
 This is the only file of the recorder that touches Zenoh for recording; :mod:`recorder.replay`
 shares its session helpers.
+
+Every recording also carries the Foxglove views of the run (:mod:`phalanx.core.foxglove`):
+``/phalanx/<run>/scene`` (``foxglove.SceneUpdate``), ``/events`` (``foxglove.Log``) and
+``/metrics``, derived on the writer thread from the same messages (each payload is parsed once,
+for its stamps and for the tap; the tap decodes only sample-grid and changed messages). With
+``--scenario`` the scene knows the swarm (γ, graphs, scenario attacks); without, it learns it
+from the messages. Attacks started by command are looked up with a ``list`` query on
+``ctl/adversary`` (from the main thread, at most every 0.5 s while one is unknown).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import queue
@@ -35,6 +44,7 @@ import orjson
 from phalanx import __version__
 from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
+from phalanx.core.foxglove import FoxgloveTap, Out, Shape
 from phalanx.shell.node import zenoh_config
 from phalanx.shell.settings import RecorderSettings, ZenohSettings, add_arguments
 
@@ -105,7 +115,7 @@ class Recorder:
     """Queue + writer thread around a RecordingWriter; feed it with :meth:`on_sample`."""
 
     def __init__(self, out: str | Path, run: str, *, flush_s: float = 0.5, chunk_size: int = 1 << 20,
-                 heartbeat: str | None = None):
+                 heartbeat: str | None = None, tap: FoxgloveTap | None = None):
         self.out = Path(out)
         self.run = run
         self.flush_s = flush_s
@@ -120,6 +130,10 @@ class Recorder:
         self._pending = 0
         self.received = 0
         self.attached: list[str] = []
+        self.tap = tap
+        if tap is not None:
+            for spec in tap.channels():
+                self.writer.declare(spec.topic, spec.schema_name, spec.schema)
 
     # ---- called from Zenoh callbacks: enqueue only ----
     def on_sample(self, sample) -> None:
@@ -146,6 +160,10 @@ class Recorder:
     def attach_later(self, name: str, data: bytes) -> None:
         self.q.put(("__attach__", (name, data), time.time_ns()))
 
+    def attack_listing(self, data: dict[str, Any]) -> None:
+        """The adversary's ``list`` reply (for the events log: parameters of attacks by command)."""
+        self.q.put(("__listing__", data, time.time_ns()))
+
     # ---- lifecycle ----
     def start(self, meta: dict[str, Any]) -> None:
         self.writer.metadata(mcapio.META_RECORDING, meta)
@@ -155,6 +173,8 @@ class Recorder:
     def stop(self) -> None:
         self.q.put(_STOP)
         self._thread.join()
+        if self.tap is not None:
+            self._derive(lambda tap: tap.finish(time.time_ns()))
         stats = {
             "queue_max": self.max_queue,
             "skipped": dict(self.skipped),
@@ -174,24 +194,54 @@ class Recorder:
             "keys": len(self.writer.counts),
             "queue": self.q.qsize(),
             "attachments": list(self.attached),
+            "derived": sum(self.writer.derived.values()),
             "finished": final,
         })
 
     def _handle(self, item) -> None:
         key, payload, t_ns = item
+        tap = self.tap
         if key == "__alive__":
             token, alive = payload
             self.writer.write_liveliness(self.run, token, alive, t_ns)
+            if tap is not None:
+                self._derive(lambda tap: tap.liveliness(token, alive, t_ns))
         elif key == "__attach__":
             name, data = payload
             self.writer.attach(name, data, t_ns)
             self.attached.append(name)
+        elif key == "__listing__":
+            if tap is not None:
+                self._derive(lambda tap: tap.attack_listing(payload, t_ns))
+            return
         elif mcapio.is_recorded_key(key):
-            self.writer.write(key, payload, t_ns)
+            if tap is None:
+                self.writer.write(key, payload, t_ns)
+            else:
+                try:  # parsed once: the stamps and the tap
+                    obj = orjson.loads(payload)
+                except orjson.JSONDecodeError:
+                    obj = None
+                pub, seq = mcapio.stamps_of_obj(obj)
+                self.writer.write(key, payload, t_ns, publish_time_ns=pub, sequence=seq)
+                self._derive(lambda tap: tap.feed(key, payload, t_ns, obj))
         else:
             self.skipped[key] += 1
             return
         self._pending += 1
+
+    def _derive(self, step: Any) -> None:
+        """Write what the tap derives; a failure of the tap never costs a received message."""
+        try:
+            outs: list[Out] = step(self.tap)
+        except Exception as err:  # noqa: BLE001 - the recording goes on without that view
+            if len(self.errors) < 100:
+                self.errors.append(f"foxglove: {err.__class__.__name__}: {err}")
+            log.warning("foxglove view: %s", err)
+            return
+        for o in outs:
+            self.writer.write_derived(o.topic, o.data, o.log_ns, o.publish_ns, o.sequence)
+            self._pending += 1
 
     def _loop(self) -> None:
         q = self.q
@@ -241,6 +291,19 @@ def _design_attachment(rec: Recorder, sc) -> None:
         log.warning("design certificate not attached: %s", err)
 
 
+def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
+    """The adversary's attacks (``ctl/adversary`` ``list``), or None when it does not answer."""
+    try:
+        for reply in session.get(wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}),
+                                 timeout=timeout_s):
+            if reply.ok is not None:
+                msg = wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
+                return msg.data if msg.ok else None
+    except Exception as err:  # noqa: BLE001 - the log then says "parameters unknown"
+        log.warning("attack listing: %s", err)
+    return None
+
+
 def record(settings: RecorderSettings) -> int:
     zs = args = settings
     out = Path(settings.out)
@@ -251,8 +314,9 @@ def record(settings: RecorderSettings) -> int:
         sc = effective_scenario(args.scenario, dt=args.dt, duration_s=args.duration, sample_s=args.sample)
     stop = threading.Event()
     install_stop_handlers(stop)
+    shape = Shape.of(sc) if sc is not None else Shape(dt=args.dt, sample_s=args.sample or 0.01)
     rec = Recorder(out, zs.run, flush_s=args.flush_s, chunk_size=args.chunk_size,
-                   heartbeat=str(args.heartbeat) if args.heartbeat else None)
+                   heartbeat=str(args.heartbeat) if args.heartbeat else None, tap=FoxgloveTap(zs.run, shape))
     meta = {
         "run": zs.run,
         "version": __version__,
@@ -285,8 +349,15 @@ def record(settings: RecorderSettings) -> int:
             if sc is not None:
                 designer = threading.Thread(target=_design_attachment, args=(rec, sc), daemon=True)
                 designer.start()
+            # the scene's metrics import the simulator's: do it now, not on the writer thread at the first sample
+            threading.Thread(target=importlib.import_module, args=("phalanx.core.simulate",), daemon=True).start()
+            last_listing = 0.0
             while not stop.wait(0.2):
-                pass
+                if rec.tap is not None and len(rec.tap.wanted_attacks) and time.monotonic() - last_listing > 0.5:
+                    last_listing = time.monotonic()
+                    listing = _attack_listing(session, zs.run)
+                    if listing is not None:
+                        rec.attack_listing(listing)
             if designer is not None and designer.is_alive():
                 designer.join(1.0)  # with the linger, within phalanx up's 3 s SIGTERM grace
                 if designer.is_alive():

@@ -8,6 +8,10 @@ Layout of a recording (profile ``phalanx``):
 - ``log_time`` = receive time (epoch ns, forced monotonic), ``publish_time`` = the run time ``t``
   of the message (ns), ``sequence`` = its ``tick``;
 - a ``<root>/<run>/alive`` channel of liveliness changes (``{"token", "alive"}``), if recorded;
+- derived channels ``/phalanx/<run>/scene``, ``/events``, ``/metrics`` (``foxglove.SceneUpdate``,
+  ``foxglove.Log``, ``phalanx.Metrics``; :mod:`phalanx.core.foxglove`), computed by the recorder from
+  what it received; they are not keys: :meth:`Recording.messages` yields them only when asked,
+  the per-key counts leave them out (their own are ``phalanx.derived``), a replay skips them;
 - metadata ``phalanx.recording`` (run, software version, start time, scenario name) at start,
   ``phalanx.counts`` (messages per key) and ``phalanx.stats`` at finish;
 - attachments ``scenario.json`` (the scenario, loadable with ``scenario_from_dict``) and
@@ -43,6 +47,7 @@ LIBRARY = f"phalanx-recorder/{__version__}"
 META_RECORDING = "phalanx.recording"
 META_COUNTS = "phalanx.counts"
 META_STATS = "phalanx.stats"
+META_DERIVED = "phalanx.derived"
 ATT_SCENARIO = "scenario.json"
 ATT_DESIGN = "design.json"
 ALIVE_SCHEMA = {
@@ -69,12 +74,22 @@ def is_recorded_key(keyexpr: str) -> bool:
     return not (len(parts) >= 3 and parts[2] in ("ctl", "alive"))
 
 
+def is_derived(topic: str) -> bool:
+    """A channel the recorder computed (``/phalanx/<run>/...``), not a received key."""
+    return topic.startswith("/" + wire.ROOT + "/")
+
+
 def stamps_of(payload: bytes) -> tuple[int, int]:
     """(publish_time ns, sequence) from a payload's ``t`` and ``tick``; (0, 0) when absent."""
     try:
         obj = orjson.loads(payload)
     except orjson.JSONDecodeError:
         return 0, 0
+    return stamps_of_obj(obj)
+
+
+def stamps_of_obj(obj: Any) -> tuple[int, int]:
+    """:func:`stamps_of` of an already parsed payload."""
     if not isinstance(obj, dict):
         return 0, 0
     t, tick = obj.get("t"), obj.get("tick")
@@ -102,6 +117,7 @@ class RecordingWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.counts: Counter[str] = Counter()
+        self.derived: Counter[str] = Counter()
         self._last_log_ns = 0
         self.finished = False
 
@@ -142,6 +158,19 @@ class RecordingWriter:
         self._w.add_message(self._channel_id(topic), self._log_time(log_time_ns), payload, publish_time_ns, sequence)
         self.counts[topic] += 1
 
+    def declare(self, topic: str, schema_name: str, schema: dict[str, Any]) -> None:
+        """A derived channel (``/phalanx/<run>/...``) with its own JSON Schema, before its first message."""
+        if topic not in self._channels:
+            sid = self._schema_id(schema_name, schema)
+            run = topic.split("/")[2] if topic.count("/") >= 2 else ""
+            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
+                                                             metadata={"run": run, "derived": "true"})
+
+    def write_derived(self, topic: str, payload: bytes, log_time_ns: int, publish_time_ns: int, sequence: int) -> None:
+        """A message of a declared channel (counted apart from the received keys)."""
+        self._w.add_message(self._channels[topic], self._log_time(log_time_ns), payload, publish_time_ns, sequence)
+        self.derived[topic] += 1
+
     def write_liveliness(self, run: str, token: str, alive: bool, log_time_ns: int) -> None:
         lt = self._log_time(log_time_ns)
         self._w.add_message(self._channel_id(alive_topic(run)), lt, orjson.dumps({"token": token, "alive": alive}), 0, 0)
@@ -163,6 +192,8 @@ class RecordingWriter:
             return
         self.finished = True
         self.metadata(META_COUNTS, dict(sorted(self.counts.items())))
+        if self.derived:
+            self.metadata(META_DERIVED, dict(sorted(self.derived.items())))
         if stats:
             self.metadata(META_STATS, stats)
         self._w.finish()
@@ -226,8 +257,14 @@ class Recording:
         start_ns: int | None = None,
         end_ns: int | None = None,
         topics: list[str] | None = None,
+        derived: bool = False,
     ) -> Iterator[RecordedMessage]:
-        """Messages in log-time order, in [start_ns, end_ns), on the given topics (exact names)."""
+        """Messages in log-time order, in [start_ns, end_ns), on the given topics (exact names).
+
+        Without ``topics``, the derived channels (:func:`is_derived`) are left out unless
+        ``derived``: what was received, as the per-key counts count it.
+        """
+        skip = set() if topics is not None or derived else {t for t in self.channels if is_derived(t)}
         with open(self.path, "rb") as f:
             reader = make_reader(f)
             # our files are log-time monotonic, so chunk order is log-time order and the reader's
@@ -235,6 +272,8 @@ class Recording:
             it = reader.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns,
                                       log_time_order=not self.monotonic)
             for _sch, ch, m in it:
+                if skip and ch.topic in skip:
+                    continue
                 yield RecordedMessage(ch.topic, m.log_time, m.publish_time, m.sequence, m.data)
 
 
@@ -274,7 +313,8 @@ def open_recording(path: str | Path) -> Recording:
     counts = (
         {k: int(v) for k, v in counts_meta.items()}
         if counts_meta is not None
-        else {by_id[cid]: n for cid, n in (st.channel_message_counts.items() if st else [])}
+        else {by_id[cid]: n for cid, n in (st.channel_message_counts.items() if st else [])
+              if not is_derived(by_id[cid]) and not by_id[cid].endswith("/alive")}
     )
     return Recording(
         path=path,
@@ -379,7 +419,7 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
                     continue
                 out.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
                 topic = chan_topic[rec.channel_id]
-                if not topic.endswith("/alive"):
+                if not topic.endswith("/alive") and not is_derived(topic):
                     counts[topic] += 1
                 if not start_ns:
                     start_ns = rec.log_time
@@ -393,7 +433,7 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
                 if rec.name == META_COUNTS:
                     old_counts = dict(rec.metadata)
                     continue
-                if rec.name == META_STATS:
+                if rec.name in (META_STATS, META_DERIVED):
                     continue
                 metas.append(rec)
     except Exception as err:  # noqa: BLE001 - any decoding failure marks the tear

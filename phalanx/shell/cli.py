@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "adversary": ("adversary.node", "run the FDI adversary"),
     "dashboard": ("dashboard.app", "run the dashboard and REST API"),
     "record": ("recorder.node", "record a run to MCAP"),
+    "foxglove": ("bridge.node", "serve a run live to Foxglove/Lichtblick (WebSocket, ws://127.0.0.1:8765)"),
     "replay": ("recorder.replay", "replay an MCAP recording onto Zenoh"),
     "report": ("recorder.report", "figures and JSON from an MCAP recording"),
     "recover": ("recorder.recover", "salvage a torn MCAP recording"),

@@ -353,6 +353,8 @@ class UpSettings(NodeSettings):
     host: str = setting("127.0.0.1", "dashboard bind address")
     port: int = setting(8000, "dashboard port (0: any free one)")
     quiet: bool = setting(False, "no progress line")
+    foxglove: bool = setting(False, "also start the Foxglove WebSocket bridge (phalanx foxglove) on 127.0.0.1")
+    foxglove_port: int = setting(8765, "the Foxglove bridge's port (0: any free one)")
 
     @field_validator("rate", mode="before")
     @classmethod
@@ -407,6 +409,34 @@ class RecorderSettings(RunSettings):
         return v
 
     @field_validator("dt", "duration", "sample")
+    @classmethod
+    def _pos(cls, v: float | None, info: Any) -> float | None:
+        return _positive(info.field_name, v)
+
+
+class FoxgloveSettings(RunSettings):
+    """The Foxglove WebSocket bridge (``python -m bridge``, ``phalanx foxglove``)."""
+
+    scenario: str | None = setting(None, "the running swarm's preset or scenario file, or a recording (.mcap) that holds "
+                                         "it (default: learn the swarm from its messages)", metavar="NAME_OR_FILE")
+    foxglove_host: str = setting("127.0.0.1", "bind address (127.0.0.1: this machine only)", flag="--host",
+                                 metavar="HOST")
+    foxglove_port: int = setting(8765, "WebSocket port (0: any free one; the address is printed)",
+                                 flag="--port", metavar="PORT")
+    sample: float | None = setting(None, "draw the scene on this sample period, s (default: the scenario's, else 0.01)",
+                                   metavar="S")
+    layout: Path | None = setting(None, "write the Foxglove/Lichtblick layout of --run (the followers of --scenario) "
+                                        "to FILE and exit", metavar="FILE")
+    quiet: bool = setting(False, "no messages on stderr")
+
+    @field_validator("foxglove_port")
+    @classmethod
+    def _port(cls, v: int) -> int:
+        if not 0 <= v <= 65535:
+            raise ValueError(f"must be a port number 0..65535, got {v}")
+        return v
+
+    @field_validator("sample")
     @classmethod
     def _pos(cls, v: float | None, info: Any) -> float | None:
         return _positive(info.field_name, v)

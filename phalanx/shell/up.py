@@ -211,6 +211,15 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     if want_dash:
         dash = DashboardSettings.build(scenario=s.scenario, host=s.host, port=s.port, mode=s.mode, **run_common)
         children.append(Child("dashboard", None, py + ["dashboard", *dash.argv()]))
+    if s.foxglove:  # the live Foxglove view (bridge/): observes the run, not essential to it
+        from phalanx.shell.settings import FoxgloveSettings
+
+        if not _has_module("bridge"):
+            raise PhalanxError("--foxglove: the bridge is not available in this build (bridge/__main__.py is missing)")
+        fox = FoxgloveSettings.build(scenario=s.scenario, foxglove_port=s.foxglove_port, quiet=s.quiet,
+                                     sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
+                                     **run_common)
+        children.append(Child("foxglove", None, py + ["bridge", *fox.argv()]))
     return Plan(s, ctx, children, own, seed_ep, design_file)
 
 
