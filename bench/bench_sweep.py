@@ -7,8 +7,9 @@
 2. Throughput per worker, 1 and 2 workers (local engine, 400 runs), from the sweep's own wall
    time (engine start to table).
 
-Every run of a table is in this one process's run, side by side; the load average before and after
-is printed (the machine is shared).
+Every run of a table is in this one process's run, side by side, the engines alternated
+(--repeat, default 2) and the best of each kept; the load average before and after is printed
+(the machine is shared, and its load moves the numbers more than anything measured here).
 
 Run: python bench/bench_sweep.py [--quick]
 """
@@ -65,7 +66,8 @@ def run_sweep(f: Path, out: Path, *extra: str) -> tuple[float, float, str]:
 
 def ray_start_s() -> float:
     code = (
-        "import logging, time; t = time.perf_counter(); import ray; "
+        "import logging, os, time; os.environ.setdefault('RAY_worker_niceness', '0'); "
+        "t = time.perf_counter(); import ray; "
         "ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING); "
         "f = ray.remote(num_cpus=1)(lambda x: x); ray.get([f.remote(i) for i in range(2)]); "
         "print(time.perf_counter() - t); ray.shutdown()"
@@ -80,6 +82,7 @@ def ray_start_s() -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="100 runs of 5 s instead of 1,000 of 20 s")
+    ap.add_argument("--repeat", type=int, default=2, help="alternate the engines this many times; best of each")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
     load0 = os.getloadavg()
@@ -87,31 +90,41 @@ def main() -> None:
     T = 20.0 if not args.quick else 5.0
     big = sweep_file(tmp, *n, T)
     runs = n[0] * n[1] * n[2]
-    t_local, s_local, _ = run_sweep(big, tmp / "local", "--engine", "local", "--workers", "2", "--quiet")
-    t_ray, s_ray, _ = run_sweep(big, tmp / "ray", "--engine", "ray", "--workers", "2", "--quiet")
-    ray0 = ray_start_s()
+    locs, rays, starts = [], [], []
+    for _ in range(args.repeat):  # alternated, so a change in the machine's load hits both
+        locs.append(run_sweep(big, tmp / "local", "--engine", "local", "--workers", "2", "--quiet")[0])
+        rays.append(run_sweep(big, tmp / "ray", "--engine", "ray", "--workers", "2", "--quiet")[0])
+        starts.append(ray_start_s())
+    t_local, t_ray, ray0 = min(locs), min(rays), min(starts)
     same = (tmp / "local" / "results.csv").read_bytes() == (tmp / "ray" / "results.csv").read_bytes()
-    print(f"\n{runs}-run Case 1 sweep, resilient, {T:g} s at dt = 1 ms each, one design; 2 workers")
-    print(f"{'engine':<34} {'wall (s)':>9} {'runs/s':>8} {'vs local':>9}")
-    print(f"{'local process pool (end to end)':<34} {t_local:9.1f} {runs / t_local:8.1f} {'1.00x':>9}")
-    print(f"{'Ray, local instance (end to end)':<34} {t_ray:9.1f} {runs / t_ray:8.1f} {t_ray / t_local:8.2f}x")
-    print(f"{'  of which Ray start + first tasks':<34} {ray0:9.1f}")
+    print(f"\n{runs}-run Case 1 sweep, resilient, {T:g} s at dt = 1 ms each, one design; 2 workers; "
+          f"best of {args.repeat} alternated runs")
+    print(f"{'engine':<34} {'wall (s)':>9} {'runs/s':>8} {'vs local':>9}   all runs (s)")
+    print(f"{'local process pool (end to end)':<34} {t_local:9.1f} {runs / t_local:8.1f} {'1.00x':>9}   "
+          + ", ".join(f"{v:.1f}" for v in locs))
+    print(f"{'Ray, local instance (end to end)':<34} {t_ray:9.1f} {runs / t_ray:8.1f} {t_ray / t_local:8.2f}x   "
+          + ", ".join(f"{v:.1f}" for v in rays))
+    print(f"{'  of which Ray start + first tasks':<34} {ray0:9.1f} {'':>8} {'':>9}   "
+          + ", ".join(f"{v:.1f}" for v in starts))
     t_warm = t_ray - ray0
     print(f"{'Ray without its start-up':<34} {t_warm:9.1f} {runs / t_warm:8.1f} {t_warm / t_local:8.2f}x")
     print(f"identical tables (results.csv byte for byte): {same}")
 
     small = sweep_file(tmp, 4, 10, 10, T) if not args.quick else sweep_file(tmp, 2, 5, 4, T)
     n_small = 400 if not args.quick else 40
-    rows = []
+    own: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(args.repeat):
+        for w in (1, 2):
+            own[w].append(run_sweep(small, tmp / f"w{w}", "--engine", "local", "--workers", str(w), "--quiet")[1])
+    print(f"\nThroughput per worker, local engine, {n_small} runs of {T:g} s (the sweep's own wall: engine start "
+          f"to table), best of {args.repeat}")
+    print(f"{'workers':>7} {'sweep (s)':>10} {'runs/s':>8} {'runs/s/worker':>14} {'vs 1 worker':>12}   all runs (s)")
+    base = n_small / min(own[1])
     for w in (1, 2):
-        wall, own, _ = run_sweep(small, tmp / f"w{w}", "--engine", "local", "--workers", str(w), "--quiet")
-        rows.append((w, wall, own))
-    print(f"\nThroughput per worker, local engine, {n_small} runs of {T:g} s")
-    print(f"{'workers':>7} {'wall (s)':>9} {'sweep (s)':>10} {'runs/s':>8} {'runs/s/worker':>14} {'vs 1 worker':>12}")
-    base = n_small / rows[0][2]
-    for w, wall, own in rows:
-        per = n_small / own / w
-        print(f"{w:7d} {wall:9.1f} {own:10.1f} {n_small / own:8.1f} {per:14.1f} {per / base:11.2f}x")
+        best = min(own[w])
+        per = n_small / best / w
+        print(f"{w:7d} {best:10.1f} {n_small / best:8.1f} {per:14.1f} {per / base:11.2f}x   "
+              + ", ".join(f"{v:.1f}" for v in own[w]))
     print(f"\nload average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}; after: "
           + " ".join(f"{v:.2f}" for v in os.getloadavg()) + f" ({os.cpu_count()} cores)")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -224,6 +224,11 @@ def test_certificate_columns_follow_the_design(case1, case1_design):
     sd = certificate_columns({**cert, "sampled_data": {"holds": False, "dt_max": 0.01}})
     assert sd["sampled_data_holds"] is False and json.loads(sd["sampled_data"])["dt_max"] == 0.01
     assert c["sampled_data_holds"] is (cert.get("sampled_data") or {}).get("holds")
+    per = {"holds": True, "methods": {"paper": {"stable": False}, "standard": {"holds": True}}}
+    assert certificate_columns({**cert, "sampled_data": per}, "paper")["sampled_data_holds"] is False
+    assert certificate_columns({**cert, "sampled_data": per}, "standard")["sampled_data_holds"] is True
+    assert certificate_columns({**cert, "sampled_data": per}, "resilient")["sampled_data_holds"] is True
+    assert certificate_columns({k: v for k, v in cert.items() if k != "sampled_data"})["sampled_data_holds"] is None
 
 
 # --------------------------------------------------------------------------------------------

@@ -452,8 +452,12 @@ def _num(v: Any) -> float:
     return float(v)
 
 
-def certificate_columns(cert: dict[str, Any]) -> dict[str, Any]:
-    """The certificate's verdict per condition, for a table row (one per design)."""
+def certificate_columns(cert: dict[str, Any], method: str | None = None) -> dict[str, Any]:
+    """The certificate's verdict per condition, for a table row (one per design and method).
+
+    The sampled-data verdict is read, when the design reports one, as ``methods[method].holds``
+    (or ``.stable``) when there is a per-method entry, else as its ``holds``; its JSON goes along
+    whole."""
     lo, hi = (_num(v) for v in cert.get("kappa0_range", [math.nan, math.nan]))
     kappa_ok = bool(cert.get("kappa0_in_range"))
     lmi_ok = _num(cert.get("lmi1_max_eig")) < 0 and _num(cert.get("lmi2_max_eig")) < 0
@@ -468,7 +472,14 @@ def certificate_columns(cert: dict[str, Any]) -> dict[str, Any]:
         if not ok
     ]
     sd = cert.get("sampled_data")
-    sd_holds = sd.get("holds") if isinstance(sd, dict) and isinstance(sd.get("holds"), bool) else None
+    sd_holds = None
+    if isinstance(sd, dict):
+        per = sd.get("methods")
+        mine = per.get(method) if isinstance(per, dict) and method is not None else None
+        for v in ((mine or {}).get("holds"), (mine or {}).get("stable"), sd.get("holds")):
+            if isinstance(v, bool):
+                sd_holds = v
+                break
     agents = cert.get("agents") or []
     return {
         "certificate_holds": bool(cert.get("holds")),
@@ -587,7 +598,7 @@ def why(r: dict[str, Any]) -> str:
     if m == "paper" and not r.get("paper_compensation_certified"):
         reasons.append("the paper's compensation is not certified on every agent (residual-channel zeros in the RHP)")
     if m == "no-compensation":
-        reasons.append("attack estimate without its rate: a ramp leaves a growing offset")
+        reasons.append("attack estimate without a rate state: a ramp leaves an offset that grows with its slope")
     fails = [f for f in str(r.get("certificate_fails") or "").split(",") if f]
     labels = {
         "kappa0": "κ0 outside (1/λ_m, ε/σ_m)",

@@ -308,7 +308,10 @@ def summary_page(rows: list[dict[str, Any]], params: list[str], name: str, out_p
     out_md.write_text("\n".join(md) + "\n")
     plt = _plt()
     fig = plt.figure(figsize=(8.27, 11.69))  # one A4 page
-    fig.text(0.04, 0.97, "\n".join(lines), va="top", family="monospace", fontsize=7)
+    import textwrap
+
+    head = "\n".join(w for ln in lines for w in textwrap.wrap(ln, 110, subsequent_indent="      "))
+    fig.text(0.04, 0.97, head, va="top", family="monospace", fontsize=7)
     shown = table[:40]
     if shown:
         ax = fig.add_axes((0.03, 0.03, 0.94, 0.80))

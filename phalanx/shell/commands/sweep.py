@@ -225,6 +225,10 @@ class RayEngine:
                 logging_level=logging.WARNING,
             )
         else:  # a local Ray's workers do (run() set SINGLE_THREAD)
+            # Ray runs its workers at nice 15 by default; on a machine shared with other work
+            # that starves them (a 400-run sweep took 2x the local pool's time), so run them at
+            # the driver's priority, as the local pool's workers run
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
         self.workers = max(1, int(ray.cluster_resources().get("CPU", workers)))
         self._design = ray.remote(num_cpus=1)(design_one)
@@ -453,19 +457,18 @@ def _chunks(runs: list[Run], workers: int, runner: str) -> list[tuple[str, list[
     return out
 
 
-def _progress(total: int, initial: int, enabled: bool, desc: str) -> Any:
+def _progress(total: int, initial: int, enabled: bool, desc: str, unit: str = "run") -> Any:
     from tqdm import tqdm
 
     return tqdm(
         total=total,
         initial=initial,
         desc=desc,
-        unit="run",
+        unit=unit,
         file=sys.stderr,
         disable=not enabled,
         mininterval=0.5,
         smoothing=0.1,
-        dynamic_ncols=True,
     )
 
 
@@ -507,14 +510,20 @@ def execute(
             eng = RayEngine(workers, address) if engine == "ray" else LocalEngine(workers)
             stats["workers"] = eng.workers
             first_point = {r.design_key: r for r in reversed(unique)}
-            for key, d, err in eng.designs(needed):
-                if d is None:
-                    p = first_point[key]
-                    where = ", ".join(f"{k} = {json.dumps(v)}" for k, v in p.params.items()) or "base"
-                    raise SweepError(f"{plan.sweep.source}: point {where}: {err}")
-                designs[key] = d
+            dbar = _progress(len(needed), 0, show and len(needed) > 1, "designs", unit="design")
+            try:
+                for key, d, err in eng.designs(needed):
+                    if d is None:
+                        p = first_point[key]
+                        where = ", ".join(f"{k} = {json.dumps(v)}" for k, v in p.params.items()) or "base"
+                        raise SweepError(f"{plan.sweep.source}: point {where}: {err}")
+                    designs[key] = d
+                    dbar.update(1)
+            finally:
+                dbar.close()
         store.start(plan, sweep_text)
-        certs = {k: certificate_columns(d.to_json()["certificate"]) for k, d in designs.items()}
+        cert_json = {k: d.to_json()["certificate"] for k, d in designs.items()}
+        certs: dict[tuple[str, str], dict[str, Any]] = {}
         by_hash: dict[str, list[Run]] = {}
         for r in unique:
             by_hash.setdefault(r.run_hash, []).append(r)
@@ -529,7 +538,10 @@ def execute(
                 for results in eng.runs(_chunks(unique, eng.workers, plan.runner), designs, plan.runner):
                     for h, metrics in results:
                         r = by_hash[h][0]
-                        cert = certs[r.design_key]
+                        ck = (r.design_key, r.method)
+                        if ck not in certs:
+                            certs[ck] = certificate_columns(cert_json[r.design_key], r.method)
+                        cert = certs[ck]
                         store.write(r, metrics, {k: cert[k] for k in CERTIFICATE_COLUMNS})
                         stats["computed"] += 1
                         bar.update(1)
