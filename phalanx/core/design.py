@@ -841,7 +841,11 @@ def design_agents(sc: Scenario, followers: Sequence[Follower] | None = None) -> 
                 notes=obs.notes[i] + tuple(n_[len(pl.who) + 2 :] for n_ in solver_notes if n_.startswith(f"{pl.who}:")),
                 im_model=ims.S,
                 im_frequencies_hz=freqs,
-                internal_model_unobservable_at=ims.unobservable_at[i],
+                internal_model_unobservable_at=(
+                    None
+                    if ims.unobservable_at[i] is None
+                    else (float(ims.unobservable_at[i].real), float(ims.unobservable_at[i].imag))
+                ),
             )
         )
     return tuple(out)
@@ -1235,7 +1239,9 @@ def certify(
                 paper_compensation_certified_continuous=bool(a.paper_certified),
                 passified=bool(a.passified),
                 internal_model_observable=bool(a.internal_model_observable),
-                internal_model_unobservable_at=a.internal_model_unobservable_at,
+                internal_model_unobservable_at=(
+                    None if a.internal_model_unobservable_at is None else complex(*a.internal_model_unobservable_at)
+                ),
                 paper_rho_gain=a.paper_G_source,
                 regulator_residual=a.regulator_residual,
                 formation_residual=a.formation_residual,

@@ -59,7 +59,8 @@ class AgentDesign:
     # (a chain of integrators, then an oscillator pair per frequency); None: the plain chain
     im_model: np.ndarray | None = None
     im_frequencies_hz: tuple[float, ...] = ()
-    internal_model_unobservable_at: complex | None = None
+    # (Re λ, Im λ) where the augmented pair loses observability (plain floats: JSON-safe)
+    internal_model_unobservable_at: tuple[float, float] | None = None
 
     @property
     def attack_model(self) -> np.ndarray:
@@ -157,8 +158,7 @@ def design_to_json(d: Design) -> dict[str, Any]:
                 "passified": bool(a.passified),
                 "internal_model_observable": bool(a.internal_model_observable),
                 "internal_model_unobservable_at": (
-                    None if a.internal_model_unobservable_at is None
-                    else [a.internal_model_unobservable_at.real, a.internal_model_unobservable_at.imag]
+                    None if a.internal_model_unobservable_at is None else list(a.internal_model_unobservable_at)
                 ),
                 "im_model": a.attack_model.tolist(),
                 "im_frequencies_hz": list(a.im_frequencies_hz),

@@ -91,11 +91,9 @@ def quiet_window(
         return qa, qb, "free of attack and schedule events"
     if period is not None and b - a >= period:
         k = int((b - a) // period)
-        return (
-            b - k * period,
-            b,
-            f"free of attack events; {k} whole period{'s' if k > 1 else ''} of the schedule ({len(inside)} switches)",
-        )
+        a2 = b - k * period
+        n_sw = sum(1 for t in switches if a2 < t < b)
+        return a2, b, f"free of attack events; {k} whole period{'s' if k > 1 else ''} of the schedule ({n_sw} switches)"
     return a, b, f"free of attack events; across {len(inside)} topology switches"
 
 

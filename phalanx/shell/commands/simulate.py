@@ -108,10 +108,10 @@ def run(args: argparse.Namespace) -> int:
         s_m = sd["methods"][m]
         if not s_m["stable"]:
             h = s_m["max_stable_dt"]
+            where = "at no dt" if h == 0 else f"for dt <= {h:.3g} s"
             print(
                 f"{sc.name} [{m}]: warning: the certificate finds this loop unstable at dt = {dt:g} s "
-                f"(spectral radius {s_m['max_spectral_radius']:.6g}; stable for dt <= {h:.3g} s, "
-                f"limited by {s_m['limited_by']})",
+                f"(spectral radius {s_m['max_spectral_radius']:.6g}; stable {where}, limited by {s_m['limited_by']})",
                 file=sys.stderr,
             )
     if args.plots:
