@@ -299,7 +299,7 @@ class Swarm:
 
     # ---- nonlinear (paper) -----------------------------------------------------------------
     def _deriv(self, t: float, z: np.ndarray, c: np.ndarray, rho: np.ndarray) -> np.ndarray:
-        dz = np.matmul(self.F, z[..., None])[..., 0] + c
+        dz: np.ndarray = np.matmul(self.F, z[..., None])[..., 0] + c
         vt = np.exp(-self.theta0 * t)
         den = np.sqrt(rho * rho + vt * vt)
         den = np.where(den > 0, den, np.inf)
@@ -326,7 +326,8 @@ class Swarm:
         d = np.asarray(d, float)
         if not self.nonlinear:
             M, _ = self._discretization(d)
-            return np.matmul(M, np.concatenate([z, yc, s], axis=1)[..., None])[..., 0]
+            z_next: np.ndarray = np.matmul(M, np.concatenate([z, yc, s], axis=1)[..., None])[..., 0]
+            return z_next
         y_tilde = yc - np.matmul(self.Y, z[..., None])[..., 0]
         xi_term = d[:, None] * np.matmul(self.Dz, z[..., None])[..., 0]
         c = np.matmul(self.J, y_tilde[..., None])[..., 0] + np.matmul(self.E, s[..., None])[..., 0] - xi_term
@@ -336,7 +337,8 @@ class Swarm:
         k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, rho)
         k3 = self._deriv(t + h / 2, z + h / 2 * k2, c, rho)
         k4 = self._deriv(t + h, z + h * k3, c, rho)
-        return z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out: np.ndarray = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return out
 
     # ---- readouts --------------------------------------------------------------------------
     def output(self, z: np.ndarray) -> np.ndarray:
