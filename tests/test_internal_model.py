@@ -166,3 +166,16 @@ def test_bad_internal_model_on_the_command_line_is_one_line(tmp_path, capsys):
     assert main(["design", str(f)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "controller.internal_model.frequencies_hz" in err[0] and "distinct" in err[0]
+
+
+def test_a_handed_over_design_keeps_the_oscillators(modelled):
+    """The design `phalanx up` hands to the processes carries the internal model: same step maps."""
+    from phalanx.core.dynamics import Swarm
+    from phalanx.core.handoff import design_from_payload, design_payload
+    from phalanx.core.sampled import max_stable_dt
+
+    again = design_from_payload(design_payload(modelled), modelled.scenario)
+    a, b = Swarm(modelled, "resilient"), Swarm(again, "resilient")
+    np.testing.assert_array_equal(a.F, b.F)
+    np.testing.assert_array_equal(a.J, b.J)
+    assert max_stable_dt(again, "resilient") == max_stable_dt(modelled, "resilient") > 0

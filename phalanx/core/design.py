@@ -380,8 +380,9 @@ def check_agent_assumptions(plants: Sequence[AgentPlant]) -> None:
         obs = _obsv_rank_batch(A, C @ A)
         for j, i in enumerate(idx):
             pl = plants[i]
-            if stab[j] is not None:
-                lam, rk = stab[j]
+            hit = stab[j]
+            if hit is not None:
+                lam, rk = hit
                 errors[i] = f"{pl.who}: (A, B) is not stabilizable; rank [A-λI, B] = {rk} < {pl.n} at λ = {_fmt_c(lam)}"
             elif obs[j] < pl.n:
                 errors[i] = f"{pl.who}: (A, C·A) is not observable (Assumption 3); rank {int(obs[j])} < {pl.n}"
@@ -473,9 +474,9 @@ def design_controllers(sc: Scenario, plants: Sequence[AgentPlant], reg: Regulato
             K1[i] = -K[j]
     K1s = [k for k in K1 if k is not None]
     cl = _eig_batch([pl.A + pl.B @ k for pl, k in zip(plants, K1s, strict=True)])
-    for pl, poles in zip(plants, cl, strict=True):
-        if poles.real.max() >= 0:
-            raise DesignError(f"{pl.who}: A + B K1 is not Hurwitz (poles {np.round(poles, 4)})")
+    for pl, w in zip(plants, cl, strict=True):
+        if w.real.max() >= 0:
+            raise DesignError(f"{pl.who}: A + B K1 is not Hurwitz (poles {np.round(w, 4)})")
     K2 = [r.U - k @ r.X for r, k in zip(reg.leader, K1s, strict=True)]
     K3 = [f.U - k @ f.X for f, k in zip(reg.formation, K1s, strict=True)]
     return Controllers(tuple(K1s), tuple(K2), tuple(K3), tuple(cl))
@@ -841,14 +842,14 @@ def design_agents(sc: Scenario, followers: Sequence[Follower] | None = None) -> 
                 notes=obs.notes[i] + tuple(n_[len(pl.who) + 2 :] for n_ in solver_notes if n_.startswith(f"{pl.who}:")),
                 im_model=ims.S,
                 im_frequencies_hz=freqs,
-                internal_model_unobservable_at=(
-                    None
-                    if ims.unobservable_at[i] is None
-                    else (float(ims.unobservable_at[i].real), float(ims.unobservable_at[i].imag))
-                ),
+                internal_model_unobservable_at=_pair(ims.unobservable_at[i]),
             )
         )
     return tuple(out)
+
+
+def _pair(z: complex | None) -> tuple[float, float] | None:
+    return None if z is None else (float(z.real), float(z.imag))
 
 
 def design_agent(sc: Scenario, f: Follower) -> AgentDesign:

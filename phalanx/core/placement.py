@@ -33,7 +33,7 @@ def _update_order(n: int) -> np.ndarray:
     r_p = np.arange(1, hnb + 1)
     o0 += list(2 * r_p - 1)
     o1 += list(2 * r_p)
-    r_j = np.arange(2, hnb + n % 2)
+    r_j = [int(v) for v in np.arange(2, hnb + n % 2)]
     for j in r_j:
         for i in range(1, hnb + 1):
             o0.append(i)
