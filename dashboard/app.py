@@ -190,6 +190,7 @@ def create_app(
     max_body_bytes: int = MAX_BODY_BYTES,
     stopping: Callable[[], bool] = lambda: False,
     allowed_hosts: list[str] | None = None,
+    secure: bool = False,
 ) -> FastAPI:
     """The dashboard app over ``source``. ``design_json`` is the certificate or a function
     computing it (run once, in a worker thread, on first use or at startup). ``stopping`` tells
@@ -283,10 +284,28 @@ def create_app(
             name=tp.topology, mode=tp.mode, tick=tp.tick, edges=tp.edges, delivered=tp.delivered, dropped=tp.dropped, loss=tp.loss
         )
 
+    def connected() -> list[str]:
+        return sorted(n for n, ok in source.processes().items() if ok)
+
+    def denials() -> dict[str, dict[str, int]]:
+        """Per process, the access-control denials and refused TLS connections it counted."""
+        keys = ("acl_denied", "acl_withheld", "tls_refused")
+        with store.lock:
+            out = {n: {k: int(m.counters[k]) for k in keys if k in m.counters} for n, m in store.status.items()}
+        if secure:
+            from phalanx.shell.secure import denial_log
+
+            own = denial_log()
+            if own is not None:
+                out["dashboard/0"] = {k: int(own.counts.get(k, 0)) for k in keys}
+        return {n: v for n, v in sorted(out.items()) if v}
+
     @app.get("/api/health", response_model=HealthResponse, tags=["read"])
     async def health() -> HealthResponse:
-        """Liveness of the dashboard and of every process of the run (liveliness tokens)."""
-        return HealthResponse(run=run, mode=mode(), processes=processes(), zenoh=source.connected)
+        """Liveness of the dashboard and of every process of the run (liveliness tokens): who is
+        connected, whether the links are mutual TLS with access control, and the denials counted."""
+        return HealthResponse(run=run, mode=mode(), processes=processes(), zenoh=source.connected, secure=secure,
+                              connected=connected(), denials=denials())
 
     @app.get("/api/state", response_model=StateResponse, tags=["read"])
     async def state() -> StateResponse:
@@ -449,6 +468,9 @@ def create_app(
                 "history": hist,
                 "attacks": attacks,
                 "processes": processes(),
+                "connected": connected(),
+                "secure": secure,
+                "denials": denials(),
                 "mode": mode(),
                 "method": method or None,
                 "counters": counters,
@@ -555,6 +577,17 @@ def run(args: argparse.Namespace) -> int:
 
     settings = DashboardSettings.from_args(args)
     sc = load_scenario(settings.scenario)
+    tls = None  # (certificate, key) of HTTPS
+    if settings.https or settings.tls_cert is not None or settings.tls_key is not None or settings.secure is not None:
+        from phalanx.shell.secure import http_refusal, https_files
+
+        tls = https_files(https=settings.https, cert=settings.tls_cert, key=settings.tls_key, secure=settings.secure)
+        if settings.secure is not None:  # the token must not cross the network in clear
+            refused = http_refusal(settings.host, https=tls is not None, insecure_http=settings.insecure_http)
+            if refused:
+                from phalanx.core.errors import PhalanxError
+
+                raise PhalanxError(refused)
     env_token = settings.token
     token = env_token or secrets.token_urlsafe(24)
     sock = _bind(settings.host, settings.port)
@@ -575,9 +608,10 @@ def run(args: argparse.Namespace) -> int:
         app = create_app(
             sc, node, token=token, stopping=lambda: server is not None and server.should_exit,
             allowed_hosts=["127.0.0.1", "localhost", "[::1]", "::1"] if loopback else None,
+            secure=settings.secure is not None,
         )
         shown = f"[{host}]" if ":" in host else host
-        url = f"http://{shown}:{port}/"
+        url = f"{'https' if tls else 'http'}://{shown}:{port}/"
         if env_token:
             print(f"dashboard: {url}  (token from PHALANX_TOKEN)", flush=True)
         else:
@@ -586,8 +620,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"dashboard: warning: serving on {host}, reachable from other machines", file=sys.stderr, flush=True)
         beat = Heartbeat(settings.heartbeat)
         beat.start()
+        ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
         server = uvicorn.Server(
-            uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=1, lifespan="on", access_log=False)
+            uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=1, lifespan="on", access_log=False, **ssl)
         )
         try:
             server.run(sockets=[sock])

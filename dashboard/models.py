@@ -220,6 +220,12 @@ class HealthResponse(BaseModel):
     mode: str | None = Field(description="lockstep or realtime, when known")
     processes: dict[str, bool] = Field(description="role/id -> alive (liveliness token present)")
     zenoh: bool = Field(description="the dashboard's Zenoh session is open")
+    secure: bool = Field(False, description="Zenoh over mutual TLS with access control (--secure): a connected "
+                                            "role/id is the holder of that identity's certificate")
+    connected: list[str] = Field(default_factory=list, description="role/id of every process holding a liveliness "
+                                                                   "token now, expected or not")
+    denials: dict[str, dict[str, int]] = Field(default_factory=dict, description="role/id -> its access-control "
+                                               "denials (acl_denied) and refused TLS connections (tls_refused)")
 
 
 class AgentState(BaseModel):

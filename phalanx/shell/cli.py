@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep-report": ("phalanx.shell.commands.sweep_report", "figures and a summary of a sweep's results"),
     "schema": ("phalanx.shell.commands.schema", "print the scenario JSON Schema"),
     "presets": ("phalanx.shell.commands.presets", "list the shipped scenario presets"),
+    "certs": ("phalanx.shell.commands.certs", "a local CA and one key pair per process identity, for --secure DIR"),
     "up": ("phalanx.shell.up", "start the whole swarm as processes over Zenoh"),
     "agent": ("agents.node", "run one follower process"),
     "leader": ("leader.node", "run one leader process"),

@@ -69,8 +69,10 @@ def _zerr(err: Exception) -> str:
     return str(err).split(" at /")[0].strip()
 
 
-def zenoh_config(settings: ZenohSettings) -> Any:
-    """Phalanx defaults < the ``--zenoh-config`` file < the flags (mode, connect, listen)."""
+def zenoh_config(settings: ZenohSettings, *, identity: str | None = None) -> Any:
+    """Phalanx defaults < the ``--zenoh-config`` file < the flags (mode, connect, listen) <
+    ``--secure DIR`` (mutual TLS and access control as ``identity``, by default the process's own:
+    :mod:`phalanx.shell.secure`)."""
     import zenoh
 
     user: dict[str, Any] = {}
@@ -107,10 +109,27 @@ def zenoh_config(settings: ZenohSettings) -> Any:
         put("connect/endpoints", settings.connect, "--connect")
     listen = settings.listen
     if not listen and settings.connect and settings.zenoh_mode != "client" and not user_sets("listen"):
-        listen = ["tcp/127.0.0.1:0"]  # so that peers connecting to us find us (gossip)
+        # so that peers connecting to us find us (gossip)
+        listen = ["tls/127.0.0.1:0" if settings.secure is not None else "tcp/127.0.0.1:0"]
     if listen and settings.zenoh_mode != "client":
         put("listen/endpoints", listen, "--listen")
+    if settings.secure is not None:
+        _apply_secure(cfg, put, settings, identity)
     return cfg
+
+
+def _apply_secure(cfg: Any, put: Callable[[str, Any, str], None], settings: ZenohSettings, identity: str | None) -> None:
+    """TLS endpoints only, this identity's certificate, the access-control policy, the denial log."""
+    from phalanx.shell import secure
+
+    sd = secure.load_dir(settings.secure)  # type: ignore[arg-type]
+    who = identity or secure.identity_of(settings)
+    pieces = secure.zenoh_pieces(sd, who)
+    for key, flag in (("connect/endpoints", "--connect"), ("listen/endpoints", "--listen")):
+        secure.check_endpoints(secure.endpoints_of(cfg.get_json(key)), flag)
+    secure.start_denial_log(who)
+    for key, value in pieces.items():
+        put(key, value, "--secure")
 
 
 # --------------------------------------------------------------------------------------------
@@ -359,8 +378,14 @@ class Node:
             # Zenoh's receive thread runs our callback under the GIL: a busy main thread holds it
             # at most this long
             sys.setswitchinterval(self.settings.switch_interval_s)
+        cfg = zenoh_config(self.settings)  # first: with --secure it sets Zenoh's log filter
         zenoh.init_log_from_env_or("error")
-        cfg = zenoh_config(self.settings)
+        if self.settings.secure is not None:
+            from phalanx.shell.secure import denial_log
+
+            denials = denial_log()
+            if denials is not None:
+                denials.count_into(self.counters)  # acl_denied, acl_withheld, tls_refused in the status
         try:
             self.session = zenoh.open(cfg)
         except Exception as err:  # a bad endpoint string, a port in use

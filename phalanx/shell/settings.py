@@ -239,6 +239,9 @@ class ZenohSettings(Settings):
                                 flag="--listen", metavar="EP[,EP]")
     zenoh_mode: Literal["peer", "client", "router"] = setting("peer", "Zenoh session mode")
     zenoh_config: Path | None = setting(None, "a Zenoh JSON5 config file, applied before the flags", metavar="FILE")
+    secure: Path | None = setting(None, "a directory from `phalanx certs`: TLS endpoints only (tls/...), mutual "
+                                        "authentication by this process's certificate, per-identity access control",
+                                  metavar="DIR")
 
     @property
     def connect(self) -> list[str]:
@@ -253,6 +256,13 @@ class ZenohSettings(Settings):
     def _zenoh_file(cls, v: Path | None) -> Path | None:
         if v is not None and not v.is_file():
             raise ValueError(f"no such file: {v}")
+        return v
+
+    @field_validator("secure")
+    @classmethod
+    def _secure_dir(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_dir():
+            raise ValueError(f"no such directory: {v} (make it with `phalanx certs {v}`)")
         return v
 
 
@@ -352,6 +362,8 @@ class UpSettings(NodeSettings):
     dashboard: bool | None = setting(None, "start the dashboard (default: when available)")
     host: str = setting("127.0.0.1", "dashboard bind address")
     port: int = setting(8000, "dashboard port (0: any free one)")
+    https: bool = setting(False, "the dashboard serves HTTPS with the dashboard certificate of --secure DIR")
+    insecure_http: bool = setting(False, "with --secure, the dashboard serves plain HTTP on a non-loopback --host anyway")
     quiet: bool = setting(False, "no progress line")
     foxglove: bool = setting(False, "also start the Foxglove WebSocket bridge (phalanx foxglove) on 127.0.0.1")
     foxglove_port: int = setting(8765, "the Foxglove bridge's port (0: any free one)")
@@ -379,6 +391,11 @@ class DashboardSettings(RunSettings):
     mode: Literal["lockstep", "realtime"] | None = setting(None, "how the run is clocked (display only)")
     sample: float = setting(0.02, "series sample period, run seconds", metavar="S")
     token: str = setting("", "bearer token of the mutating REST calls (generated and printed when empty)", cli=False)
+    https: bool = setting(False, "serve HTTPS with the dashboard certificate of --secure DIR (or --tls-cert/--tls-key)")
+    tls_cert: Path | None = setting(None, "HTTPS certificate (PEM); implies --https", metavar="FILE")
+    tls_key: Path | None = setting(None, "HTTPS private key (PEM) of --tls-cert", metavar="FILE")
+    insecure_http: bool = setting(False, "with --secure, serve plain HTTP on a non-loopback --host anyway (the bearer "
+                                         "token then crosses the network in clear)")
 
     @field_validator("sample")
     @classmethod

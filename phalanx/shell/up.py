@@ -172,13 +172,21 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
 
     seed_ep = None
     own = s
+    proto = "tcp" if s.secure is None else "tls"  # --secure: TLS endpoints only
+    if want_dash and s.secure is not None:
+        from phalanx.shell.secure import http_refusal
+
+        refused = http_refusal(s.host, https=s.https, insecure_http=s.insecure_http)
+        if refused:
+            raise PhalanxError(refused)
     if not s.listen and not s.connect:
-        seed_ep = f"tcp/127.0.0.1:{_free_port()}"
+        seed_ep = f"{proto}/127.0.0.1:{_free_port()}"
         own = s.model_copy(update={"zenoh_listen": seed_ep})
     zenoh_flags: dict[str, Any] = {
         "zenoh_connect": ",".join([e for e in [seed_ep, *s.connect] if e]),
-        "zenoh_listen": ",".join(s.listen) if s.listen else ("tcp/127.0.0.1:0" if s.zenoh_mode != "client" else ""),
+        "zenoh_listen": ",".join(s.listen) if s.listen else (f"{proto}/127.0.0.1:0" if s.zenoh_mode != "client" else ""),
         "zenoh_mode": s.zenoh_mode,
+        **({"secure": s.secure} if s.secure is not None else {}),
     }
     design_file = _write_design(ctx, workdir)
     node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
@@ -209,7 +217,8 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
                                      **run_common)
         children.append(Child("recorder", None, py + ["recorder", *rec.argv()]))
     if want_dash:
-        dash = DashboardSettings.build(scenario=s.scenario, host=s.host, port=s.port, mode=s.mode, **run_common)
+        https = {k: True for k in ("https", "insecure_http") if getattr(s, k)}
+        dash = DashboardSettings.build(scenario=s.scenario, host=s.host, port=s.port, mode=s.mode, **https, **run_common)
         children.append(Child("dashboard", None, py + ["dashboard", *dash.argv()]))
     if s.foxglove:  # the live Foxglove view (bridge/): observes the run, not essential to it
         from phalanx.shell.settings import FoxgloveSettings
@@ -264,6 +273,8 @@ def _run(p: Plan) -> int:
         env = env_for_children()
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         where = p.seed_ep or ",".join(s.connect) or "(Zenoh defaults)"
+        # the endpoint others join on (stdout, one line: tools and tests read it)
+        print(f"zenoh: {p.seed_ep or ','.join(s.listen) or ','.join(s.connect) or '(Zenoh defaults)'}", flush=True)
         print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
               + (f" at {1.0 / dt:g} Hz" if s.mode == "realtime" else f", dt = {dt:g} s")
               + (f", duration {s.duration:g} s" if s.duration else "")
@@ -273,7 +284,7 @@ def _run(p: Plan) -> int:
         try:
             for c in p.children:
                 c.start(env)
-                extra = f"  http://{s.host}:{s.port}/" if c.role == "dashboard" else ""
+                extra = f"  http{'s' if s.https else ''}://{s.host}:{s.port}/" if c.role == "dashboard" else ""
                 print(f"  {c.name:<12} pid {c.proc.pid:<8} {' '.join(c.argv[2:4])}{extra}", file=sys.stderr)
             rc = sup.supervise()
         except SystemExit:
