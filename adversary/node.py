@@ -25,7 +25,7 @@ import threading
 import time
 
 from phalanx.core import wire
-from phalanx.shell.context import SwarmContext
+from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AdversarySettings, add_arguments
 
@@ -116,21 +116,30 @@ def run(args: argparse.Namespace) -> int:
     settings = AdversarySettings.from_args(args)
     ctx = SwarmContext.of(settings)
     with Node(settings, "adversary", 0) as node:
-        adv = Adversary(node, ctx, settings)
-        node.subscribe(wire.key(node.run, "sensor", "*"), "sensor")
-        node.queryable(wire.control_key(node.run, "adversary"), adv.on_command)
-        node.ready()
         try:
-            _loop(node, adv, ctx, settings)
-            adv.status(force=True)  # the final one: `phalanx up` prints the last status of every process
+            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
+                probe_s = probe_settings(settings)
+                with node.view(probe_s) as probe:
+                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), probe_s, realtime=False)
+            serve(node, ctx, settings, realtime=settings.mode == "realtime")
         finally:
             node.linger()
     return 0
 
 
-def _loop(node: Node, adv: Adversary, ctx: SwarmContext, settings: AdversarySettings) -> None:
-    realtime = settings.mode == "realtime"
-    end_s = settings.duration
+def serve(node: Node, ctx: SwarmContext, settings: AdversarySettings, *, realtime: bool) -> None:
+    adv = Adversary(node, ctx, settings)  # publishers and the attack book before the token
+    node.subscribe(wire.key(node.run, "sensor", "*"), "sensor")
+    node.queryable(wire.control_key(node.run, "adversary"), adv.on_command)
+    node.ready()
+    if realtime:
+        _, adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)
+    _loop(node, adv, adv.ctx, settings, realtime=realtime)
+    adv.status(force=True)  # the final one: `phalanx up` prints the last status of every process
+
+
+def _loop(node: Node, adv: Adversary, ctx: SwarmContext, settings: AdversarySettings, *, realtime: bool) -> None:
+    end_s = ctx.last_tick * ctx.dt if ctx.last_tick is not None else None
     final: set[int] = set()
     t_end = None if end_s is None or not realtime else time.monotonic() + end_s + 60.0
     while True:

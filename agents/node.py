@@ -33,7 +33,7 @@ from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.policy import InputPolicy, PolicyConfig
 from phalanx.shell.clock import Latency, Ticker
-from phalanx.shell.context import SwarmContext
+from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AgentSettings, add_arguments
 
@@ -54,38 +54,46 @@ def run(args: argparse.Namespace) -> int:
     if settings.id not in sc.follower_ids:
         raise PhalanxError(f"agent {settings.id}: not a follower of scenario '{sc.name}' "
                            f"(followers: {', '.join(map(str, sc.follower_ids))})")
-    assert ctx.design is not None
-    agent = AgentLogic(sc, ctx.design, ctx.method, ctx.dt, settings.id)
     with Node(settings, "agent", settings.id) as node:
-        run_id, i = node.run, settings.id
-        node.subscribe(wire.measured_key(run_id, i), "measured")
-        node.subscribe(wire.delivery_key(run_id, i), "delivery")
-        loop = Loop(node, agent, ctx, settings)
-        node.ready()
         try:
-            if settings.mode == "lockstep":
-                loop.lockstep()
-            else:
-                loop.realtime()
+            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
+                with node.view(probe_settings(settings)) as probe:
+                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), settings, realtime=False)
+            serve(node, ctx, settings, realtime=settings.mode == "realtime")
         finally:
             node.linger()
     return 0
 
 
+def serve(node: Node, ctx: SwarmContext, settings: AgentSettings, *, realtime: bool) -> None:
+    """Subscribe, declare the token, run the loop of one mode on ``node`` (the run or the probe)."""
+    i = settings.id
+    node.subscribe(wire.measured_key(node.run, i), "measured")
+    node.subscribe(wire.delivery_key(node.run, i), "delivery")
+    loop = Loop(node, ctx, settings)  # publishers declared before the token: routes are up by tick 0
+    node.ready()
+    if not realtime:
+        loop.lockstep()
+        return
+    epoch, loop.ctx = realtime_start(node, ctx, settings)
+    loop.realtime(epoch)
+
+
 class Loop:
     """The agent's tick loop in both modes (the Zenoh side of :class:`AgentLogic`)."""
 
-    def __init__(self, node: Node, agent: AgentLogic, ctx: SwarmContext, settings: AgentSettings):
-        self.node, self.agent, self.ctx, self.settings = node, agent, ctx, settings
-        run = node.run
-        self.pub_sensor = node.publisher(wire.sensor_key(run, agent.i))
-        self.pub_est = node.publisher(wire.estimate_key(run, agent.i))
-        self.pub_tel = node.publisher(wire.telemetry_key(run, agent.i))
+    def __init__(self, node: Node, ctx: SwarmContext, settings: AgentSettings):
+        self.node, self.ctx, self.settings = node, ctx, settings
+        run, i = node.run, settings.id
+        self.pub_sensor = node.publisher(wire.sensor_key(run, i))
+        self.pub_est = node.publisher(wire.estimate_key(run, i))
+        self.pub_tel = node.publisher(wire.telemetry_key(run, i))
         self.c = node.counters
         for c in ("dropped_bad", "stale", "fallback_ticks", "net_timeouts", "resends", "measured", "deliveries"):
             self.c.setdefault(c, 0)
         self.lat_sensor = Latency()
         self.lat_neigh = Latency()
+        self.input_age = Latency()  # realtime: how old the newest y^c is when a tick decides
         self.ticker: Ticker | None = None
 
     def publish_inputs(self, k: int) -> None:
@@ -108,7 +116,17 @@ class Loop:
         self.node.status(k, k * self.ctx.dt, load=self.ticker.load if self.ticker else None, stats=self._stats, force=force)
 
     def _stats(self) -> dict[str, float]:
-        return {**self.lat_sensor.stats("sensor_to_controller"), **self.lat_neigh.stats("neighbour")}
+        return {**self.lat_sensor.stats("sensor_to_controller"), **self.lat_neigh.stats("neighbour"),
+                **self.input_age.stats("input_age")}
+
+    @property
+    def agent(self) -> AgentLogic:
+        """The follower at the loop's rate (built on first use: --rate auto fixes dt late)."""
+        a = self.__dict__.get("_agent")
+        if a is None or a.dt != self.ctx.dt:
+            c = self.ctx
+            a = self.__dict__["_agent"] = AgentLogic(c.scenario, c.design, c.method, c.dt, self.settings.id)  # type: ignore[arg-type]
+        return a
 
     # ---- lockstep ------------------------------------------------------------------------------
     def lockstep(self) -> None:
@@ -225,13 +243,12 @@ class Loop:
                 self.c["deliveries"] += 1
 
     # ---- realtime ------------------------------------------------------------------------------
-    def realtime(self) -> None:
+    def realtime(self, epoch: float) -> None:
         node, agent, ctx, s = self.node, self.agent, self.ctx, self.settings
         dt, last = ctx.dt, ctx.last_tick
-        epoch, _ = node.epoch(s.epoch, s.start_timeout)
         ticker = self.ticker = Ticker(epoch, dt)
         cfg = PolicyConfig(dt, sensor_hold_s=s.sensor_timeout if s.sensor_timeout is not None else 1.0,
-                           late_innovation=s.late_innovation)
+                           hold_innovation=s.hold_innovation)
         policy = self.policy = InputPolicy(cfg, start_s=time.time(), counters=self.c)
         self.epoch = epoch
         self.sent_at: dict[int, float] = {}
@@ -300,8 +317,11 @@ class Loop:
     def tick(self, k: int) -> None:
         """Decide tick k's inputs, publish its telemetry on the grid, step."""
         agent, ctx = self.agent, self.ctx
-        inp = self.policy.inputs(k, time.time(), agent.predicted_output(), agent.output(),
-                                 self.node.alive.is_alive("adversary"))
+        now = time.time()
+        inp = self.policy.inputs(k, now, agent.predicted_output(), agent.output(), self.node.alive.is_alive("adversary"))
+        j = self.policy.latest_measured_tick
+        if j is not None:
+            self.input_age.add(now - (self.epoch + j * ctx.dt))
         if inp.fallback != self.was_fallback and (self.policy.latest_measured_tick is not None or not inp.fallback):
             log(self.node.who, "no y^c from the adversary: using the raw sensor" if inp.fallback else "y^c is back")
             self.was_fallback = inp.fallback
@@ -322,9 +342,10 @@ class Loop:
             return k
         behind = now - k
         self.c["skipped_ticks"] = self.c.get("skipped_ticks", 0) + behind
-        self.ticker.load.skipped(behind)
         if behind > CATCH_UP_MAX:
+            self.ticker.load.skipped(behind)
             return now
+        self.ticker.load.caught_up(behind)
         self.absorb(self.node.inbox.newest(), now)
         for j in range(k, now):
             self.tick(j)

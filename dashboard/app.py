@@ -59,7 +59,7 @@ from dashboard.models import (
 )
 from dashboard.store import Source, SourceUnavailable
 from phalanx.core.scenario import Scenario
-from phalanx.core.wire import AdversaryCommand, AttackSpec, NetemCommand, encode, encode_dict
+from phalanx.core.wire import AdversaryCommand, AttackSpec, NetemCommand, ReplayCommand, encode, encode_fields
 
 MAX_BODY_BYTES = 16 * 1024
 STATIC = Path(__file__).with_name("static")
@@ -443,7 +443,7 @@ def create_app(
     @app.post("/api/replay", response_model=CommandResponse, dependencies=auth, responses=err_responses, tags=["replay"])
     async def replay(req: ReplayRequest) -> CommandResponse:
         """Pause, resume, step or seek a replay (forwarded to ctl/replay)."""
-        reply = await command("replay", encode_dict(req.model_dump(exclude_none=True)))
+        reply = await command("replay", encode_fields(ReplayCommand, **req.model_dump(exclude_none=True)))
         if not reply.get("ok"):
             raise HTTPException(409, f"replayer refused: {reply.get('error')}")
         return CommandResponse(ok=True, data=reply.get("data", {}))

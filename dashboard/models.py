@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from phalanx.core.errors import ScenarioError
+from phalanx.core.wire import ReplayCommand
 from phalanx.core.scenario import (
     BiasSignal,
     PolynomialSignal,
@@ -138,25 +139,14 @@ class NetworkRequest(_Request):
         return self
 
 
-class ReplayRequest(_Request):
-    """POST /api/replay: forwarded to the replayer's queryable ctl/replay (``phalanx replay``)."""
+class ReplayRequest(ReplayCommand):
+    """POST /api/replay: forwarded to the replayer's queryable ctl/replay (``phalanx replay``);
+    the wire model :class:`phalanx.core.wire.ReplayCommand` itself."""
 
     model_config = ConfigDict(
-        extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [{"op": "pause"}, {"op": "seek", "t": 2.5}]}
+        extra="forbid", frozen=True, allow_inf_nan=False,
+        json_schema_extra={"examples": [{"op": "pause"}, {"op": "seek", "t": 2.5}]},
     )
-
-    op: Literal["pause", "resume", "step", "seek", "rate", "status"]
-    t: float | None = Field(None, ge=0, description="seek: seconds from the recording start")
-    n: int | None = Field(None, ge=1, description="step: number of messages (default 1)")
-    rate: float | None = Field(None, gt=0, description="rate: playback speed factor")
-
-    @model_validator(mode="after")
-    def _args(self) -> ReplayRequest:
-        if self.op == "seek" and self.t is None:
-            raise ValueError("t: required for op 'seek'")
-        if self.op == "rate" and self.rate is None:
-            raise ValueError("rate: required for op 'rate'")
-        return self
 
 
 # ---- scenario-dependent checks ---------------------------------------------------------------

@@ -22,6 +22,7 @@ import orjson
 import zenoh
 
 from dashboard.store import Source, SourceUnavailable, Store
+from phalanx.shell.node import drain_thread
 from phalanx.core.wire import (
     AdversaryCommand,
     AttackMsg,
@@ -85,8 +86,9 @@ class DashboardNode(Source):
             ("topology", topology_key(run)),
             ("status", key(run, "status", "**")),
         ):
-            # indirect=False: on Zenoh's receive thread (no Python thread per subscription)
-            self._handles.append(s.declare_subscriber(ke, zenoh.handlers.Callback(self._enqueuer(kind), indirect=False)))
+            # a Rust FIFO drained by a thread: an HTTP burst in this process never holds Zenoh's
+            # receive thread (and so never the swarm's publishers; phalanx.shell.node.drain_thread)
+            self._handles.append(drain_thread(s, ke, self._enqueuer(kind), name=f"dashboard-{kind}"))
         prefix = alive_key(run, "x", 0).rsplit("/", 2)[0] + "/"
         self._alive_prefix = prefix
         self._handles.append(s.liveliness().declare_subscriber(

@@ -20,7 +20,7 @@ import time
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.shell.clock import Ticker
-from phalanx.shell.context import SwarmContext
+from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
 from phalanx.shell.node import Node
 from phalanx.shell.settings import LeaderSettings, add_arguments
 
@@ -40,20 +40,27 @@ def run(args: argparse.Namespace) -> int:
     if settings.id not in sc.leader_ids:
         raise PhalanxError(f"leader {settings.id}: not a leader of scenario '{sc.name}' "
                            f"(leaders: {', '.join(map(str, sc.leader_ids))})")
-    leader = LeaderLogic(sc, ctx.dt, settings.id)
     with Node(settings, "leader", settings.id) as node:
-        pub = node.publisher(wire.leader_key(node.run, settings.id))
-        if settings.mode == "lockstep":
-            node.subscribe(wire.topology_key(node.run), "topology")
-        node.ready()
         try:
-            if settings.mode == "lockstep":
-                _lockstep(node, leader, pub, ctx, settings)
-            else:
-                _realtime(node, leader, pub, ctx, settings)
+            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
+                with node.view(probe_settings(settings)) as probe:
+                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), settings, realtime=False)
+            serve(node, ctx, settings, realtime=settings.mode == "realtime")
         finally:
             node.linger()
     return 0
+
+
+def serve(node: Node, ctx: SwarmContext, s: LeaderSettings, *, realtime: bool) -> None:
+    pub = node.publisher(wire.leader_key(node.run, s.id))
+    if not realtime:
+        node.subscribe(wire.topology_key(node.run), "topology")
+    node.ready()
+    if not realtime:
+        _lockstep(node, LeaderLogic(ctx.scenario, ctx.dt, s.id), pub, ctx, s)
+        return
+    epoch, ctx = realtime_start(node, ctx, s)
+    _realtime(node, LeaderLogic(ctx.scenario, ctx.dt, s.id), pub, ctx, epoch)
 
 
 def _lockstep(node: Node, leader: LeaderLogic, pub, ctx: SwarmContext, s: LeaderSettings) -> None:
@@ -91,8 +98,7 @@ def _lockstep(node: Node, leader: LeaderLogic, pub, ctx: SwarmContext, s: Leader
     node.status(leader.k, leader.k * ctx.dt, force=True)
 
 
-def _realtime(node: Node, leader: LeaderLogic, pub, ctx: SwarmContext, s: LeaderSettings) -> None:
-    epoch, _ = node.epoch(s.epoch, s.start_timeout)
+def _realtime(node: Node, leader: LeaderLogic, pub, ctx: SwarmContext, epoch: float) -> None:
     ticker = Ticker(epoch, ctx.dt)
     leader.jump(ticker.current())
     ticker.sleep_until(leader.k)

@@ -33,7 +33,7 @@ import numpy as np
 from phalanx.core import wire
 from phalanx.core.schedule import build_schedule
 from phalanx.shell.clock import Latency, Ticker
-from phalanx.shell.context import SwarmContext
+from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import NetemSettings, add_arguments
 
@@ -45,7 +45,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 class Netem:
-    def __init__(self, node: Node, sc, dt: float, horizon_s: float, seed: int):
+    def __init__(self, node: Node, sc, dt: float, horizon_s: float, seed: int, *, pubs: Netem | None = None):
         self.node = node
         self.sc = sc
         self.dt = dt
@@ -56,8 +56,12 @@ class Netem:
         self.logic = NetemLogic(sc, build_schedule(sc, horizon_s), np.random.default_rng(seed))
         self.lock = threading.Lock()
         run = node.run
-        self.pub_net = {i: node.publisher(wire.delivery_key(run, i)) for i in self.followers}
-        self.pub_top = node.publisher(wire.topology_key(run))
+        if pubs is not None:  # the same publishers (declared once, before the token)
+            self.pub_net, self.pub_top = pubs.pub_net, pubs.pub_top
+        else:
+            self.pub_net = {i: node.publisher(wire.delivery_key(run, i)) for i in self.followers}
+            self.pub_top = node.publisher(wire.topology_key(run))
+        self.applied: list[wire.NetemCommand] = []
         self.counters = node.counters
         for c in ("dropped_bad", "timeouts", "resends", "estimates", "leader_states", "commands"):
             self.counters.setdefault(c, 0)
@@ -93,11 +97,17 @@ class Netem:
         except Exception as err:  # a malformed command: reply with the reason
             reply = wire.CommandReply(ok=False, error=wire.error_line(err))
         else:
-            with self.lock:
-                reply = self.logic.command(cmd)
+            reply = self.apply(cmd)
             if reply.ok and cmd.op != "state":
                 log(self.node.who, f"command {cmd.op}: applied")
         query.reply(query.key_expr, wire.encode(reply))
+
+    def apply(self, cmd: wire.NetemCommand) -> wire.CommandReply:
+        with self.lock:
+            reply = self.logic.command(cmd)
+        if reply.ok and cmd.op != "state":
+            self.applied.append(cmd)
+        return reply
 
     def deliver(self, k: int, now: float, max_age: float, t: float) -> dict[int, bytes]:
         with self.lock:
@@ -131,23 +141,42 @@ class Netem:
 def run(args: argparse.Namespace) -> int:
     settings = NetemSettings.from_args(args)
     ctx = SwarmContext.of(settings)
-    sc, dt = ctx.scenario, ctx.dt
-    horizon = settings.duration or sc.timing.duration_s
-    seed = settings.seed if settings.seed is not None else sc.seed
     with Node(settings, "netem", 0) as node:
-        net = Netem(node, sc, dt, horizon, seed)
-        node.subscribe(wire.key(node.run, "estimate", "*"), "estimate")
-        node.subscribe(wire.key(node.run, "leader", "*"), "leader")
-        node.queryable(wire.control_key(node.run, "netem"), net.on_command)
-        node.ready()
         try:
-            if settings.mode == "lockstep":
-                _lockstep(node, net, settings, ctx)
-            else:
-                _realtime(node, net, settings, ctx)
+            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
+                probe_s = probe_settings(settings)
+                with node.view(probe_s) as probe:
+                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), probe_s, realtime=False)
+            serve(node, ctx, settings, realtime=settings.mode == "realtime")
         finally:
             node.linger()
     return 0
+
+
+def serve(node: Node, ctx: SwarmContext, settings: NetemSettings, *, realtime: bool) -> None:
+    node.subscribe(wire.key(node.run, "estimate", "*"), "estimate")
+    node.subscribe(wire.key(node.run, "leader", "*"), "leader")
+    net = _netem(node, ctx, settings)
+    holder = [net]
+    node.queryable(wire.control_key(node.run, "netem"), lambda q: holder[0].on_command(q))
+    node.ready()
+    if not realtime:
+        _lockstep(node, net, settings, ctx)
+        return
+    epoch, rt = realtime_start(node, ctx, settings)
+    if rt.dt != ctx.dt:  # --rate auto: the schedule in ticks of the rate picked, the commands so far kept
+        holder[0] = net = _netem(node, rt, settings, commands=net.applied, pubs=net)
+    _realtime(node, net, settings, rt, epoch)
+
+
+def _netem(node: Node, ctx: SwarmContext, settings: NetemSettings, *, commands: list[wire.NetemCommand] = (),
+           pubs: Netem | None = None) -> Netem:
+    sc = ctx.scenario
+    horizon = ctx.last_tick * ctx.dt if ctx.last_tick is not None else sc.timing.duration_s
+    net = Netem(node, sc, ctx.dt, horizon, settings.seed if settings.seed is not None else sc.seed, pubs=pubs)
+    for cmd in commands:
+        net.apply(cmd)
+    return net
 
 
 def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext) -> None:
@@ -234,9 +263,8 @@ def _max_delay_s(net: Netem) -> float:
     return max((lm.delay_ms + lm.jitter_ms) * 1e-3 for lm in lms)
 
 
-def _realtime(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext) -> None:
+def _realtime(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext, epoch: float) -> None:
     dt, last = ctx.dt, ctx.last_tick
-    epoch, _ = node.epoch(settings.epoch, settings.start_timeout)
     ticker = net.ticker = Ticker(epoch, dt)
     hold_s = max(0.25, 20 * dt)
     ahead_s = max(0.5, 50 * dt)  # a state may arrive this far before its slot (sent a tick ahead)

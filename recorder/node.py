@@ -21,7 +21,7 @@ Every recording also carries the Foxglove views of the run (:mod:`phalanx.core.f
 for its stamps and for the tap; the tap decodes only sample-grid and changed messages). With
 ``--scenario`` the scene knows the swarm (γ, graphs, scenario attacks); without, it learns it
 from the messages. Attacks started by command are looked up with a ``list`` query on
-``ctl/adversary`` (from the main thread, at most every 0.5 s while one is unknown).
+``ctl/adversary`` (from a thread of their own, at most every 0.5 s while one is unknown).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from phalanx import __version__
 from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.foxglove import FoxgloveTap, Out, Shape
-from phalanx.shell.node import zenoh_config
+from phalanx.shell.node import drain_thread, zenoh_config
 from phalanx.shell.settings import RecorderSettings, ZenohSettings, add_arguments
 
 log = logging.getLogger("phalanx.recorder")
@@ -65,9 +65,10 @@ def open_session(settings: ZenohSettings) -> Any:
     """A session with the processes' Zenoh config (:func:`phalanx.shell.node.zenoh_config`)."""
     import zenoh
 
+    cfg = zenoh_config(settings)  # first: with --secure it sets Zenoh's log filter (denials)
     zenoh.init_log_from_env_or("error")
     try:
-        return zenoh.open(zenoh_config(settings))
+        return zenoh.open(cfg)
     except Exception as err:  # zenoh raises ZError for bad endpoints
         raise RecorderError(f"cannot open a Zenoh session ({str(err).split(' at /')[0]})") from None
 
@@ -291,6 +292,16 @@ def _design_attachment(rec: Recorder, sc) -> None:
         log.warning("design certificate not attached: %s", err)
 
 
+def _listings(rec: Recorder, session: Any, run: str, stop: threading.Event) -> None:
+    """While the tap waits for an attack's parameters, ask the adversary (off the main thread:
+    a query never delays the stop)."""
+    while not stop.wait(0.5):
+        if rec.tap is not None and len(rec.tap.wanted_attacks):
+            listing = _attack_listing(session, run, timeout_s=0.5)
+            if listing is not None:
+                rec.attack_listing(listing)
+
+
 def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
     """The adversary's attacks (``ctl/adversary`` ``list``), or None when it does not answer."""
     try:
@@ -335,8 +346,9 @@ def record(settings: RecorderSettings) -> int:
         with open_session(zs) as session:
             import zenoh
 
-            # indirect=False: on Zenoh's receive thread (no Python thread of its own per subscription)
-            sub = session.declare_subscriber(wire.all_keys(zs.run), zenoh.handlers.Callback(rec.on_sample, indirect=False))
+            # a Rust FIFO drained by a thread: Zenoh's receive thread never waits for the interpreter
+            # (the design is computed in a thread here; see phalanx.shell.node.drain_thread)
+            sub = drain_thread(session, wire.all_keys(zs.run), rec.on_sample, name="recorder-in")
             live = None
             if args.liveliness:
                 live = session.liveliness().declare_subscriber(
@@ -351,13 +363,9 @@ def record(settings: RecorderSettings) -> int:
                 designer.start()
             # the scene's metrics import the simulator's: do it now, not on the writer thread at the first sample
             threading.Thread(target=importlib.import_module, args=("phalanx.core.simulate",), daemon=True).start()
-            last_listing = 0.0
+            threading.Thread(target=_listings, args=(rec, session, zs.run, stop), name="listing", daemon=True).start()
             while not stop.wait(0.2):
-                if rec.tap is not None and len(rec.tap.wanted_attacks) and time.monotonic() - last_listing > 0.5:
-                    last_listing = time.monotonic()
-                    listing = _attack_listing(session, zs.run)
-                    if listing is not None:
-                        rec.attack_listing(listing)
+                pass
             if designer is not None and designer.is_alive():
                 designer.join(1.0)  # with the linger, within phalanx up's 3 s SIGTERM grace
                 if designer.is_alive():

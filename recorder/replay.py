@@ -153,8 +153,8 @@ class Player:
     def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Validate and queue a command; returns the reply data (raises ReplayError on bad input)."""
         op = cmd.get("op")
-        if op not in ("pause", "resume", "step", "seek", "rate", "status"):
-            raise ReplayError(f"unknown op {op!r} (pause, resume, step, seek, rate, status)")
+        if op not in wire.REPLAY_OPS:
+            raise ReplayError(f"unknown op {op!r} ({', '.join(wire.REPLAY_OPS)})")
         if op == "seek":
             t = cmd.get("t")
             if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):

@@ -39,3 +39,19 @@ def paper_plant(i: int):
         return np.array([[1, 1], [0, a]], float), np.array([[0], [b]], float), np.array([[d, 0], [0, e]], float)
     A = np.array([[1, 1, 0], [0, -1, 1], [0, a, c]], float)
     return A, np.array([[0], [0], [b]], float), np.array([[d, 0, 0], [0, e, 0]], float)
+
+
+@pytest.fixture
+def cpu_hog():
+    """A busy loop pinned to one core for the test's duration: a slow day on demand."""
+    import os
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-c", "import os; os.sched_setaffinity(0, {0}) if hasattr(os, 'sched_setaffinity') else None\nwhile True: pass"]
+    p = subprocess.Popen(cmd)
+    try:
+        yield p
+    finally:
+        p.kill()
+        p.wait()

@@ -43,7 +43,7 @@ class Swarm:
         env.pop("PHALANX_ZENOH_CONNECT", None)
         env.pop("PHALANX_ZENOH_LISTEN", None)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "realtime", "--rate", "100",
+            [sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "realtime", "--rate", "auto",
              "--method", method, "--run", self.run, "--port", str(self.port), "--quiet", "--start-timeout", "240"],
             env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )

@@ -6,6 +6,7 @@ Timing is never asserted beyond generous timeouts; the numbers live in bench/.
 from __future__ import annotations
 
 import json
+import re
 import math
 import os
 import signal
@@ -99,39 +100,69 @@ def test_lockstep_equals_simulate_for_the_other_methods(tmp_path, method):
 
 @pytest.mark.slow
 @pytest.mark.timeout(400)
-def test_realtime_converges(tmp_path):
-    """Realtime at 200 Hz (HIL): the run converges, E at 5, 10 and 20 s within 10 % of simulate's.
+def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_hog):
+    """Realtime (HIL) at the rate ``--rate auto`` picks on this machine today, with a CPU hog on one
+    core: the run is valid (exit 0: no agent missed more than 5 % of its ticks) and E at 5, 10 and
+    20 s is within 10 % of simulate's at that dt.
 
-    This holds because a state is delivered in the slot it belongs to: agents and the leader send
+    This holds because a state is delivered in the slot it belongs to (agents and the leader send
     the state of tick k + 1 as soon as tick k is computed, netem delivers for slot k the newest
-    state stamped <= k, and an agent waits up to 0.8 dt for its inputs of tick k. Before, netem
-    forwarded what it held when its own tick began (the neighbours' states of tick k − 1 or k − 2),
-    and at 200 Hz E(20) came out 19 % below simulate's.
+    state stamped <= k, an agent waits up to 0.8 dt for its inputs of tick k), and because the
+    rate is the one the machine sustains now: half the tick rate of a lockstep probe of the same
+    swarm (at a fixed 200 Hz a slow day missed 92 % of the ticks and E(20) reached 1e53).
     """
     from phalanx.core.design import design
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
 
-    rate = 200.0
     out = tmp_path / "c.json"
-    r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", str(rate), "--duration", "20", "--json", str(out),
+    r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", "auto", "--duration", "20", "--json", str(out),
                  "--no-dashboard", "--quiet", "--run", "rt" + str(os.getpid()), timeout=380)
+    a = json.loads(out.read_text())
+    health = a["realtime"]
+    rate = health["rate_hz"]
+    print(f"--rate auto picked {rate:g} Hz (probe {health['auto']['probe_ticks_per_s']:.0f} ticks/s)")
+    print("\n".join(line for line in r.stderr.splitlines() if "misses" in line or "auto" in line or "overrun" in line))
     assert r.returncode == 0, r.stderr[-3000:]
     assert "sensor_to_controller p50" in r.stderr
-    a = json.loads(out.read_text())
-    b = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / rate, sample_s=0.01)
+    assert health["auto"]["rate_hz"] == rate and not health["overrun"]
+    b = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / rate, sample_s=a["times"][1] - a["times"][0])
     times = np.array(a["times"], float)
     E_rt = np.array([np.nan if v is None else v for v in a["E"]], float)
-    misses = [line for line in r.stderr.splitlines() if "misses" in line]
-    print("\n".join(misses))
     for t in (5.0, 10.0, 20.0):
         # the sample at t, or the nearest one before it a realtime run has (it ends at its last tick)
         have = np.flatnonzero(np.isfinite(E_rt) & (times <= t + 1e-9) & (times >= t - 0.05))
         assert have.size, f"no realtime sample near t = {t} s"
         i = have[-1]
-        ref = float(b.E[int(round(times[i] / 0.01))])
+        ref = float(b.E[int(np.argmin(np.abs(b.times - times[i])))])
         print(f"realtime {rate:g} Hz: E({times[i]:.2f}) = {E_rt[i]:.4g}, simulate {ref:.4g} (ratio {E_rt[i] / ref:.3f})")
         assert abs(E_rt[i] / ref - 1) < 0.10, (t, E_rt[i], ref)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_overload_is_flagged_and_bounded_with_a_cpu_hog(tmp_path, cpu_hog):
+    """Far above what the machine sustains (1 kHz, a CPU hog on one core): the run says it is not
+    valid (exit code 3, ``overrun`` in the --json and a line naming a process and the rate this
+    machine sustains), and newest wins: the inputs the agents use stay fresh and E(t) stays bounded
+    (with FIFO inputs a backlog grew to seconds and E(t) diverged)."""
+    out = tmp_path / "o.json"
+    r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", "1000", "--duration", "8", "--json", str(out),
+                 "--no-dashboard", "--quiet", "--run", "ov" + str(os.getpid()), timeout=380)
+    print("\n".join(line for line in r.stderr.splitlines() if "misses" in line or "overrun" in line))
+    assert r.returncode == 3, r.stderr[-3000:]
+    assert re.search(r"overrun: \S+ missed \d+ % of its deadlines .* sustains at most about \d+ Hz", r.stderr)
+    a = json.loads(out.read_text())
+    health = a["realtime"]
+    assert health["overrun"] and health["invalid"]
+    E = np.array([np.nan if v is None else v for v in a["E"]], float)
+    assert np.all(np.isfinite(E)) and np.max(E) < 100 * E[0], (E[0], np.nanmax(E))
+    for i in range(1, 7):
+        row = health["processes"][f"agent/{i}"]
+        assert row["superseded"] > 0  # a backlog was read newest-first
+        # the age of the y^c the controller acts on stays bounded: set by what the machine does
+        # (~15 ms at 1 kHz here), not by a queue (FIFO inputs: 0.13-1.6 s and growing)
+        assert row["input_age_ms"]["p50"] < 60.0 and row["input_age_ms"]["p99"] < 300.0, row
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,11 +7,16 @@ rules run in the agent process and in the simulator (:func:`phalanx.core.netsim.
 and are unit-tested without processes:
 
 - y^c(k) in hand: use it.
-- only an earlier y^c(j), j < k, that came after its own tick's wait ("late"): apply its
-  innovation once, now — ỹ = y^c(j) − ŷ(j) added to this tick's prediction (holding a stale raw
-  y^c and comparing it with this tick's estimate destabilised a fast observer: agent 6 of Case 1
-  at 200 Hz under a one-tick delay). Older than ``stale_ticks``, or already used: predict only
-  (ỹ = 0).
+- only an earlier y^c(j), j < k (it came after its own tick's wait, or y^c(k) was lost): hold its
+  innovation ỹ(j) = y^c(j) − ŷ(j) — this tick's input is ŷ(k) + ỹ(j) — until a newer one comes,
+  for at most ``stale_ticks``; then predict only (ỹ = 0). Holding the innovation is the
+  zero-order hold of the sampled-data correction the loop is designed for, stretched over the
+  missing samples. The two alternatives both fail: holding the raw y^c(j) and comparing it with
+  this tick's estimate puts the plant's motion since t_j into ỹ (it destabilised agent 6 of Case 1
+  at 200 Hz under a one-tick delay), and predicting only (ỹ = 0 on every tick without fresh data)
+  divides the observer's gain by the share of ticks that have it: with 80 % of the y^c lost,
+  Case 1's open-loop-unstable agents diverge (E(10) ≈ 2e8 at dt = 1 ms, against 0.93 when the
+  innovation is held; :func:`phalanx.core.netsim.simulate_arrivals` reproduces both).
 - no y^c yet at start-up: predict only; the adversary's liveliness token gone, or nothing for
   ``sensor_hold_s``: the raw sensor (``fallback``; an occasional late y^c is not a reason — the
   jump by y^a would kick the estimator).
@@ -28,7 +33,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-Source = Literal["measured", "late", "predict", "raw"]
+Source = Literal["measured", "held", "predict", "raw"]
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,7 @@ class PolicyConfig:
     sensor_hold_s: float = 1.0  # no y^c for this long: fall back to the raw sensor
     net_hold_s: float | None = None  # a delivery older than this is not used (default max(0.25 s, 20 dt))
     stale_ticks: int | None = None  # a late y^c older than this many ticks is not used (default max(2, 0.02 s / dt))
-    late_innovation: bool = True
+    hold_innovation: bool = True  # False: predict only on a tick without fresh y^c (for comparison)
 
     @property
     def net_hold(self) -> float:
@@ -69,7 +74,8 @@ class InputPolicy:
 
     Times are seconds on one clock (the caller's); ``start_s`` is when the agent began ticking.
     ``counters`` counts what happened (``measured``, ``deliveries``, ``stale``,
-    ``late_measurements``, ``stale_measurement_ticks``, ``fallback_ticks``, ``net_timeouts``).
+    ``late_measurements`` (a y^c first used after its tick), ``held_innovation_ticks``,
+    ``stale_measurement_ticks`` (predict only), ``fallback_ticks``, ``net_timeouts``).
     """
 
     cfg: PolicyConfig
@@ -82,8 +88,8 @@ class InputPolicy:
     _used: int = -1
 
     def __post_init__(self) -> None:
-        for c in ("measured", "deliveries", "stale", "late_measurements", "stale_measurement_ticks", "fallback_ticks",
-                  "net_timeouts"):
+        for c in ("measured", "deliveries", "stale", "late_measurements", "held_innovation_ticks",
+                  "stale_measurement_ticks", "fallback_ticks", "net_timeouts"):
             self.counters.setdefault(c, 0)
 
     def _count(self, name: str) -> None:
@@ -133,9 +139,11 @@ class InputPolicy:
             j = m[0]
             if j == k:
                 yc, source = m[1], "measured"
-            elif cfg.late_innovation and self._used < j < k and j in self._predicted and k - j <= cfg.stale:
-                yc, source = y_pred + (m[1] - self._predicted[j]), "late"
-                self._count("late_measurements")
+            elif cfg.hold_innovation and j < k and j in self._predicted and k - j <= cfg.stale:
+                yc, source = y_pred + (m[1] - self._predicted[j]), "held"
+                self._count("held_innovation_ticks")
+                if j > self._used:
+                    self._count("late_measurements")
             else:
                 yc, source = np.asarray(y_pred, float), "predict"
                 self._count("stale_measurement_ticks")

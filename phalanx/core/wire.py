@@ -26,7 +26,7 @@ import math
 from typing import Any, Literal, TypeVar
 
 import orjson
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 ROOT = "phalanx"
 DEFAULT_RUN = "default"
@@ -413,6 +413,28 @@ class NetemCommand(Message):
     p_bad_good: float | None = Field(None, ge=0, le=1)
     delay_ms: float | None = Field(None, ge=0)
     jitter_ms: float | None = Field(None, ge=0)
+
+
+class ReplayCommand(Message):
+    """A command for ``phalanx replay``'s queryable ``ctl/replay`` (and the dashboard's POST /api/replay)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    op: Literal["pause", "resume", "step", "seek", "rate", "status"]
+    t: float | None = Field(None, ge=0, description="seek: seconds from the recording start")
+    n: int | None = Field(None, ge=1, description="step: number of messages (default 1)")
+    rate: float | None = Field(None, gt=0, description="rate: playback speed factor")
+
+    @model_validator(mode="after")
+    def _args(self) -> ReplayCommand:
+        if self.op == "seek" and self.t is None:
+            raise ValueError("t: required for op 'seek'")
+        if self.op == "rate" and self.rate is None:
+            raise ValueError("rate: required for op 'rate'")
+        return self
+
+
+REPLAY_OPS: tuple[str, ...] = tuple(ReplayCommand.model_fields["op"].annotation.__args__)  # type: ignore[union-attr]
 
 
 class CommandReply(Message):

@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "presets": ("phalanx.shell.commands.presets", "list the shipped scenario presets"),
     "certs": ("phalanx.shell.commands.certs", "a local CA and one key pair per process identity, for --secure DIR"),
     "up": ("phalanx.shell.up", "start the whole swarm as processes over Zenoh"),
+    "router": ("phalanx.shell.commands.router", "a Zenoh router that starts realtime runs (epoch, --rate auto)"),
     "agent": ("agents.node", "run one follower process"),
     "leader": ("leader.node", "run one leader process"),
     "netem": ("netem.node", "run the network emulator"),

@@ -98,12 +98,19 @@ class Load:
         self.misses = 0
         self._events: deque[tuple[float, int, int]] = deque()  # (wall, ticks, misses)
         self._n = self._miss = 0  # ticks and misses in the window
-        self._cpu: tuple[float, int] | None = None  # (process CPU s, ticks) at the last report
+        self.worked = 0  # ticks actually computed (skipped ones are not)
+        self._cpu: tuple[float, float, int] | None = None  # (wall s, process CPU s, worked) at the last report
         self._cpu_per_tick_ms = math.nan
         self._last_overrun = False
 
     def tick(self, missed: bool) -> None:
+        self.worked += 1
         self._add(1, int(missed))
+
+    def caught_up(self, n: int) -> None:
+        """n missed ticks computed late, without waiting (they cost CPU: counted as worked)."""
+        self.worked += n
+        self._add(n, n)
 
     def skipped(self, n: int) -> None:
         """n ticks that were never worked on in time (the process was behind): each a miss."""
@@ -131,12 +138,16 @@ class Load:
         return self._n >= 5 and self._miss > OVERRUN_MISS_RATIO * self._n
 
     def report(self) -> LoadReport:
-        """The load now; CPU per tick is averaged since the previous report (about a second)."""
-        self._trim(time.time())
+        """The load now; CPU per computed tick (all threads) is averaged since the previous report
+        (about a second)."""
+        now = time.time()
+        self._trim(now)
         cpu_s = time.process_time()
-        if self._cpu is not None and self.ticks > self._cpu[1]:
-            self._cpu_per_tick_ms = (cpu_s - self._cpu[0]) / (self.ticks - self._cpu[1]) * 1e3
-        self._cpu = (cpu_s, self.ticks)
+        if self._cpu is not None:
+            _, c0, k0 = self._cpu
+            if self.worked > k0:
+                self._cpu_per_tick_ms = (cpu_s - c0) / (self.worked - k0) * 1e3
+        self._cpu = (now, cpu_s, self.worked)
         return LoadReport(self.ticks, self.misses, self._n, self._miss, self._cpu_per_tick_ms, self.overrun)
 
     def changed(self) -> bool:

@@ -14,7 +14,21 @@ from pathlib import Path
 from phalanx.core.errors import PhalanxError
 from phalanx.core.gains import Design
 from phalanx.core.scenario import Scenario, load_scenario
+from phalanx.shell.node import Node
 from phalanx.shell.settings import NodeSettings
+
+PROBE_TICKS = 300  # --rate auto: lockstep ticks of the probe (at the scenario's dt)
+
+
+def probe_run(run: str) -> str:
+    return f"{run}-probe"
+
+
+def probe_settings(settings: NodeSettings) -> NodeSettings:
+    """The settings of the ``--rate auto`` probe: the same process, lockstep, PROBE_TICKS ticks,
+    under a run id of its own (nothing of it reaches the run's recorder or dashboard)."""
+    return settings.model_copy(update={"run": probe_run(settings.run), "mode": "lockstep", "rate": None,
+                                       "await_for": "", "duration": None})
 
 
 @dataclass(frozen=True)
@@ -28,6 +42,8 @@ class SwarmContext:
     last_tick: int | None  # None: run on
     design: Design | None
     base_dt: float  # the scenario's own dt (a realtime rate replaces it)
+    sample_given: float | None = None  # --sample
+    duration: float | None = None  # --duration
 
     @property
     def sample_s(self) -> float:
@@ -38,20 +54,28 @@ class SwarmContext:
 
     @classmethod
     def of(cls, settings: NodeSettings, *, with_design: bool = False) -> SwarmContext:
+        """The run of ``settings``; at ``--rate auto`` the scenario's dt until :meth:`at_rate`."""
         sc = load_scenario(settings.scenario)
-        base_dt = sc.timing.dt
-        method = settings.method or sc.controller.method
-        rate = settings.rate if isinstance(settings.rate, float) else None
-        dt = 1.0 / rate if (settings.mode == "realtime" and rate) else sc.timing.dt
+        rate = settings.rate if isinstance(settings.rate, float) and settings.mode == "realtime" else None
+        design = load_design(sc, settings.design) if with_design else None
+        base = cls(sc, settings.method or sc.controller.method, sc.timing.dt, 1, None, design, sc.timing.dt,
+                   settings.sample, settings.duration)
+        return base.at_rate(rate)
+
+    def at_rate(self, rate_hz: float | None, *, duration: float | None = None) -> SwarmContext:
+        """The same run ticking at ``rate_hz`` (None: the scenario's own dt), its grid and last tick
+        recomputed; ``duration`` overrides --duration (a probe)."""
+        dt = 1.0 / rate_hz if rate_hz else self.base_dt
+        sc = self.scenario
         if dt != sc.timing.dt:
             sc = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": dt})})
-        sample = settings.sample if settings.sample is not None else sc.timing.sample_s
+        sample = self.sample_given if self.sample_given is not None else sc.timing.sample_s
         if sample < dt * (1 - 1e-9):
             raise PhalanxError(f"--sample {sample:g} must be >= dt = {dt:g}")
         every = max(1, int(round(sample / dt)))
-        last = None if settings.duration is None else int(round(settings.duration / dt))
-        design = load_design(sc, settings.design) if with_design else None
-        return cls(sc, method, dt, every, last, design, base_dt)
+        dur = duration if duration is not None else self.duration
+        last = None if dur is None else int(round(dur / dt))
+        return SwarmContext(sc, self.method, dt, every, last, self.design, self.base_dt, self.sample_given, self.duration)
 
 
 def load_design(sc: Scenario, path: Path | None) -> Design:
@@ -68,3 +92,15 @@ def load_design(sc: Scenario, path: Path | None) -> Design:
 
     return design(sc)
 
+
+def realtime_start(node: Node, ctx: SwarmContext, settings: NodeSettings) -> tuple[float, SwarmContext]:
+    """The realtime epoch (from ``--epoch`` or `phalanx up`), and the context at the rate `phalanx
+    up` picked when probing (``--rate auto``)."""
+    epoch, stats = node.epoch(settings.epoch, settings.start_timeout)
+    if settings.probing:
+        rate = stats.get("rate_hz")
+        if rate is None or not rate > 0:
+            raise PhalanxError("--rate auto: no rate came with the epoch; it is picked by `phalanx up` (or the compose "
+                               "router) from the probe: give --rate HZ when running a process alone")
+        ctx = ctx.at_rate(float(rate))
+    return epoch, ctx

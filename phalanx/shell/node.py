@@ -285,6 +285,31 @@ class Inbox:
             self.q.put_nowait(it)
 
 
+def drain_thread(session: Any, key: str, on_sample: Callable[[Any], None], *, capacity: int = 200_000,
+                 name: str = "zenoh-drain") -> Any:
+    """A subscriber for a *sink* (recorder, dashboard, ``phalanx up``'s collector): Zenoh's receive
+    thread pushes into a Rust FIFO of ``capacity`` samples and never waits for the interpreter;
+    one daemon thread takes them out (``recv`` releases the GIL while it waits) and calls
+    ``on_sample``. With a direct callback instead, a sink busy in Python (a design computed in a
+    thread, an HTTP burst) holds Zenoh's receive thread; with BLOCK congestion control that stalls
+    the publishers, and past 5 s Zenoh closes the link and messages are lost (seen: a recorder that
+    attached its design certificate lost half of a run). Returns the subscriber (undeclare it to
+    end the thread)."""
+    import zenoh
+
+    sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+
+    def loop() -> None:
+        try:
+            for sample in sub.handler:
+                on_sample(sample)
+        except Exception:  # noqa: BLE001 - the subscriber was undeclared (the session closes)
+            return
+
+    threading.Thread(target=loop, name=name, daemon=True).start()
+    return sub
+
+
 class Alive:
     """The live processes of a run, from liveliness tokens ``alive/<role>/<id>``."""
 
@@ -369,28 +394,30 @@ class Node:
         self.published: defaultdict[str, int] = defaultdict(int)
         self._status_pub: CountedPublisher | None = None
         self._last_status = 0.0
+        self._owns_session = True
 
     def __enter__(self) -> Node:
         import zenoh
 
-        install_signal_handlers()
-        if isinstance(self.settings, NodeSettings):
-            # Zenoh's receive thread runs our callback under the GIL: a busy main thread holds it
-            # at most this long
-            sys.setswitchinterval(self.settings.switch_interval_s)
-        cfg = zenoh_config(self.settings)  # first: with --secure it sets Zenoh's log filter
-        zenoh.init_log_from_env_or("error")
-        if self.settings.secure is not None:
-            from phalanx.shell.secure import denial_log
+        if self._owns_session:
+            install_signal_handlers()
+            if isinstance(self.settings, NodeSettings):
+                # Zenoh's receive thread runs our callback under the GIL: a busy main thread holds
+                # it at most this long
+                sys.setswitchinterval(self.settings.switch_interval_s)
+            cfg = zenoh_config(self.settings)  # first: with --secure it sets Zenoh's log filter
+            zenoh.init_log_from_env_or("error")
+            if self.settings.secure is not None:
+                from phalanx.shell.secure import denial_log
 
-            denials = denial_log()
-            if denials is not None:
-                denials.count_into(self.counters)  # acl_denied, acl_withheld, tls_refused in the status
-        try:
-            self.session = zenoh.open(cfg)
-        except Exception as err:  # a bad endpoint string, a port in use
-            raise PhalanxError(f"cannot open the Zenoh session: {_zerr(err)}") from None
-        self._heartbeat.start()
+                denials = denial_log()
+                if denials is not None:
+                    denials.count_into(self.counters)  # acl_denied, acl_withheld, tls_refused in the status
+            try:
+                self.session = zenoh.open(cfg)
+            except Exception as err:  # a bad endpoint string, a port in use
+                raise PhalanxError(f"cannot open the Zenoh session: {_zerr(err)}") from None
+            self._heartbeat.start()
         self.keep(self.session.liveliness().declare_subscriber(wire.key(self.run, "alive", "**"), self.alive.handler(), history=True))
         return self
 
@@ -401,10 +428,25 @@ class Node:
                 self._token.undeclare()
         except Exception:
             pass
+        if not self._owns_session:
+            for h in self._handles:
+                try:
+                    h.undeclare()
+                except Exception:
+                    pass
+            return
         try:
             self.session.close()
         except Exception:
             pass
+
+    def view(self, settings: RunSettings) -> Node:
+        """Another run on this process's session (the ``--rate auto`` probe): its own inbox,
+        liveliness, counters and publishers; leaving it undeclares them, not the session."""
+        v = Node(settings, self.role, self.ident)
+        v.session = self.session
+        v._owns_session = False
+        return v
 
     def keep(self, handle: Any) -> Any:
         """Hold a reference (a dropped Publisher/Subscriber/token is undeclared at once)."""
@@ -491,6 +533,7 @@ class Node:
             })
             if math.isfinite(r.cpu_per_tick_ms):
                 out["cpu_per_tick_ms"] = r.cpu_per_tick_ms
+
         ident = self.ident if isinstance(self.ident, int) else 0
         msg = wire.StatusMsg(role=self.role, ident=ident, tick=tick, t=t, counters=dict(self.counters), stats=out)
         self._status_pub.put(wire.encode(msg))

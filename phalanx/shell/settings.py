@@ -226,6 +226,30 @@ def _positive(name: str, v: Any) -> Any:
     return v
 
 
+def _parse_rate(v: Any) -> Any:
+    """A rate flag: a positive number of Hz, 'auto' or nothing."""
+    if isinstance(v, str) and v.strip().lower() == "auto":
+        return "auto"
+    if v is None:
+        return v
+    try:
+        r = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"must be a positive number of Hz or 'auto', got {v!r}") from None
+    if not (math.isfinite(r) and r > 0):
+        raise ValueError(f"must be a positive number, got {r}")
+    return r
+
+
+def _parse_epoch(v: str) -> str:
+    if v not in ("auto", "now", ""):
+        try:
+            float(v)
+        except ValueError:
+            raise ValueError(f"must be unix seconds, 'now' or 'auto', got {v!r}") from None
+    return v
+
+
 # --------------------------------------------------------------------------------------------
 # The hierarchy
 
@@ -285,7 +309,9 @@ class NodeSettings(RunSettings):
 
     scenario: str = setting(..., "preset name or .yaml/.json scenario file", positional=True)
     mode: Literal["lockstep", "realtime"] = setting("lockstep", "lockstep: deterministic virtual time; realtime: the wall clock")
-    rate: float | None = setting(None, "realtime tick rate, Hz (default 1/dt)")
+    rate: float | Literal["auto"] | None = setting(
+        None, "realtime tick rate, Hz (default 1/dt), or 'auto': a short lockstep probe of the swarm's own message "
+              "path decides, at half the tick rate it sustains (2x headroom)")
     duration: float | None = setting(None, "stop after this much run time, s (default: run on)")
     method: Method | None = setting(None, "controller method (default: the scenario's)")
     sample: float | None = setting(None, "telemetry and attack-truth period, s (default: the scenario's sample_s); "
@@ -303,20 +329,25 @@ class NodeSettings(RunSettings):
     switch_interval_s: float = setting(0.0002, "Python's thread switch interval, s: how long a busy main thread may hold "
                                                 "the interpreter from Zenoh's receive thread")
 
-    @field_validator("rate", "duration", "sample", "tick_timeout", "sensor_timeout", "start_timeout", "switch_interval_s")
+    @field_validator("duration", "sample", "tick_timeout", "sensor_timeout", "start_timeout", "switch_interval_s")
     @classmethod
     def _pos(cls, v: float | None, info: Any) -> float | None:
         return _positive(info.field_name, v)
 
+    @field_validator("rate", mode="before")
+    @classmethod
+    def _rate(cls, v: Any) -> Any:
+        return _parse_rate(v)
+
+    @property
+    def probing(self) -> bool:
+        """Realtime at ``--rate auto``: a lockstep probe first, then the rate `phalanx up` picks."""
+        return self.mode == "realtime" and self.rate == "auto"
+
     @field_validator("epoch")
     @classmethod
     def _epoch(cls, v: str) -> str:
-        if v not in ("auto", "now", ""):
-            try:
-                float(v)
-            except ValueError:
-                raise ValueError(f"must be unix seconds, 'now' or 'auto', got {v!r}") from None
-        return v
+        return _parse_epoch(v)
 
     @property
     def awaited(self) -> list[tuple[str, str]]:
@@ -333,8 +364,8 @@ class AgentSettings(NodeSettings):
     """One follower process (``python -m agents``)."""
 
     id: int = setting(..., "which follower of the scenario")
-    late_innovation: bool = setting(True, "realtime: apply the innovation of a y^c that arrives a tick late once, "
-                                          "instead of dropping it")
+    hold_innovation: bool = setting(True, "realtime: on a tick without a fresh y^c, hold the newest innovation "
+                                          "(y^c(j) − ŷ(j)) for up to 20 ms instead of predicting only")
 
 
 class LeaderSettings(NodeSettings):
@@ -354,8 +385,6 @@ class AdversarySettings(NodeSettings):
 class UpSettings(NodeSettings):
     """``phalanx up``: the whole swarm, supervised. Its NodeSettings are handed to every child."""
 
-    rate: float | Literal["auto"] | None = setting(  # type: ignore[assignment]
-        None, "realtime tick rate, Hz, or 'auto': probe the message path and pick the highest rate with 2x headroom")
     json_out: Path | None = setting(None, "write the `phalanx simulate --json` object of the run (and its realtime health)",
                                     flag="--json", metavar="FILE")
     record: Path | None = setting(None, "also record the run to this MCAP file", metavar="OUT.mcap")
@@ -368,18 +397,6 @@ class UpSettings(NodeSettings):
     foxglove: bool = setting(False, "also start the Foxglove WebSocket bridge (phalanx foxglove) on 127.0.0.1")
     foxglove_port: int = setting(8765, "the Foxglove bridge's port (0: any free one)")
 
-    @field_validator("rate", mode="before")
-    @classmethod
-    def _rate(cls, v: Any) -> Any:
-        if isinstance(v, str) and v.strip().lower() == "auto":
-            return "auto"
-        if v is None:
-            return v
-        try:
-            r = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"must be a positive number of Hz or 'auto', got {v!r}") from None
-        return _positive("rate", r)
 
 
 class DashboardSettings(RunSettings):
@@ -501,6 +518,34 @@ class ReplaySettings(ZenohSettings):
     @property
     def rate_factor(self) -> float:
         return math.inf if self.rate == "max" else float(self.rate)
+
+
+class RouterSettings(RunSettings):
+    """``phalanx router`` (the image's ``phalanx-zenoh-router``): a Zenoh router for deployments
+    without ``phalanx up`` that also starts realtime runs (epoch, and the ``--rate auto`` probe)."""
+
+    zenoh_mode: Literal["peer", "client", "router"] = setting("router", "Zenoh session mode")
+    zenoh_listen: str = setting("tcp/0.0.0.0:7447", "Zenoh endpoints to listen on, comma-separated",
+                                flag="--listen", metavar="EP[,EP]")
+    scenario: str | None = setting(None, "the run's scenario: the epoch is fixed once every process of it is alive "
+                                         "(else --epoch-delay after start)", metavar="NAME_OR_FILE")
+    mode: Literal["lockstep", "realtime"] = setting("realtime", "lockstep runs need no epoch: only route")
+    rate: float | Literal["auto"] | None = setting(None, "the run's realtime rate, Hz, or 'auto' (needs --scenario): "
+                                                         "time the processes' lockstep probe and pick half its rate")
+    epoch: str = setting("auto", "a fixed epoch, unix seconds ('auto': when the run's processes are alive)")
+    epoch_delay: float = setting(90.0, "without --scenario: the epoch is this long after start, s")
+    no_epoch: bool = setting(False, "route only; publish no epoch")
+    start_timeout: float = setting(600.0, "give up waiting for the run's processes after this long, s")
+
+    @field_validator("rate", mode="before")
+    @classmethod
+    def _rate(cls, v: Any) -> Any:
+        return _parse_rate(v)
+
+    @field_validator("epoch")
+    @classmethod
+    def _epoch(cls, v: str) -> str:
+        return _parse_epoch(v)
 
 
 ROLE_SETTINGS: dict[str, type[NodeSettings]] = {

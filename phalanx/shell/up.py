@@ -40,6 +40,8 @@ from typing import Any
 
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
+from phalanx.shell.clock import Epoch
+from phalanx.shell.conductor import Conductor
 from phalanx.shell.context import SwarmContext
 from phalanx.shell.node import Node, env_for_children
 from phalanx.shell.settings import (
@@ -188,11 +190,13 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
         "zenoh_mode": s.zenoh_mode,
         **({"secure": s.secure} if s.secure is not None else {}),
     }
+    if s.rate == "auto" and s.mode != "realtime":
+        raise PhalanxError("--rate auto: only with --mode realtime (lockstep has no rate)")
     design_file = _write_design(ctx, workdir)
     node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
     node_common.pop("await_for", None)
     if s.mode == "realtime":
-        node_common["rate"] = 1.0 / ctx.dt
+        node_common["rate"] = "auto" if s.rate == "auto" else 1.0 / ctx.dt
     rec_wait = "recorder/0" if s.record else ""
     py = [sys.executable, "-m"]
     children: list[Child] = []
@@ -261,6 +265,7 @@ def _run(p: Plan) -> int:
     collector = Collector()
     out_lines: list[str] = []
     rc = 0
+    stopped_by_signal = False
     with Node(p.own, "up", 0) as node:
         run_id = node.run
         ses = node.session
@@ -269,18 +274,17 @@ def _run(p: Plan) -> int:
         node.keep(ses.declare_subscriber(wire.topology_key(run_id), collector.handler("topology")))
         node.keep(ses.declare_subscriber(wire.key(run_id, "status", "**"), collector.status_handler()))
         node.ready()
-        pub_epoch = node.publisher(wire.status_key(run_id, "up", 0))
         env = env_for_children()
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         where = p.seed_ep or ",".join(s.connect) or "(Zenoh defaults)"
         # the endpoint others join on (stdout, one line: tools and tests read it)
         print(f"zenoh: {p.seed_ep or ','.join(s.listen) or ','.join(s.connect) or '(Zenoh defaults)'}", flush=True)
         print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
-              + (f" at {1.0 / dt:g} Hz" if s.mode == "realtime" else f", dt = {dt:g} s")
+              + ((" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {1.0 / dt:g} Hz")
+                 if s.mode == "realtime" else f", dt = {dt:g} s")
               + (f", duration {s.duration:g} s" if s.duration else "")
               + f"; Zenoh seed {where}", file=sys.stderr)
-        stopped_by_signal = False
-        sup = Supervisor(node, p, essential, collector, pub_epoch)
+        sup = Supervisor(node, p, essential, collector)
         try:
             for c in p.children:
                 c.start(env)
@@ -304,13 +308,18 @@ def _run(p: Plan) -> int:
         print(line, file=sys.stderr)
     for line in _summary(statuses):
         print(line, file=sys.stderr)
-    health = realtime_health(statuses, 1.0 / dt) if s.mode == "realtime" else None
+    dt = p.ctx.dt  # the rate --rate auto picked
+    health = realtime_health(statuses, 1.0 / dt, sup.cpu.load) if s.mode == "realtime" else None
+    if health is not None and sup.auto:
+        health["auto"] = sup.auto
     if health is not None and rc == 0 and health["invalid"]:
-        worst = max(health["processes"].items(), key=lambda kv: kv[1]["miss_ratio"] if kv[0].startswith("agent") else -1)
+        worst = max((kv for kv in health["processes"].items() if kv[0].startswith("agent/")), key=lambda kv: kv[1]["miss_ratio"])
         print(f"phalanx up: realtime overrun: {worst[0]} missed {100 * worst[1]['miss_ratio']:.1f} % of its ticks "
-              f"(> {100 * OVERRUN_EXIT_RATIO:g} %); this machine sustained about {health['sustainable_hz']:.0f} Hz for this "
-              f"swarm, not {1.0 / dt:g}: the results are not a valid realtime run (exit code {EXIT_OVERRUN})", file=sys.stderr)
-        rc = EXIT_OVERRUN
+              f"(> {100 * OVERRUN_EXIT_RATIO:g} %) at {1.0 / dt:g} Hz: the results are not a valid realtime run"
+              + ("" if stopped_by_signal else f" (exit code {EXIT_OVERRUN})") + "; --rate auto picks a rate this machine sustains",
+              file=sys.stderr)
+        if not stopped_by_signal:  # a run stopped by hand ends as the user asked; one that ran its course did not hold
+            rc = EXIT_OVERRUN
     if s.json_out:
         _write_json(p, collector, health, rc)
     return rc
@@ -319,16 +328,31 @@ def _run(p: Plan) -> int:
 class Supervisor:
     """Wait for the run to end; broadcast the realtime epoch; watch the processes' load."""
 
-    def __init__(self, node: Node, p: Plan, essential: list[Child], collector: Collector, pub_epoch: Any):
-        self.node, self.p, self.essential, self.collector, self.pub_epoch = node, p, essential, collector, pub_epoch
-        self.epoch: float | None = None
+    def __init__(self, node: Node, p: Plan, essential: list[Child], collector: Collector):
+        self.node, self.p, self.essential, self.collector = node, p, essential, collector
         self.overrun_said: set[str] = set()
+        self.cpu = ChildCPU(p.children)
+        self._last_cpu = 0.0
+        s = p.settings
+        self.conductor: Conductor | None = None
+        if s.mode == "realtime":
+            expected = [(c.role, str(c.ident if c.ident is not None else 0)) for c in essential]
+            epoch = Epoch.parse(s.epoch)
+            self.conductor = Conductor(node, rate="auto" if s.rate == "auto" else 1.0 / p.ctx.dt, expected=expected,
+                                       epoch=epoch, delay_s=1.0, start_timeout_s=s.start_timeout)
+        self._rate_said = False
+
+    @property
+    def epoch(self) -> float | None:
+        return self.conductor.epoch if self.conductor is not None else None
+
+    @property
+    def auto(self) -> dict[str, float]:
+        return self.conductor.auto if self.conductor is not None else {}
 
     def supervise(self) -> int:
-        s, dt = self.p.settings, self.p.ctx.dt
-        expected = [(c.role, str(c.ident if c.ident is not None else 0)) for c in self.essential]
-        t0 = time.monotonic()
-        last_print = last_put = last_load = 0.0
+        s = self.p.settings
+        last_print = last_load = 0.0
         tty = sys.stderr.isatty()
         while True:
             now = time.monotonic()
@@ -339,21 +363,23 @@ class Supervisor:
                 return EXIT_FAILED
             if all(c.poll() == 0 for c in self.essential if c.role != "recorder"):
                 return 0
-            if s.mode == "realtime":
-                if self.epoch is None:
-                    snap = self.node.alive.snapshot()
-                    if all(w in snap for w in expected):
-                        self.epoch = time.time() + 0.5
-                    elif now - t0 > s.start_timeout:
-                        missing = [f"{r}/{i}" for r, i in expected if (r, i) not in snap]
-                        print(f"\nphalanx up: not alive after {s.start_timeout:g} s: {', '.join(missing)}", file=sys.stderr)
-                        return EXIT_FAILED
-                if self.epoch is not None and now - last_put > 0.5:
-                    self.pub_epoch.put(wire.encode(wire.StatusMsg(role="up", stats={"epoch": self.epoch, "rate_hz": 1.0 / dt})))
-                    last_put = now
+            if self.conductor is not None:
+                err = self.conductor.poll()
+                if err is not None:
+                    print(f"\nphalanx up: {err}", file=sys.stderr)
+                    return EXIT_FAILED
+                if self.auto and not self._rate_said:
+                    self._rate_said = True
+                    self.p.ctx = self.p.ctx.at_rate(self.auto["rate_hz"])
+                    print(f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
+                          f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (2x headroom)",
+                          file=sys.stderr, flush=True)
                 if self.epoch is not None and s.duration is not None and time.time() > self.epoch + s.duration + 15.0:
                     print("\nphalanx up: the run did not end by itself; stopping it", file=sys.stderr)
                     return EXIT_FAILED
+                if now - self._last_cpu > 1.0:
+                    self._last_cpu = now
+                    self.cpu.sample()
                 if now - last_load > 0.2:
                     last_load = now
                     self.watch_load()
@@ -369,13 +395,14 @@ class Supervisor:
         for name, m in statuses.items():
             if m.stats.get("overrun", 0.0) >= 1.0 and name not in self.overrun_said:
                 self.overrun_said.add(name)
-                h = realtime_health(statuses, 1.0 / self.p.ctx.dt)
+                h = realtime_health(statuses, 1.0 / self.p.ctx.dt, self.cpu.load)
                 cpu = m.stats.get("cpu_per_tick_ms")
                 period_ms = 1e3 * self.p.ctx.dt
                 print(f"\nphalanx up: overrun: {name} missed {100 * m.stats.get('window_miss_ratio', 0):.0f} % of its deadlines "
                       f"in the last 0.5 s" + (f" ({cpu:.2f} ms CPU per {period_ms:g} ms tick)" if cpu is not None else "")
-                      + f"; this machine sustains about {h['sustainable_hz']:.0f} Hz for this swarm "
-                      f"(try --rate {max(1, int(h['sustainable_hz'] / 2))} or --rate auto)", file=sys.stderr, flush=True)
+                      + f"; the swarm needs {h['swarm_cpu_per_tick_ms']:.1f} ms of CPU per tick, so this machine sustains "
+                      f"at most about {h['cpu_bound_hz']:.0f} Hz ({h['cores']} cores), less with the message path's latency: "
+                      f"--rate auto measures it", file=sys.stderr, flush=True)
 
     def progress(self) -> str:
         s, dt = self.p.settings, self.p.ctx.dt
@@ -396,12 +423,46 @@ class Supervisor:
         return f"[{s.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}  telemetry {len(tel)}{over}"
 
 
-def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float) -> dict[str, Any]:
+class ChildCPU:
+    """CPU seconds per second of each child and of this process, from /proc (Linux; else nothing)."""
+
+    def __init__(self, children: list[Child]):
+        self.children = children
+        self.tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        self._last: dict[str, tuple[float, float]] = {}
+        self.load: dict[str, float] = {}
+
+    def _cpu_s(self, pid: int) -> float | None:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / self.tick
+        except (OSError, IndexError, ValueError):
+            return None
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        pids = {c.key: c.proc.pid for c in self.children if c.proc is not None and c.poll() is None}
+        pids["up/0"] = os.getpid()
+        for name, pid in pids.items():
+            cpu = self._cpu_s(pid)
+            if cpu is None:
+                continue
+            last = self._last.get(name)
+            if last is not None and now > last[0]:
+                self.load[name] = (cpu - last[1]) / (now - last[0])
+            self._last[name] = (now, cpu)
+
+
+def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float,
+                    cpu_load: dict[str, float] | None = None) -> dict[str, Any]:
     """The ``"realtime"`` object of ``--json``: per process ticks, misses, superseded, CPU per tick
     and latencies; whether any agent missed more than 5 % of its ticks; and the rate this machine
-    sustains for the swarm (its cores over the swarm's CPU time per tick)."""
+    sustains for the swarm: its cores over the swarm's CPU time per tick (per tick computed, for the
+    ticking processes; CPU load over the rate for the others: adversary, dashboard, recorder, up)."""
     procs: dict[str, Any] = {}
     cpu_total = 0.0
+    cpu_load = cpu_load or {}
     for name, m in sorted(statuses.items()):
         st = m.stats
         if "ticks" not in st and m.role not in ("adversary",):
@@ -413,19 +474,29 @@ def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float) -> dict
             "superseded": int(st.get("superseded", 0)), "cpu_per_tick_ms": st.get("cpu_per_tick_ms"),
         }
         for label, key in (("sensor_to_controller_ms", "sensor_to_controller"), ("neighbour_ms", "neighbour"),
-                           ("estimate_lateness_ms", "estimate_lateness")):
+                           ("input_age_ms", "input_age"), ("estimate_lateness_ms", "estimate_lateness")):
             if f"{key}_p50_ms" in st:
                 row[label] = {"p50": st[f"{key}_p50_ms"], "p99": st[f"{key}_p99_ms"]}
+        if name in cpu_load:
+            row["cpu_load"] = cpu_load[name]
         if st.get("cpu_per_tick_ms") is not None and math.isfinite(st["cpu_per_tick_ms"]):
             cpu_total += st["cpu_per_tick_ms"]
+        elif name in cpu_load:
+            cpu_total += 1e3 * cpu_load[name] / rate_hz
         procs[name] = row
+    for name, load in cpu_load.items():  # processes without a status of ticks: dashboard, recorder, up
+        if name not in procs:
+            procs[name] = {"cpu_load": load}
+            cpu_total += 1e3 * load / rate_hz
     cores = os.cpu_count() or 1
-    sustainable = cores * 1e3 / cpu_total if cpu_total > 0 else math.inf
+    cpu_bound = cores * 1e3 / cpu_total if cpu_total > 0 else math.inf
     agents = [r for n, r in procs.items() if n.startswith("agent/")]
     overrun = any(r["miss_ratio"] > OVERRUN_EXIT_RATIO for r in agents)
     return {
         "rate_hz": rate_hz, "overrun": overrun, "invalid": overrun, "cores": cores,
-        "swarm_cpu_per_tick_ms": cpu_total, "sustainable_hz": min(sustainable, 1e6), "processes": procs,
+        # an upper bound: the cores over the swarm's CPU per tick; the message path's latency
+        # (several hops per tick) lowers what is sustained: --rate auto measures that
+        "swarm_cpu_per_tick_ms": cpu_total, "cpu_bound_hz": min(cpu_bound, 1e6), "processes": procs,
     }
 
 

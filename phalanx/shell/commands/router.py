@@ -1,0 +1,73 @@
+"""``phalanx router`` (the image's ``phalanx-zenoh-router``): a Zenoh router that starts realtime runs.
+
+Every other process connects to it (``PHALANX_ZENOH_CONNECT=tcp/<router>:7447``): Docker networks
+and most multi-host setups have no multicast, so one well-known endpoint seeds the mesh. It is a
+Phalanx node in Zenoh router mode (multicast scouting off).
+
+Realtime processes started with ``--epoch auto`` take their shared time origin from
+``phalanx/<run>/status/up/0``, which ``phalanx up`` publishes; without ``phalanx up`` (docker
+compose) this router plays that part through the same :class:`~phalanx.shell.conductor.Conductor`:
+with ``--scenario`` it waits until every process of the run is alive, at ``--rate auto`` times their
+lockstep probe first and picks the rate, then fixes the epoch and re-publishes it (and the rate)
+every 0.5 s, so a process restarted later ticks on the same clock. Without ``--scenario``, the
+epoch is its start + ``--epoch-delay`` (or ``--epoch``). It touches ``--heartbeat`` every second;
+SIGTERM/SIGINT close the session and exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from phalanx.core.errors import PhalanxError
+from phalanx.core.scenario import load_scenario
+from phalanx.shell.clock import Epoch
+from phalanx.shell.conductor import Conductor
+from phalanx.shell.node import Node, log
+from phalanx.shell.settings import RouterSettings, add_arguments
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    add_arguments(p, RouterSettings)
+
+
+def run(args: argparse.Namespace) -> int:
+    s = RouterSettings.from_args(args)
+    sc = load_scenario(s.scenario) if s.scenario else None
+    if s.rate == "auto" and sc is None:
+        raise PhalanxError("--rate auto needs --scenario (the run's processes to probe)")
+    with Node(s, "router", 0) as node:
+        print(f"zenoh router {node.session.zid()} listening on {', '.join(s.listen)}", flush=True)
+        node.ready()
+        conductor = None
+        if not s.no_epoch and s.mode == "realtime":
+            given = Epoch.parse(s.epoch)
+            if sc is not None:
+                expected = ([("agent", str(i)) for i in sc.follower_ids] + [("leader", str(k)) for k in sc.leader_ids]
+                            + [("netem", "0"), ("adversary", "0")])
+                rate = s.rate if s.rate is not None else 1.0 / sc.timing.dt
+            else:
+                expected = []
+                rate = s.rate if isinstance(s.rate, float) else 0.0
+                given = given if given is not None else time.time() + s.epoch_delay
+            conductor = Conductor(node, rate=rate, expected=expected, epoch=given, start_timeout_s=s.start_timeout)
+        said = False
+        try:
+            while True:
+                if conductor is not None:
+                    err = conductor.poll()
+                    if err is not None:
+                        log("router", err)
+                        return 1
+                    if conductor.epoch is not None and not said:
+                        said = True
+                        auto = (f" (--rate auto: the probe ran {conductor.auto['probe_ticks_per_s']:.0f} ticks/s)"
+                                if conductor.auto else "")
+                        print(f"realtime epoch {conductor.epoch:.3f} (in {conductor.epoch - time.time():.1f} s) at "
+                              f"{conductor.rate_hz or 0:g} Hz{auto}", flush=True)
+                time.sleep(0.1)
+        except SystemExit:
+            pass
+    print("zenoh router stopped", file=sys.stderr, flush=True)
+    return 0
