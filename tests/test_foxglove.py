@@ -160,9 +160,13 @@ def test_a_missing_follower_does_not_stall_the_scene(case1):
     """A dead agent's samples are drawn without it once later samples wait (E over the others)."""
     tap = fx.FoxgloveTap(RUN, fx.Shape.of(case1, dt=DT))
     items = [it for it in synthetic(101) if not it[0].endswith("telemetry/4")]
-    rows = [orjson.loads(o.data) for o in feed_all(tap, items) if o.topic == fx.metrics_topic(RUN)]
-    assert len(rows) >= 11 - fx.PENDING_SAMPLES - 1
-    assert all(r["followers"] == 5 and "e_4" not in r for r in rows)
+    assert not [o for o in feed_all(tap, items) if o.topic == fx.metrics_topic(RUN)]  # 0.1 s: still waiting
+    later = wire.encode(wire.TelemetryMsg(agent=1, tick=110, t=0.11, method="resilient", y=[0, 0], yh=[0, 0],
+                                          zeta=[0, 0], xhat=[], ya_hat=[0, 0], eps_hat=[], u=[]))
+    outs = tap.feed(wire.telemetry_key(RUN, 1), later, T0 + fx.LATE_NS + 2 * 10**8)  # agent 4: over 2 s late
+    rows = [orjson.loads(o.data) for o in outs if o.topic == fx.metrics_topic(RUN)]
+    assert [r["tick"] for r in rows] == list(range(0, 101, 10))
+    assert all(r["followers"] == 5 and "e_4" not in r and "e_5" in r for r in rows)
 
 
 def _attack(agent: int, k: int, active: list[str], ya=(0.0, 0.0)) -> tuple[str, bytes]:

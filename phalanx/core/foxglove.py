@@ -62,7 +62,11 @@ DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 NS = 1_000_000_000
 LISTING_WAIT_S = 1.0  # run time to wait for an attack's parameters before logging its start without them
 BAD_LOG_EVERY_NS = NS  # at most one "bad message" line per key per second (of receive time)
-PENDING_SAMPLES = 4  # incomplete samples kept waiting for a late follower before being drawn without it
+# a sample waits this long (receive time) for a follower's telemetry before it is drawn without it:
+# lockstep followers drift tens of ticks apart (they are coupled only through their neighbours)
+LATE_NS = 2 * NS
+LEARN_WAIT_NS = NS // 4  # learned shape: a sample waits this long for followers not heard of yet
+PENDING_SAMPLES = 1000  # and at most this many samples wait
 SWARM_ROLES = frozenset({"agent", "leader", "netem", "adversary"})  # each ends with published/<role>/<id>
 
 
@@ -498,7 +502,6 @@ class FoxgloveTap:
         self._pending_t: dict[int, float] = {}
         self._pending_ns: dict[int, int] = {}
         self._done_upto = -1
-        self._newest_tick = -1
         self._leader: dict[int, _Bounded] = {}
         self._topo = _Bounded()
         self._topo_last: dict[str, Any] | None = None
@@ -611,17 +614,17 @@ class FoxgloveTap:
             self.followers.add(m.agent)
         self._pending.setdefault(m.tick, {})[m.agent] = m
         self._pending_t[m.tick] = m.t
-        self._pending_ns[m.tick] = log_ns
-        self._newest_tick = max(self._newest_tick, m.tick)
+        self._pending_ns.setdefault(m.tick, log_ns)  # when its first report arrived
         return self._drain(log_ns)
 
     def _drain(self, log_ns: int) -> list[Out]:
         out: list[Out] = []
         for k in sorted(self._pending):
-            have = self._pending[k]
-            complete = set(have) >= self.followers if self.shape.followers is not None else self._newest_tick > k
-            late = len(self._pending) > PENDING_SAMPLES
-            if complete or late:
+            waited = log_ns - self._pending_ns.get(k, log_ns)
+            complete = set(self._pending[k]) >= self.followers
+            if self.shape.followers is None:  # learned: the swarm may have members not heard of yet
+                complete = complete and waited >= LEARN_WAIT_NS
+            if complete or waited > LATE_NS or len(self._pending) > PENDING_SAMPLES:
                 out += self._emit_sample(k, log_ns)
             else:
                 break
