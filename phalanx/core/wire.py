@@ -290,7 +290,7 @@ def encode(msg: Message) -> bytes:
 _FIELDS: dict[type[Message], frozenset[str]] = {}
 
 
-def encode_fields(model: type[Message], **fields: Any) -> bytes:
+def encode_fields(model: type[Message], /, **fields: Any) -> bytes:
     """The JSON of a ``model`` message from its field values, without building the model.
 
     The hot-path encoder (a quarter of :func:`encode`'s cost): every field name is checked against

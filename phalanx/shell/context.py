@@ -69,7 +69,8 @@ class SwarmContext:
         sc = self.scenario
         if dt != sc.timing.dt:
             sc = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": dt})})
-        sample = self.sample_given if self.sample_given is not None else sc.timing.sample_s
+        # the scenario's sample_s, or every tick when dt is longer; a --sample shorter than dt is an error
+        sample = self.sample_given if self.sample_given is not None else max(sc.timing.sample_s, dt)
         if sample < dt * (1 - 1e-9):
             raise PhalanxError(f"--sample {sample:g} must be >= dt = {dt:g}")
         every = max(1, int(round(sample / dt)))

@@ -40,6 +40,7 @@ from typing import Any
 
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
+from phalanx.core.sampled import max_stable_dt
 from phalanx.shell.clock import Epoch
 from phalanx.shell.conductor import Conductor
 from phalanx.shell.context import SwarmContext
@@ -156,6 +157,7 @@ class Plan:
     own: UpSettings  # this process's settings (the seed endpoint when embedded)
     seed_ep: str | None
     design_file: Path | None
+    max_stable_dt: float = math.inf
 
 
 def plan(s: UpSettings, workdir: Path) -> Plan:
@@ -192,7 +194,8 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     }
     if s.rate == "auto" and s.mode != "realtime":
         raise PhalanxError("--rate auto: only with --mode realtime (lockstep has no rate)")
-    design_file = _write_design(ctx, workdir)
+    design_file, d = _write_design(ctx, workdir)
+    max_dt = max_stable_dt(d, ctx.method)
     node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
     node_common.pop("await_for", None)
     if s.mode == "realtime":
@@ -233,10 +236,10 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
                                      sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
                                      **run_common)
         children.append(Child("foxglove", None, py + ["bridge", *fox.argv()]))
-    return Plan(s, ctx, children, own, seed_ep, design_file)
+    return Plan(s, ctx, children, own, seed_ep, design_file, max_dt)
 
 
-def _write_design(ctx: SwarmContext, workdir: Path) -> Path:
+def _write_design(ctx: SwarmContext, workdir: Path) -> tuple[Path, Any]:
     """Design once, here (a violated assumption is one line, exit 2, before anything starts)."""
     from phalanx.core.design import design
     from phalanx.core.handoff import design_payload
@@ -244,7 +247,18 @@ def _write_design(ctx: SwarmContext, workdir: Path) -> Path:
     d = design(ctx.scenario)
     path = workdir / "design.json"
     path.write_bytes(design_payload(d))
-    return path
+    return path, d
+
+
+def stability_warning(method: str, dt: float, max_dt: float) -> str | None:
+    """A line when the sampled loop that would run at dt is not stable (the certificate's
+    sampled-data bound: :func:`phalanx.core.sampled.max_stable_dt`)."""
+    if dt <= max_dt * (1 + 1e-9):
+        return None
+    if max_dt <= 0:
+        return f"warning: method '{method}' has no stable sampled loop at any rate (see `phalanx design`)"
+    return (f"warning: at {1 / dt:g} Hz (dt = {dt:g} s) the sampled loop of method '{method}' is not stable: its largest "
+            f"stable dt is {max_dt:.4g} s, i.e. at least {1 / max_dt:.3g} Hz (see `phalanx design`)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -279,6 +293,9 @@ def _run(p: Plan) -> int:
         where = p.seed_ep or ",".join(s.connect) or "(Zenoh defaults)"
         # the endpoint others join on (stdout, one line: tools and tests read it)
         print(f"zenoh: {p.seed_ep or ','.join(s.listen) or ','.join(s.connect) or '(Zenoh defaults)'}", flush=True)
+        warn = None if s.rate == "auto" else stability_warning(ctx.method, dt, p.max_stable_dt)
+        if warn:
+            print(f"phalanx up: {warn}", file=sys.stderr)
         print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
               + ((" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {1.0 / dt:g} Hz")
                  if s.mode == "realtime" else f", dt = {dt:g} s")
@@ -374,6 +391,9 @@ class Supervisor:
                     print(f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
                           f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (2x headroom)",
                           file=sys.stderr, flush=True)
+                    warn = stability_warning(self.p.ctx.method, self.p.ctx.dt, self.p.max_stable_dt)
+                    if warn:
+                        print(f"phalanx up: {warn}", file=sys.stderr, flush=True)
                 if self.epoch is not None and s.duration is not None and time.time() > self.epoch + s.duration + 15.0:
                     print("\nphalanx up: the run did not end by itself; stopping it", file=sys.stderr)
                     return EXIT_FAILED

@@ -1,0 +1,247 @@
+"""The shell's structure: settings declared once, the design handed over, messages typed once,
+and the layers a tool checks (issue 11)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phalanx.core import wire
+from phalanx.core.errors import DesignError
+from phalanx.core.handoff import design_from_payload, design_payload
+from phalanx.core.scenario import load_scenario
+from phalanx.shell.settings import (
+    ROLE_SETTINGS,
+    AgentSettings,
+    DashboardSettings,
+    RecorderSettings,
+    SettingsError,
+    UpSettings,
+    add_arguments,
+    env_of,
+    flag_of,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def parse(cls, argv):
+    p = argparse.ArgumentParser()
+    add_arguments(p, cls)
+    return cls.from_args(p.parse_args(argv))
+
+
+# --------------------------------------------------------------------------------------------
+# Settings
+
+
+def test_flags_beat_environment_beat_config_file_beat_defaults(tmp_path, monkeypatch):
+    for k in list(__import__("os").environ):
+        if k.startswith("PHALANX_"):
+            monkeypatch.delenv(k)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("rate: 50\nmode: realtime\nrun: from-file\ntick_timeout: 3\n")
+    s = parse(AgentSettings, ["paper-case1", "--id", "2", "--config", str(cfg)])
+    assert (s.rate, s.mode, s.run, s.tick_timeout, s.start_timeout) == (50.0, "realtime", "from-file", 3.0, 120.0)
+    monkeypatch.setenv("PHALANX_RATE", "70")
+    monkeypatch.setenv("PHALANX_RUN", "from-env")
+    s = parse(AgentSettings, ["paper-case1", "--id", "2", "--config", str(cfg)])
+    assert (s.rate, s.run) == (70.0, "from-env")
+    s = parse(AgentSettings, ["paper-case1", "--id", "2", "--config", str(cfg), "--rate", "90", "--run", "from-flag"])
+    assert (s.rate, s.run, s.mode) == (90.0, "from-flag", "realtime")
+
+
+def test_every_setting_of_every_role_is_in_its_help_with_its_environment_variable():
+    for role in ("agent", "leader", "netem", "adversary", "up", "dashboard", "record", "replay", "router"):
+        r = subprocess.run([sys.executable, "-m", "phalanx", role, "--help"], capture_output=True, text=True, cwd=ROOT,
+                           timeout=60)
+        assert r.returncode == 0, r.stderr
+        text = " ".join(r.stdout.split())
+        from phalanx.shell import settings as S
+
+        cls = {"up": S.UpSettings, "dashboard": S.DashboardSettings, "record": S.RecorderSettings,
+               "replay": S.ReplaySettings, "router": S.RouterSettings}.get(role) or ROLE_SETTINGS[role]
+        for name, f in cls.model_fields.items():
+            extra = f.json_schema_extra or {}
+            if not extra.get("cli", True) or extra.get("positional"):
+                continue
+            assert flag_of(name, f) in text, (role, name)
+            assert env_of(name) in text, (role, name)
+
+
+def test_bad_values_are_one_line_naming_flag_and_variable(tmp_path):
+    with pytest.raises(SettingsError, match=r"^--rate must be a positive number, got -1.0 \(or env PHALANX_RATE\)$"):
+        parse(AgentSettings, ["x", "--id", "1", "--rate", "-1"])
+    with pytest.raises(SettingsError, match=r"--run .*must be non-empty and contain none of"):
+        parse(AgentSettings, ["x", "--id", "1", "--run", "a/b"])
+    bad = tmp_path / "c.yaml"
+    bad.write_text("rate: 50\nrat: 3\n")
+    with pytest.raises(SettingsError, match=rf"^--config {bad}: unknown setting 'rat'"):
+        parse(AgentSettings, ["x", "--id", "1", "--config", str(bad)])
+    with pytest.raises(SettingsError, match="no such file"):
+        parse(AgentSettings, ["x", "--id", "1", "--zenoh-config", str(tmp_path / "none.json5")])
+    r = subprocess.run([sys.executable, "-m", "agents", "paper-case1", "--id", "1", "--tick-timeout", "0"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "phalanx: error: --tick-timeout must be a positive number, got 0.0 (or env PHALANX_TICK_TIMEOUT)"]
+
+
+def test_zenoh_config_file_sits_between_phalanx_defaults_and_the_flags(tmp_path):
+    from phalanx.shell.node import zenoh_config
+    from phalanx.shell.settings import RunSettings
+
+    plain = zenoh_config(RunSettings.build(zenoh_connect="tcp/127.0.0.1:7447"))
+    assert plain.get_json("scouting/multicast/enabled") == "false"
+    assert plain.get_json("transport/link/tx/lease") == "1000"
+    assert plain.get_json("listen/endpoints") == '["tcp/127.0.0.1:0"]'
+    f = tmp_path / "z.json5"
+    f.write_text("{ // a user's Zenoh config\n transport: {link: {tx: {lease: 3000}}},\n"
+                 " listen: {endpoints: ['tcp/127.0.0.1:0']}, mode: 'client' }\n")
+    cfg = zenoh_config(RunSettings.build(zenoh_config=f))
+    assert cfg.get_json("transport/link/tx/lease") == "3000"  # the file beats Phalanx's default
+    assert cfg.get_json("scouting/multicast/enabled") == "false"  # what it leaves alone keeps Phalanx's
+    assert cfg.get_json("mode") == '"client"'
+    cfg = zenoh_config(RunSettings.build(zenoh_config=f, zenoh_mode="peer"))
+    assert cfg.get_json("mode") == '"peer"'  # a flag beats the file
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ transport: { no_such_key: 1 } }")
+    with pytest.raises(SettingsError, match=rf"^--zenoh-config {bad}: "):
+        zenoh_config(RunSettings.build(zenoh_config=bad))
+
+
+def test_up_builds_every_childs_flags_from_its_settings_model(tmp_path, monkeypatch):
+    from phalanx.shell import up
+
+    for k in list(__import__("os").environ):
+        if k.startswith("PHALANX_"):
+            monkeypatch.delenv(k)
+    s = UpSettings.build(scenario="paper-case2", mode="realtime", rate=150.0, duration=3.0, run="r1", seed=4,
+                         record=tmp_path / "x.mcap", host="127.0.0.1", port=0)
+    plan = up.plan(s, tmp_path)
+    roles = [c.role for c in plan.children]
+    assert roles.count("agent") == 6 and roles.count("leader") == 3 and {"netem", "adversary", "recorder"} <= set(roles)
+    for c in plan.children:
+        cls = {"recorder": RecorderSettings, "dashboard": DashboardSettings}.get(c.role) or ROLE_SETTINGS[c.role]
+        child = parse(cls, c.argv[3:])  # [python, -m, package, ...]
+        assert child.run == "r1" and child.zenoh_connect == plan.seed_ep
+        if c.role in ROLE_SETTINGS:
+            assert (child.mode, child.rate, child.duration, child.seed) == ("realtime", 150.0, 3.0, 4)
+            assert child.design == plan.design_file and child.design.is_file()
+            assert ("recorder", "0") in child.awaited
+        if c.role == "netem":
+            assert ("up", "0") in child.awaited
+
+
+# --------------------------------------------------------------------------------------------
+# The design, handed over
+
+
+def test_the_design_round_trips_exactly_and_a_stale_one_is_refused(case1_design):
+    sc = case1_design.scenario
+    faster = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": 0.005})})
+    d = design_from_payload(design_payload(case1_design), faster)  # a realtime rate changes dt, not the gains
+    for a, b in zip(case1_design.agents, d.agents):
+        for f in dataclasses.fields(a):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, np.ndarray):
+                assert x.dtype.kind == y.dtype.kind and np.array_equal(x, y), (a.id, f.name)
+            elif isinstance(x, dict):
+                assert all(np.array_equal(x[k], y[k]) for k in x), (a.id, f.name)
+            else:
+                assert x == y, (a.id, f.name)
+    assert np.array_equal(case1_design.K0, d.K0)
+    edited = sc.model_copy(update={"seed": sc.seed + 1})
+    with pytest.raises(DesignError, match=r"^--design: computed for another scenario \('paper-case1'.*stale"):
+        design_from_payload(design_payload(case1_design), edited)
+    with pytest.raises(DesignError, match="not a Phalanx design file"):
+        design_from_payload(b'{"format": "x"}', sc)
+
+
+def test_an_agent_refuses_a_stale_design_file_in_one_line(tmp_path, case1_design):
+    f = tmp_path / "design.json"
+    f.write_bytes(design_payload(case1_design))
+    r = subprocess.run([sys.executable, "-m", "agents", "paper-case2", "--id", "1", "--design", str(f)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert f"--design {f}: computed for another scenario ('paper-case1'" in r.stderr
+
+
+# --------------------------------------------------------------------------------------------
+# Messages typed once
+
+
+def test_every_message_kind_round_trips_through_its_encoders():
+    samples = [
+        wire.SensorMsg(agent=1, tick=3, t=0.003, y=[0.1, -0.2]),
+        wire.MeasuredMsg(agent=1, tick=3, t=0.003, yc=[0.1, 0.2], attacked=True),
+        wire.EstimateMsg(agent=2, tick=4, t=0.004, zeta=[1.0, 2.0]),
+        wire.LeaderMsg(leader=0, tick=5, t=0.005, x=[1.0, -1.0], y=[1.0, 3.0]),
+        wire.DeliveryMsg(agent=3, tick=5, t=0.005, topology="G1",
+                         inputs=[wire.LinkInput(src=1, weight=1.0, state=[0.5, 0.5]),
+                                 wire.LinkInput(src=0, weight=2.0, state=[1.0, 0.0], leader=True)]),
+        wire.TopologyMsg(tick=5, t=0.005, topology="G2", mode="forced", edges=[[0, 1, 1.0]], delivered={"0->1": 4},
+                         dropped={"1->2": 1}, loss={"0->1": 0.1}),
+        wire.AttackMsg(agent=4, tick=6, t=0.006, ya=[0.1, 0.2], active=["a1"]),
+        wire.TelemetryMsg(agent=5, tick=7, t=0.007, method="resilient", y=[1.0, 2.0], yh=[0.0, 1.0], zeta=[0.1, 0.2],
+                          xhat=[1.0, 2.0, 3.0], ya_hat=[0.0, 0.1], eps_hat=[], u=[0.3], topology="G1", fallback=True,
+                          counters={"stale": 2}),
+        wire.StatusMsg(role="agent", ident=3, tick=9, t=0.009, counters={"dropped_bad": 1}, stats={"cpu_per_tick_ms": 0.4}),
+        wire.PublishedMsg(role="netem", counts={"phalanx/r/net/1": 5}),
+        wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[1], signal={"kind": "bias", "value": [1, 2]})),
+        wire.NetemCommand(op="loss", edges="all", p=0.2),
+        wire.ReplayCommand(op="seek", t=2.5),
+        wire.CommandReply(ok=False, error="no", data={"x": 1}),
+    ]
+    kinds = {type(m) for m in samples}
+    assert set(wire.MESSAGE_TYPES.values()) <= kinds  # every data message kind is covered
+    for m in samples:
+        cls = type(m)
+        assert wire.decode(wire.encode(m), cls) == m
+        fields = m.model_dump(mode="json", exclude={"kind"})
+        assert wire.decode(wire.encode_fields(cls, **fields), cls) == m
+    with pytest.raises(TypeError, match="SensorMsg has no field 'ycc'"):
+        wire.encode_fields(wire.SensorMsg, agent=1, tick=0, t=0.0, ycc=[1.0])
+
+
+# --------------------------------------------------------------------------------------------
+# Layers
+
+
+def test_importing_the_step_code_loads_no_solver_and_no_plotting():
+    code = ("import sys, phalanx.core.dynamics, phalanx.core.simulate, phalanx.core.netsim, phalanx.core.handoff, "
+            "agents.logic, leader.logic; bad = [m for m in ('cvxpy', 'matplotlib', 'zenoh', 'phalanx.core.design') "
+            "if m in sys.modules]; print(bad); sys.exit(bool(bad))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+@pytest.mark.timeout(300)
+def test_lint_imports_keeps_the_layers_and_fails_on_a_deliberate_violation(tmp_path):
+    exe = Path(sys.executable).with_name("lint-imports")
+    if not exe.exists():
+        pytest.skip("import-linter is not installed (pip install -e '.[dev]')")
+    ok = subprocess.run([str(exe)], capture_output=True, text=True, cwd=ROOT, timeout=240)
+    assert ok.returncode == 0, ok.stdout[-3000:]
+    assert "Contracts: " in ok.stdout and " broken" in ok.stdout
+    # a copy of the tree where the core imports Zenoh and the shell imports a process package
+    for name in ("phalanx", "agents", "leader", "netem", "adversary", "dashboard", "recorder"):
+        shutil.copytree(ROOT / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    core = tmp_path / "phalanx" / "core" / "graphs.py"
+    core.write_text(core.read_text() + "\nimport zenoh  # deliberate violation\n")
+    shell = tmp_path / "phalanx" / "shell" / "context.py"
+    shell.write_text(shell.read_text() + "\nimport agents.logic  # deliberate violation\n")
+    bad = subprocess.run([str(exe)], capture_output=True, text=True, cwd=tmp_path, timeout=240,
+                         env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)})
+    assert bad.returncode != 0, bad.stdout[-3000:]
+    out = " ".join(bad.stdout.split())
+    assert "the core is pure" in out and "BROKEN" in out
+    assert "phalanx.core.graphs -> zenoh" in out
+    assert "processes over the shell over the core BROKEN" in out
