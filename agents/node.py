@@ -33,7 +33,7 @@ from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.policy import InputPolicy, PolicyConfig
 from phalanx.shell.clock import Latency, Ticker
-from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
+from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AgentSettings, add_arguments
 
@@ -54,15 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if settings.id not in sc.follower_ids:
         raise PhalanxError(f"agent {settings.id}: not a follower of scenario '{sc.name}' "
                            f"(followers: {', '.join(map(str, sc.follower_ids))})")
-    with Node(settings, "agent", settings.id) as node:
-        try:
-            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
-                with node.view(probe_settings(settings)) as probe:
-                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), settings, realtime=False)
-            serve(node, ctx, settings, realtime=settings.mode == "realtime")
-        finally:
-            node.linger()
-    return 0
+    return run_node(settings, "agent", settings.id, ctx, serve)
 
 
 def serve(node: Node, ctx: SwarmContext, settings: AgentSettings, *, realtime: bool) -> None:

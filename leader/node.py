@@ -20,7 +20,7 @@ import time
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.shell.clock import Ticker
-from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
+from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Node
 from phalanx.shell.settings import LeaderSettings, add_arguments
 
@@ -40,15 +40,7 @@ def run(args: argparse.Namespace) -> int:
     if settings.id not in sc.leader_ids:
         raise PhalanxError(f"leader {settings.id}: not a leader of scenario '{sc.name}' "
                            f"(leaders: {', '.join(map(str, sc.leader_ids))})")
-    with Node(settings, "leader", settings.id) as node:
-        try:
-            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
-                with node.view(probe_settings(settings)) as probe:
-                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), settings, realtime=False)
-            serve(node, ctx, settings, realtime=settings.mode == "realtime")
-        finally:
-            node.linger()
-    return 0
+    return run_node(settings, "leader", settings.id, ctx, serve)
 
 
 def serve(node: Node, ctx: SwarmContext, s: LeaderSettings, *, realtime: bool) -> None:

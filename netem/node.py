@@ -33,7 +33,7 @@ import numpy as np
 from phalanx.core import wire
 from phalanx.core.schedule import build_schedule
 from phalanx.shell.clock import Latency, Ticker
-from phalanx.shell.context import PROBE_TICKS, SwarmContext, probe_settings, realtime_start
+from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import NetemSettings, add_arguments
 
@@ -141,16 +141,7 @@ class Netem:
 def run(args: argparse.Namespace) -> int:
     settings = NetemSettings.from_args(args)
     ctx = SwarmContext.of(settings)
-    with Node(settings, "netem", 0) as node:
-        try:
-            if settings.probing:  # --rate auto: the lockstep probe `phalanx up` times, then the real run
-                probe_s = probe_settings(settings)
-                with node.view(probe_s) as probe:
-                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), probe_s, realtime=False)
-            serve(node, ctx, settings, realtime=settings.mode == "realtime")
-        finally:
-            node.linger()
-    return 0
+    return run_node(settings, "netem", 0, ctx, serve)
 
 
 def serve(node: Node, ctx: SwarmContext, settings: NetemSettings, *, realtime: bool) -> None:

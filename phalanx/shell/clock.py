@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 LOAD_WINDOW_S = 0.5  # the window over which a process judges its own load
+WARMUP_S = 1.0  # the first second of ticking is not judged (the first messages on fresh routes are slow)
 OVERRUN_MISS_RATIO = 0.05  # more misses than this in the window: the process cannot keep its rate
 
 
@@ -102,6 +103,7 @@ class Load:
         self._cpu: tuple[float, float, int] | None = None  # (wall s, process CPU s, worked) at the last report
         self._cpu_per_tick_ms = math.nan
         self._last_overrun = False
+        self._t0: float | None = None
 
     def tick(self, missed: bool) -> None:
         self.worked += 1
@@ -120,6 +122,8 @@ class Load:
         self.ticks += n
         self.misses += miss
         now = time.time()  # (vDSO: the cheapest clock here; process_time costs µs, not for every tick)
+        if self._t0 is None:
+            self._t0 = now
         self._events.append((now, n, miss))
         self._n += n
         self._miss += miss
@@ -134,7 +138,10 @@ class Load:
 
     @property
     def overrun(self) -> bool:
-        """More than 5 % of the ticks of the last window missed their deadline."""
+        """More than 5 % of the ticks of the last window missed their deadline (after the first
+        second: a run's totals count every tick, the alarm does not sound for its start-up)."""
+        if self._t0 is None or time.time() - self._t0 < WARMUP_S:
+            return False
         return self._n >= 5 and self._miss > OVERRUN_MISS_RATIO * self._n
 
     def report(self) -> LoadReport:

@@ -8,6 +8,7 @@ design stack: seconds of start-up per process on a small machine).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,3 +106,20 @@ def realtime_start(node: Node, ctx: SwarmContext, settings: NodeSettings) -> tup
                                "router) from the probe: give --rate HZ when running a process alone")
         ctx = ctx.at_rate(float(rate))
     return epoch, ctx
+
+
+def run_node(settings: NodeSettings, role: str, ident: int, ctx: SwarmContext,
+             serve: Callable[..., None]) -> int:
+    """A swarm process's life, the same for every role: open the node; at ``--rate auto`` first
+    serve the lockstep probe on ``<run>-probe``; serve the run; say what was published, close.
+    ``serve(node, ctx, settings, realtime=...)`` subscribes, declares the token and loops."""
+    with Node(settings, role, ident) as node:
+        try:
+            if settings.probing:
+                probe_s = probe_settings(settings)
+                with node.view(probe_s) as probe:
+                    serve(probe, ctx.at_rate(None, duration=PROBE_TICKS * ctx.base_dt), probe_s, realtime=False)
+            serve(node, ctx, settings, realtime=settings.mode == "realtime")
+        finally:
+            node.linger()
+    return 0
