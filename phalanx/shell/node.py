@@ -114,6 +114,8 @@ def zenoh_config(settings: ZenohSettings, *, identity: str | None = None) -> Any
     if listen and settings.zenoh_mode != "client":
         put("listen/endpoints", listen, "--listen")
     if settings.secure is not None:
+        if not listen and not user_sets("listen"):  # Zenoh's default listeners are tcp/[::]: loopback TLS instead
+            put("listen/endpoints", [] if settings.zenoh_mode == "client" else ["tls/127.0.0.1:0"], "--secure")
         _apply_secure(cfg, put, settings, identity)
     return cfg
 

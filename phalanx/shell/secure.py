@@ -221,6 +221,10 @@ _DECISION = re.compile(r"^(?P<cached>Using cached result: )?(?P<zid>[0-9a-f]+)(?
                        r"is (?P<verdict>authorized|unauthorized) to (?P<what>.+?) \((?P<flow>ingress|egress)\) "
                        r"on (?P<key>.*)$")
 _CN = re.compile(r"CertCommonName\(([^)]*)\)")
+_LAST_CACHED = "Declare Liveliness Subscriber"  # the last of the nine decisions a cache computation logs
+# the lines worth parsing: every other access-control line is an allowed message (most of them)
+_MARKERS = (b"unauthorized", b"caching permissions", b"Liveliness Subscriber", b"did not match", b"Hint: increase",
+            b"Skipping name verification")
 _TLS_ACCEPT_ERROR = "Hint: increase the system open file limit."  # zenoh-link-tls appends it to every accept error
 _NO_SUBJECT = re.compile(r"^(?P<zid>[0-9a-f]+) did not match any configured ACL subject")
 
@@ -279,6 +283,8 @@ class DenialParser:
                 self.names[d["zid"]] = cn.group(1)
         in_cache = self.caching.get(thread)
         if in_cache is not None and not d["cached"] and in_cache == (d["flow"], d["key"]):
+            if d["what"] == _LAST_CACHED:
+                self.caching.pop(thread, None)
             return None  # a line of the cache computation
         self.caching.pop(thread, None)
         if d["verdict"] != "unauthorized":
@@ -419,14 +425,15 @@ def _capture_fd1(log: DenialLog) -> int | None:
             *lines, buf = buf.split(b"\n")
             keep = []
             for raw in lines:
-                if b"zenoh" in raw and (b"access_control" in raw or b"zenoh_link_tls" in raw):
-                    try:
-                        if log.line(raw.decode("utf-8", "replace")):
-                            continue
-                    except Exception:  # noqa: BLE001 - a log line must never kill the pump
-                        pass
+                if b"access_control" in raw or b"zenoh_link_tls" in raw:
+                    if any(m in raw for m in _MARKERS):
+                        try:
+                            if log.line(raw.decode("utf-8", "replace")):
+                                continue
+                        except Exception:  # noqa: BLE001 - a log line must never kill the pump
+                            pass
                     if b"TRACE" in raw or b"DEBUG" in raw:
-                        continue  # the access-control trace of allowed messages
+                        continue  # the access-control trace of an allowed message
                 keep.append(raw)
             if keep:
                 try:
