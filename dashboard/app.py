@@ -16,59 +16,31 @@ anything is sent to the swarm.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import contextlib
-import hmac
 import re
 import secrets
 import signal
 import socket
 import sys
-import threading
-import time
-from concurrent.futures import Future
-from importlib import resources
-from pathlib import Path
-from typing import Any, Callable
+from collections.abc import AsyncIterator, Callable
+from typing import Any
 
 import orjson
-from fastapi import Depends, FastAPI, HTTPException, Query, Request, Security
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-from dashboard.models import (
-    AgentState,
-    AttackRequest,
-    AttacksResponse,
-    CommandResponse,
-    CreatedResponse,
-    ErrorResponse,
-    HealthResponse,
-    NetworkRequest,
-    NetworkResponse,
-    ReplayRequest,
-    RequestError,
-    SeriesResponse,
-    StateResponse,
-    TopologyState,
-    check_attack,
-    check_network,
-)
-from dashboard.store import Source, SourceUnavailable
-from phalanx.core.scenario import Scenario
-from phalanx.core.wire import AdversaryCommand, AttackSpec, NetemCommand, ReplayCommand, encode, encode_fields
+from dashboard.deps import Dash, DesignCache
+from dashboard.models import RequestError
+from dashboard.routes import attacks, network, page, read, replay, stream
+from dashboard.store import Source
+from phalanx.core.scenario import SIGNAL_KINDS, Scenario
 
 MAX_BODY_BYTES = 16 * 1024
-STATIC = Path(__file__).with_name("static")
-SIGNAL_KINDS = ("ramp", "bias", "sine", "polynomial", "random_walk")
-
-
-def plotly_js_path() -> Path:
-    """plotly.min.js of the installed plotly package (the chart library; no CDN)."""
-    return Path(str(resources.files("plotly").joinpath("package_data", "plotly.min.js")))
+STATIC = page.STATIC
+plotly_js_path = page.plotly_js_path
 
 
 # --------------------------------------------------------------------------------------------
@@ -162,7 +134,8 @@ def _validation_message(err: RequestValidationError) -> tuple[str, str]:
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         field = f"{field}.kind" if field else "kind"
         got = (first.get("ctx") or {}).get("tag")
-        msg = f"unknown kind {got!r} (kinds: {', '.join(SIGNAL_KINDS)})" if got else f"missing (kinds: {', '.join(SIGNAL_KINDS)})"
+        kinds = ", ".join(page.FORM_KINDS)
+        msg = f"unknown kind {got!r} (kinds: {kinds})" if got else f"missing (kinds: {kinds})"
     elif kind == "extra_forbidden":
         msg = "unknown field"
     elif kind == "missing":
@@ -192,16 +165,17 @@ def create_app(
     allowed_hosts: list[str] | None = None,
     secure: bool = False,
 ) -> FastAPI:
-    """The dashboard app over ``source``. ``design_json`` is the certificate or a function
-    computing it (run once, in a worker thread, on first use or at startup). ``stopping`` tells
-    the endless SSE streams that the server is shutting down, so they end instead of holding it."""
+    """The dashboard app over ``source``: the routers of :mod:`dashboard.routes` on one
+    :class:`dashboard.deps.Dash`. ``design_json`` is the certificate or a function computing it
+    (run once, in a worker thread, at startup or on first use). ``stopping`` tells the endless SSE
+    streams that the server is shutting down, so they end instead of holding it."""
     if not token:
         raise ValueError("token must be non-empty")
-    store = source.store
-    run = source.run
+    dash = Dash(sc, source, token, DesignCache(sc, design_json), command_timeout_s, frame_interval_s, stopping, secure)
+
     @contextlib.asynccontextmanager
-    async def lifespan(app: FastAPI):
-        threading.Thread(target=compute_design, name="design", daemon=True).start()
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        dash.design.start()
         yield
 
     app = FastAPI(
@@ -210,334 +184,25 @@ def create_app(
         version="0.1.0",
         description="Live state and control of a Phalanx swarm. Mutating calls need `Authorization: Bearer <token>`.",
     )
+    app.state.dash = dash
     app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
     if allowed_hosts:  # bound to loopback: refuse other Host headers (DNS rebinding)
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)
-    bearer = HTTPBearer(auto_error=False, description="the token printed at start, or PHALANX_TOKEN")
-
-    # ---- the design certificate: computed once, off the event loop -----------------------
-    design_future: Future[dict[str, Any]] = Future()
-    if isinstance(design_json, dict):
-        design_future.set_result(design_json)
-
-    def compute_design() -> None:
-        if design_future.done() or not design_future.set_running_or_notify_cancel():
-            return
-        try:
-            if callable(design_json):
-                design_future.set_result(design_json())
-            else:
-                from phalanx.core.design import design
-
-                design_future.set_result(design(sc).to_json())
-        except Exception as err:  # a scenario that cannot be designed: report, do not crash
-            design_future.set_exception(err)
-
-    # ---- errors ------------------------------------------------------------------------------
-    @app.exception_handler(RequestValidationError)
-    async def _on_validation(request: Request, err: RequestValidationError) -> JSONResponse:
-        field, msg = _validation_message(err)
-        return JSONResponse({"detail": f"{field}: {msg}" if field else msg, "field": field or None}, status_code=422)
-
-    @app.exception_handler(RequestError)
-    async def _on_request_error(request: Request, err: RequestError) -> JSONResponse:
-        return JSONResponse({"detail": str(err), "field": err.field}, status_code=422)
-
-    def require_token(creds: HTTPAuthorizationCredentials | None = Security(bearer)) -> None:
-        if creds is None or not creds.credentials:
-            raise HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
-        if not hmac.compare_digest(creds.credentials.encode(), token.encode()):
-            raise HTTPException(403, "wrong token")
-
-    auth = [Depends(require_token)]
-    err_responses: dict[int | str, dict[str, Any]] = {
-        401: {"model": ErrorResponse, "description": "no bearer token"},
-        403: {"model": ErrorResponse, "description": "wrong token"},
-        413: {"model": ErrorResponse, "description": "body too large"},
-        422: {"model": ErrorResponse, "description": "invalid body; detail names the field"},
-        503: {"model": ErrorResponse, "description": "the process that executes the command did not answer"},
-    }
-
-    async def command(role: str, payload: bytes) -> dict[str, Any]:
-        try:
-            return await asyncio.to_thread(source.command, role, payload, command_timeout_s)
-        except SourceUnavailable as err:
-            raise HTTPException(503, str(err)) from None
-
-    # ---- reads -------------------------------------------------------------------------------
-    def mode() -> str | None:
-        return source.mode or source.inferred_mode()
-
-    def processes() -> dict[str, bool]:
-        expected = {f"agent/{i}": False for i in sc.follower_ids}
-        expected.update({f"leader/{k}": False for k in sc.leader_ids})
-        expected.update({"netem/0": False, "adversary/0": False})
-        expected.update(source.processes())
-        return expected
-
-    def topology_state() -> TopologyState:
-        with store.lock:
-            tp = store.topology
-        if tp is None:
-            return TopologyState(name=None, mode=None)
-        return TopologyState(
-            name=tp.topology, mode=tp.mode, tick=tp.tick, edges=tp.edges, delivered=tp.delivered, dropped=tp.dropped, loss=tp.loss
-        )
-
-    def connected() -> list[str]:
-        return sorted(n for n, ok in source.processes().items() if ok)
-
-    def denials() -> dict[str, dict[str, int]]:
-        """Per process, the access-control denials and refused TLS connections it counted."""
-        keys = ("acl_denied", "acl_withheld", "tls_refused")
-        with store.lock:
-            out = {n: {k: int(m.counters[k]) for k in keys if k in m.counters} for n, m in store.status.items()}
-        if secure:
-            from phalanx.shell.secure import denial_log
-
-            own = denial_log()
-            if own is not None:
-                out["dashboard/0"] = {k: int(own.counts.get(k, 0)) for k in keys}
-        return {n: v for n, v in sorted(out.items()) if v}
-
-    @app.get("/api/health", response_model=HealthResponse, tags=["read"])
-    async def health() -> HealthResponse:
-        """Liveness of the dashboard and of every process of the run (liveliness tokens): who is
-        connected, whether the links are mutual TLS with access control, and the denials counted."""
-        return HealthResponse(run=run, mode=mode(), processes=processes(), zenoh=source.connected, secure=secure,
-                              connected=connected(), denials=denials())
-
-    @app.get("/api/state", response_model=StateResponse, tags=["read"])
-    async def state() -> StateResponse:
-        """The latest time, tick, topology, E, per-agent errors and the attacks in force."""
-        v = store.agents_view()
-        last = store.latest_sample() or {}
-        with store.lock:
-            attacks = list(store.attacks)
-            counters = dict(store.counters)
-            t, tick, method = store.last_t, store.last_tick, store.method
-        agents = [
-            AgentState(
-                id=a, tick=v["tick"][k], e=v["e"][k], e_norm=v["e_norm"][k], y=v["y"][k], desired=v["desired"][k],
-                ya=v["ya"][k], ya_hat=v["ya_hat"][k], attacked=v["attacked"][k], fallback=v["fallback"][k],
-            )
-            for k, a in enumerate(v["ids"])
-        ]
-        return StateResponse(
-            run=run, scenario=sc.name, mode=mode(), method=method or None,
-            t=t if tick >= 0 else None, tick=tick if tick >= 0 else None,
-            topology=topology_state(), E=last.get("E"), estimator_error=last.get("estimator_error"),
-            agents=agents, leaders={str(a): v["leader_y"][k] for k, a in enumerate(v["leader_ids"])},
-            attacks=attacks, processes=processes(), counters=counters,
-        )
-
-    @app.get("/api/series", response_model=SeriesResponse, tags=["read"])
-    async def series(
-        since: float | None = Query(None, allow_inf_nan=False, description="run time; samples with t > since"),
-        max_points: int = Query(1000, ge=2, le=20000, description="decimated on the server to at most this many"),
-        agents: str | None = Query(None, pattern=r"^\d+(,\d+)*$", description="comma-separated agent ids (default all)"),
-        attack: bool = Query(False, description="include y^a and ŷ^a per agent"),
-        min_dt: float | None = Query(None, ge=0, le=3600, allow_inf_nan=False, description="at most one sample per min_dt of run time"),
-    ) -> dict[str, Any]:
-        """Time series of E, the leader-estimate error and per-agent errors since T."""
-        ids = [int(a) for a in agents.split(",")] if agents else None
-        return store.series(since, max_points=max_points, agents=ids, attack=attack, min_dt=min_dt)
-
-    @app.get("/api/design", tags=["read"], response_model=dict[str, Any])
-    async def get_design() -> dict[str, Any]:
-        """The design certificate of the running scenario (as `phalanx design --json`)."""
-        if not design_future.done():
-            await asyncio.to_thread(compute_design)
-        try:
-            return await asyncio.wrap_future(design_future)
-        except Exception as err:
-            raise HTTPException(409, f"the scenario cannot be designed: {err}") from None
-
-    # ---- attacks -----------------------------------------------------------------------------
-    def active_map() -> dict[str, list[str]]:
-        with store.lock:
-            return {str(a): list(v) for a, v in store.attack_active.items() if v}
-
-    @app.get("/api/attacks", response_model=AttacksResponse, tags=["attacks"])
-    async def list_attacks() -> AttacksResponse:
-        """The attacks in force: the adversary's live answer (or the last one polled)."""
-        try:
-            reply = await asyncio.to_thread(source.command, "adversary", encode(AdversaryCommand(op="list")), 1.0)
-        except SourceUnavailable:
-            with store.lock:
-                cached = list(store.attacks)
-            return AttacksResponse(attacks=cached, source="cache", active=active_map())
-        attacks = list(reply.get("data", {}).get("attacks", [])) if reply.get("ok") else []
-        store.set_attacks(attacks)
-        return AttacksResponse(attacks=attacks, source="adversary", active=active_map())
-
-    @app.post("/api/attacks", status_code=201, response_model=CreatedResponse, dependencies=auth, responses=err_responses, tags=["attacks"])
-    async def start_attack(req: AttackRequest) -> CreatedResponse:
-        """Start an attack now (start_s null) or at run time start_s; it ends after duration_s."""
-        check_attack(req, sc)
-        spec = AttackSpec(agents=req.agents, signal=req.signal.model_dump(exclude_none=True), start_s=req.start_s, duration_s=req.duration_s)
-        reply = await command("adversary", encode(AdversaryCommand(op="start", attack=spec)))
-        if not reply.get("ok"):
-            raise HTTPException(409, f"adversary refused: {reply.get('error')}")
-        data = reply.get("data", {})
-        ids = [str(i) for i in (data.get("ids") or [data.get("id")]) if i is not None]
-        if not ids:
-            raise HTTPException(502, "the adversary accepted the attack but returned no id")
-        return CreatedResponse(id=",".join(ids), ids=ids, agents=req.agents)
-
-    @app.delete("/api/attacks/{attack_id}", response_model=CommandResponse, dependencies=auth, responses={**err_responses, 404: {"model": ErrorResponse}}, tags=["attacks"])
-    async def stop_attack(attack_id: str) -> CommandResponse:
-        """Stop an attack: an id of POST /api/attacks (comma-separated ids stop each)."""
-        if len(attack_id) > 1024:
-            raise RequestError("attack_id", "longer than 1024 characters")
-        reply: dict[str, Any] = {}
-        for one in [a for a in attack_id.split(",") if a] or [attack_id]:
-            reply = await command("adversary", encode(AdversaryCommand(op="stop", id=one)))
-            if not reply.get("ok"):
-                raise HTTPException(404, f"attack {one!r}: {reply.get('error') or 'not found'}")
-        return CommandResponse(ok=True, data=reply.get("data", {}))
-
-    @app.delete("/api/attacks", response_model=CommandResponse, dependencies=auth, responses=err_responses, tags=["attacks"])
-    async def clear_attacks() -> CommandResponse:
-        """Stop every attack (including the scenario's)."""
-        reply = await command("adversary", encode(AdversaryCommand(op="clear")))
-        if not reply.get("ok"):
-            raise HTTPException(409, f"adversary refused: {reply.get('error')}")
-        return CommandResponse(ok=True, data=reply.get("data", {}))
-
-    # ---- network -----------------------------------------------------------------------------
-    @app.get("/api/network", response_model=NetworkResponse, tags=["network"])
-    async def network() -> NetworkResponse:
-        """The active topology, per-edge delivered/dropped counters, loss, and netem's state."""
-        netem: dict[str, Any] | None = None
-        try:
-            reply = await asyncio.to_thread(source.command, "netem", encode(NetemCommand(op="state")), 1.0)
-            netem = reply.get("data") if reply.get("ok") else None
-        except SourceUnavailable:
-            pass
-        with store.lock:
-            hist = [{"t": t, "topology": n, "mode": m} for t, n, m in store.topology_history]
-        return NetworkResponse(
-            topology=topology_state(), topologies={k: v.edges for k, v in sc.topologies.items()}, history=hist, netem=netem
-        )
-
-    @app.post("/api/network", response_model=CommandResponse, dependencies=auth, responses=err_responses, tags=["network"])
-    async def set_network(req: NetworkRequest) -> CommandResponse:
-        """Force a topology, resume the schedule, partition, add loss, or heal."""
-        check_network(req, sc)
-        if req.topology is not None:
-            cmd = NetemCommand(op="topology", name=req.topology)
-        elif req.schedule is not None:
-            cmd = NetemCommand(op="resume")
-        elif req.partition is not None:
-            cmd = NetemCommand(op="partition", groups=req.partition)
-        elif req.loss is not None:
-            cmd = NetemCommand(op="loss", **req.loss.model_dump())
-        else:
-            cmd = NetemCommand(op="heal")
-        reply = await command("netem", encode(cmd))
-        if not reply.get("ok"):
-            raise HTTPException(409, f"netem refused: {reply.get('error')}")
-        return CommandResponse(ok=True, data=reply.get("data", {}))
-
-    @app.post("/api/replay", response_model=CommandResponse, dependencies=auth, responses=err_responses, tags=["replay"])
-    async def replay(req: ReplayRequest) -> CommandResponse:
-        """Pause, resume, step or seek a replay (forwarded to ctl/replay)."""
-        reply = await command("replay", encode_fields(ReplayCommand, **req.model_dump(exclude_none=True)))
-        if not reply.get("ok"):
-            raise HTTPException(409, f"replayer refused: {reply.get('error')}")
-        return CommandResponse(ok=True, data=reply.get("data", {}))
-
-    # ---- live stream -------------------------------------------------------------------------
-    def frame(since: float | None, max_points: int, min_dt: float) -> tuple[dict[str, Any], float | None]:
-        s = store.series(since, max_points=max_points, attack=True, min_dt=min_dt)
-        last_t = next((t for t in reversed(s["t"]) if t is not None), since)
-        with store.lock:
-            attacks = list(store.attacks)
-            counters = dict(store.counters)
-            hist = [{"t": t, "topology": n, "mode": m} for t, n, m in store.topology_history[-10:]]
-            t_now, tick, method = store.last_t, store.last_tick, store.method
-        return (
-            {
-                "server_ns": time.time_ns(),
-                "t": t_now if tick >= 0 else None,
-                "tick": tick,
-                "series": s,
-                "agents": store.agents_view(),
-                "topology": topology_state().model_dump(),
-                "history": hist,
-                "attacks": attacks,
-                "processes": processes(),
-                "connected": connected(),
-                "secure": secure,
-                "denials": denials(),
-                "mode": mode(),
-                "method": method or None,
-                "counters": counters,
-            },
-            last_t,
-        )
-
-    @app.get("/api/stream", tags=["read"], response_class=StreamingResponse)
-    async def stream(
-        request: Request,
-        since: float | None = Query(None, allow_inf_nan=False),
-        max_points: int = Query(50, ge=2, le=1000, description="per frame"),
-        min_dt: float = Query(0.1, ge=0, le=60, allow_inf_nan=False, description="at most one sample per min_dt of run time"),
-    ) -> StreamingResponse:
-        """Server-Sent Events: a JSON frame (new samples + latest state) whenever data changed,
-        at most every 50 ms, and a keep-alive comment every second otherwise."""
-
-        async def gen():
-            cursor = since
-            seen, last_sent, epoch = -1, 0.0, store.epoch
-            yield b"retry: 1000\n\n"
-            while not stopping() and not await request.is_disconnected():
-                now = time.monotonic()
-                v = store.version
-                if v != seen and now - last_sent >= frame_interval_s:
-                    seen, last_sent = v, now
-                    restarted = store.epoch != epoch
-                    if restarted:  # time went back (replay seek, new run): start over
-                        epoch, cursor = store.epoch, None
-                    data, cursor = frame(cursor, max_points, min_dt)
-                    data["restart"] = restarted
-                    yield b"data: " + orjson.dumps(data) + b"\n\n"
-                elif now - last_sent > 1.0:
-                    last_sent = now
-                    yield b": keep-alive\n\n"
-                await asyncio.sleep(0.01)
-
-        return StreamingResponse(gen(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
-
-    # ---- the page ----------------------------------------------------------------------------
-    @app.get("/", include_in_schema=False)
-    async def index() -> FileResponse:
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
-
-    @app.get("/static/plotly.min.js", include_in_schema=False)
-    async def plotly_js() -> FileResponse:
-        return FileResponse(plotly_js_path(), media_type="application/javascript", headers={"Cache-Control": "max-age=86400"})
-
-    @app.get("/api/config", include_in_schema=False)
-    async def page_config() -> dict[str, Any]:
-        """What the page needs to draw the scenario (ids, topologies, p)."""
-        return {
-            "run": run,
-            "scenario": sc.name,
-            "followers": sc.follower_ids,
-            "leaders": sc.leader_ids,
-            "p": len(sc.leader_dynamics.C0),
-            "topologies": {k: v.edges for k, v in sc.topologies.items()},
-            "kinds": list(SIGNAL_KINDS),
-        }
-
-    @app.get("/favicon.ico", include_in_schema=False)
-    async def favicon() -> Response:
-        return Response(status_code=204)
-
-    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    app.add_exception_handler(RequestValidationError, _on_validation)  # type: ignore[arg-type]
+    app.add_exception_handler(RequestError, _on_request_error)  # type: ignore[arg-type]
+    for router in (read.router, attacks.router, network.router, replay.router, stream.router, page.router):
+        app.include_router(router)
+    app.mount("/static", StaticFiles(directory=page.STATIC), name="static")
     return app
+
+
+async def _on_validation(request: Request, err: RequestValidationError) -> JSONResponse:
+    field, msg = _validation_message(err)
+    return JSONResponse({"detail": f"{field}: {msg}" if field else msg, "field": field or None}, status_code=422)
+
+
+async def _on_request_error(request: Request, err: RequestError) -> JSONResponse:
+    return JSONResponse({"detail": str(err), "field": err.field}, status_code=422)
 
 
 # --------------------------------------------------------------------------------------------

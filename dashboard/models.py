@@ -139,9 +139,9 @@ class NetworkRequest(_Request):
         return self
 
 
-class ReplayRequest(ReplayCommand):
+class ReplayRequest(_Request, ReplayCommand):  # type: ignore[misc]
     """POST /api/replay: forwarded to the replayer's queryable ctl/replay (``phalanx replay``);
-    the wire model :class:`phalanx.core.wire.ReplayCommand` itself."""
+    the wire model :class:`phalanx.core.wire.ReplayCommand` with the REST bodies' range checks."""
 
     model_config = ConfigDict(
         extra="forbid", frozen=True, allow_inf_nan=False,

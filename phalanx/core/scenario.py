@@ -169,7 +169,11 @@ AttackSignal = Annotated[
 ]
 
 
-SIGNAL_KINDS = frozenset(get_args(m.model_fields["kind"].annotation)[0] for m in get_args(get_args(AttackSignal)[0]))
+# every attack kind, in the union's order (one definition: the dashboard's forms and error paths derive from it)
+SIGNAL_KIND_ORDER: tuple[str, ...] = tuple(
+    get_args(m.model_fields["kind"].annotation)[0] for m in get_args(get_args(AttackSignal)[0])
+)
+SIGNAL_KINDS = frozenset(SIGNAL_KIND_ORDER)
 
 
 class Attack(_Model):
