@@ -6,9 +6,12 @@
   telemetry every tick, thinned to the 10 ms grid) fed to :class:`phalanx.core.foxglove.FoxgloveTap`
   with the scenario's shape and with a learned one, against a loop that only parses the payloads
   (what the recorder did before); on a ``phalanx up --record`` file too if given;
-- bridge: ``python -m bridge`` fed by ``python -m recorder.synth`` at 1000 ticks/s; a Foxglove
-  WebSocket client measures, per scene message, its arrival minus its log time (the bridge's
-  receive time of the telemetry that completed the sample): the bridge's own latency, p50/p99.
+- bridge: ``python -m bridge`` fed by ``python -m recorder.synth`` at 250 ticks/s (a Case 1
+  lockstep swarm's pace here; synth publishes telemetry and the attack truth every tick, 14 of
+  its 20 messages per tick reach the bridge); a Foxglove WebSocket client, through the bridge's
+  front door with the protocol's old name, measures per scene message its arrival minus its log
+  time (the bridge's receive time of the telemetry that completed the sample): the bridge's own
+  latency, p50/p99.
 
 Timing lives here only; the tests assert what the messages say.
 """
@@ -76,7 +79,7 @@ async def _collect(url: str, n: int, timeout_s: float) -> list[int]:
     import websockets
 
     lat: list[int] = []
-    async with websockets.connect(url, subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"], max_size=None) as ws:
+    async with websockets.connect(url, subprotocols=["foxglove.websocket.v1"], max_size=None) as ws:
         end = time.monotonic() + timeout_s
         while len(lat) < n and time.monotonic() < end:
             msg = await asyncio.wait_for(ws.recv(), timeout=max(0.1, end - time.monotonic()))
@@ -92,7 +95,7 @@ async def _collect(url: str, n: int, timeout_s: float) -> list[int]:
     return lat
 
 
-def bridge_latency(ticks: int) -> dict:
+def bridge_latency(ticks: int, rate: float) -> dict:
     port, run = free_port(), "bench-fx"
     bridge = subprocess.Popen([sys.executable, "-m", "bridge", "--run", run, "--listen", f"tcp/127.0.0.1:{port}",
                                "--port", "0", "--scenario", "paper-case1", "--quiet"],
@@ -101,9 +104,9 @@ def bridge_latency(ticks: int) -> dict:
         url = bridge.stdout.readline().decode().split()[1]
         time.sleep(1.0)
         pub = subprocess.Popen([sys.executable, "-m", "recorder.synth", "--run", run, "--connect",
-                                f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--dt", "0.001", "--rate", "1000"],
+                                f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--dt", "0.001", "--rate", str(rate)],
                                env=ENV, cwd=ROOT, stdout=subprocess.DEVNULL)
-        lat = asyncio.run(_collect(url, n=ticks // 10 - 20, timeout_s=ticks / 1000 + 60))
+        lat = asyncio.run(_collect(url, n=ticks // 10 - 20, timeout_s=ticks / rate + 60))
         pub.wait(120)
     finally:
         bridge.terminate()
@@ -117,8 +120,11 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--lockstep", default=None, help="a `phalanx up --record` file: the tap on its real messages")
+    ap.add_argument("--bridge-rate", type=float, default=250.0, help="synthetic ticks/s fed to the bridge")
     args = ap.parse_args()
     sc = load_scenario("paper-case1")
+    import phalanx.core.simulate  # noqa: F401 - the views import it at their first sample; not timed here
+
     rows: list[tuple[str, str]] = []
     msgs = synthetic(args.ticks)
     for label, shape in (("scenario shape", fx.Shape.of(sc, dt=0.001)), ("learned shape", None)):
@@ -128,12 +134,13 @@ def main() -> int:
     if args.lockstep:
         rec = mcapio.open_recording(args.lockstep)
         real = [(m.topic, m.data, m.log_time_ns) for m in rec.messages()]
-        us, n = tap_cost(real, rec.run or "default", fx.Shape.of(load_scenario("paper-case1")), reps=1)
+        us, n = tap_cost(real, rec.run or "default", fx.Shape.of(load_scenario("paper-case1")), reps=2)
         rows.append(("tap, lockstep recording", f"{us:.2f} µs per received message over parsing "
                                                 f"({len(real)} messages, {n} samples drawn)"))
-    lat = bridge_latency(args.ticks)
+    lat = bridge_latency(args.ticks, args.bridge_rate)
     rows.append(("bridge: telemetry at the bridge -> scene at a WebSocket client",
-                 f"p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms ({lat['n']} scenes, synthetic 20 kmsg/s)"))
+                 f"p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms ({lat['n']} scenes, synthetic "
+                 f"{args.bridge_rate:g} ticks/s)"))
     w = max(len(a) for a, _ in rows)
     print(f"{'benchmark':<{w}}  result")
     print("-" * (w + 60))

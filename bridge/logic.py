@@ -78,3 +78,52 @@ class BridgeLogic:
     def _count(self, outs: list[Out]) -> list[Out]:
         self.sent += len(outs)
         return outs
+
+
+# --------------------------------------------------------------------------------------------
+# The protocol's two names: foxglove-sdk's server accepts only "foxglove.sdk.v1", the renamed
+# "foxglove.websocket.v1" (the same messages); clients built before the rename (Lichtblick before
+# late 2025, foxglove/ws-protocol clients) offer only the old name. The bridge's front door
+# rewrites the handshake for them (and nothing after it).
+
+SDK_PROTOCOL = "foxglove.sdk.v1"
+LEGACY_PROTOCOL = "foxglove.websocket.v1"
+MAX_HEAD_BYTES = 64 * 1024
+
+
+def _split_head(head: bytes) -> tuple[list[bytes], bytes]:
+    text, sep, rest = head.partition(b"\r\n\r\n")
+    return text.split(b"\r\n"), sep + rest
+
+
+def rewrite_request(head: bytes) -> tuple[bytes, bool]:
+    """(the request head for the SDK's server, whether the client asked only for the old name).
+
+    A ``Sec-WebSocket-Protocol`` offering ``foxglove.websocket.v1`` without ``foxglove.sdk.v1`` is
+    rewritten to offer the new name; anything else passes unchanged.
+    """
+    lines, tail = _split_head(head)
+    legacy = False
+    out = []
+    for line in lines:
+        name, colon, value = line.partition(b":")
+        if colon and name.strip().lower() == b"sec-websocket-protocol":
+            offered = [p.strip() for p in value.decode("latin-1").split(",") if p.strip()]
+            if LEGACY_PROTOCOL in offered and SDK_PROTOCOL not in offered:
+                legacy = True
+                offered = [SDK_PROTOCOL if p == LEGACY_PROTOCOL else p for p in offered]
+                line = b"Sec-WebSocket-Protocol: " + ", ".join(offered).encode("latin-1")
+        out.append(line)
+    return b"\r\n".join(out) + tail, legacy
+
+
+def rewrite_response(head: bytes) -> bytes:
+    """The SDK's handshake answer with the subprotocol named as the legacy client asked for it."""
+    lines, tail = _split_head(head)
+    out = []
+    for line in lines:
+        name, colon, value = line.partition(b":")
+        if colon and name.strip().lower() == b"sec-websocket-protocol" and value.strip() == SDK_PROTOCOL.encode():
+            line = b"Sec-WebSocket-Protocol: " + LEGACY_PROTOCOL.encode()
+        out.append(line)
+    return b"\r\n".join(out) + tail

@@ -16,8 +16,11 @@ Queries
     ``ctl/adversary`` ``{"op": "list"}`` while an attack started by command is unknown (its parameters
     for the events log), at most every 0.5 s
 Serves
-    the WebSocket server of the ``foxglove-sdk`` package, bound to ``--host`` (127.0.0.1 unless told
-    otherwise); it publishes nothing on Zenoh but its liveliness token ``alive/foxglove/0``.
+    the WebSocket server of the ``foxglove-sdk`` package (on loopback), through a front door bound to
+    ``--host`` (127.0.0.1 unless told otherwise) that also lets in clients offering only the
+    protocol's old name, ``foxglove.websocket.v1`` (the SDK accepts only ``foxglove.sdk.v1``, the
+    same protocol renamed: Lichtblick before late 2025 offers only the old one); it publishes
+    nothing on Zenoh but its liveliness token ``alive/foxglove/0``.
 
 The server (the SDK's, in its own threads) handles the clients: one that disconnects or sends
 garbage is dropped by it and the others keep their streams (tested). This is the only file of the
@@ -27,15 +30,17 @@ bridge that touches Zenoh or the server.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import orjson
 
-from bridge.logic import BridgeLogic, shape_for, subscriptions
+from bridge.logic import MAX_HEAD_BYTES, BridgeLogic, rewrite_request, rewrite_response, shape_for, subscriptions
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.shell.node import Node, log
@@ -56,24 +61,84 @@ def run(args: argparse.Namespace) -> int:
     import foxglove
 
     ctx = foxglove.Context()
+    host, port = settings.foxglove_host, settings.foxglove_port
+    try:  # the SDK's server on loopback, behind the front door that clients reach
+        server = foxglove.start_server(name=f"phalanx {settings.run}", host="127.0.0.1", port=0, context=ctx)
+    except Exception as err:
+        raise PhalanxError(f"cannot start the Foxglove server ({err})") from None
     try:
-        host, port = settings.foxglove_host, settings.foxglove_port
-        server = foxglove.start_server(name=f"phalanx {settings.run}", host=host, port=port, context=ctx)
-    except Exception as err:  # the port is taken, the address is not ours
-        raise PhalanxError(f"--host {host} --port {port}: cannot serve ({err})") from None
+        door = FrontDoor(host, port, server.port)
+    except OSError as err:  # the port is taken, the address is not ours
+        server.stop()
+        raise PhalanxError(f"--host {host} --port {port}: cannot serve ({err.strerror or err})") from None
     channels = {
         spec.topic: foxglove.Channel(spec.topic, message_encoding="json", context=ctx, schema=foxglove.Schema(
             name=spec.schema_name, encoding="jsonschema", data=orjson.dumps(spec.schema)))
         for spec in logic.channels()
     }
-    print(f"foxglove: ws://{settings.foxglove_host}:{server.port} run '{settings.run}' "
-          f"({', '.join(channels)})", flush=True)
+    door.start()
+    print(f"foxglove: ws://{host}:{door.port} run '{settings.run}' ({', '.join(channels)})", flush=True)
     try:
         with Node(settings, "foxglove", 0) as node:
             serve(node, logic, channels, quiet=settings.quiet)
     finally:
+        door.stop()
         server.stop()
     return 0
+
+
+class FrontDoor:
+    """``--host:--port`` for the clients: each connection is piped to the SDK's server on loopback,
+    its handshake rewritten for a client that offers only ``foxglove.websocket.v1`` (see
+    :func:`bridge.logic.rewrite_request`); nothing after the handshake is touched. Its own event
+    loop on a daemon thread; a connection that fails closes alone."""
+
+    def __init__(self, host: str, port: int, upstream_port: int):
+        self.upstream_port = upstream_port
+        self.loop = asyncio.new_event_loop()
+        self.server = self.loop.run_until_complete(
+            asyncio.start_server(self._client, host, port, limit=MAX_HEAD_BYTES))
+        self.port = int(self.server.sockets[0].getsockname()[1])
+        self.thread = threading.Thread(target=self.loop.run_forever, name="front-door", daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.loop.call_soon_threadsafe(self.server.close)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        up_w: asyncio.StreamWriter | None = None
+        try:
+            head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), timeout=10.0)
+            head, legacy = rewrite_request(head)
+            up_r, up_w = await asyncio.open_connection("127.0.0.1", self.upstream_port, limit=MAX_HEAD_BYTES)
+            up_w.write(head)
+            await up_w.drain()
+            if legacy:
+                answer = await asyncio.wait_for(up_r.readuntil(b"\r\n\r\n"), timeout=10.0)
+                writer.write(rewrite_response(answer))
+                await writer.drain()
+            pipes = [asyncio.ensure_future(_pipe(reader, up_w)), asyncio.ensure_future(_pipe(up_r, writer))]
+            _done, pending = await asyncio.wait(pipes, return_when=asyncio.FIRST_COMPLETED)
+            for task in pending:
+                task.cancel()
+        except (TimeoutError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, OSError):
+            pass  # not a WebSocket handshake, or gone: this connection only
+        finally:
+            for w in (writer, up_w):
+                if w is not None:
+                    w.close()
+
+
+async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
+    try:
+        while data := await src.read(1 << 16):
+            dst.write(data)
+            await dst.drain()
+    except (OSError, asyncio.IncompleteReadError):
+        pass
 
 
 def write_layout(path: Path, run: str, followers: list[int]) -> int:

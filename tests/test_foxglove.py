@@ -364,3 +364,18 @@ def test_the_committed_layout_is_current_and_names_real_fields(case1):
     cfg = committed["configById"]
     assert cfg["RosOut!events"]["topicToRender"] == fx.events_topic(wire.DEFAULT_RUN)
     assert fx.scene_topic(wire.DEFAULT_RUN) in cfg["3D!phalanx"]["topics"]
+
+
+def test_the_front_door_renames_only_a_legacy_handshake():
+    from bridge.logic import LEGACY_PROTOCOL, SDK_PROTOCOL, rewrite_request, rewrite_response
+
+    head = b"GET / HTTP/1.1\r\nHost: h\r\nsec-websocket-protocol: foxglove.websocket.v1\r\nX: y\r\n\r\n"
+    new, legacy = rewrite_request(head)
+    assert legacy and new == head.replace(b"sec-websocket-protocol: " + LEGACY_PROTOCOL.encode(),
+                                          b"Sec-WebSocket-Protocol: " + SDK_PROTOCOL.encode())
+    both = b"GET / HTTP/1.1\r\nSec-WebSocket-Protocol: foxglove.websocket.v1, foxglove.sdk.v1\r\n\r\n"
+    assert rewrite_request(both) == (both, False)  # a client that knows the new name is left alone
+    assert rewrite_request(b"\x00\xff junk\r\n\r\n") == (b"\x00\xff junk\r\n\r\n", False)
+    answer = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
+    assert rewrite_response(answer) == (b"HTTP/1.1 101 Switching Protocols\r\nSec-WebSocket-Protocol: "
+                                        b"foxglove.websocket.v1\r\n\r\n")

@@ -28,8 +28,10 @@ pytestmark = [pytest.mark.processes, pytest.mark.slow, pytest.mark.timeout(600)]
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PHALANX_ZENOH_CONNECT": "", "PHALANX_ZENOH_LISTEN": ""}
-# the SDK's server speaks the protocol under its current name; older clients ask for the old one
-SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+# the protocol's old name, which Lichtblick (before late 2025) and ws-protocol clients offer; the
+# SDK's server takes only the new one, foxglove.sdk.v1, and the bridge's front door lets both in
+SUBPROTOCOLS = ["foxglove.websocket.v1"]
+NEW_NAME = ["foxglove.sdk.v1"]
 
 
 def validators() -> dict[str, jsonschema.Draft202012Validator]:
@@ -186,13 +188,13 @@ def test_query_started_attacks_are_logged_with_their_start_and_end(recorded_run)
 # ---- the live bridge -----------------------------------------------------------------------
 
 
-async def _client(url: str, *, want: dict[str, int], timeout_s: float = 90.0):
+async def _client(url: str, *, want: dict[str, int], timeout_s: float = 90.0, subprotocols=SUBPROTOCOLS):
     """Connect, check the advertisement, subscribe to ``want``'s topics, collect that many messages each."""
     import websockets
 
     got: dict[str, list[tuple[int, dict]]] = defaultdict(list)
-    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
-        assert ws.subprotocol in SUBPROTOCOLS
+    async with websockets.connect(url, subprotocols=subprotocols, max_size=None) as ws:
+        assert ws.subprotocol == subprotocols[0]
         channels: dict[int, dict] = {}
         subs: dict[int, str] = {}
         end = time.monotonic() + timeout_s
@@ -292,7 +294,7 @@ def test_the_bridge_serves_the_run_live_and_survives_bad_clients(tmp_path):
         # a client that vanishes mid-stream and one that sends garbage: the bridge serves on
         asyncio.run(_vanish(url))
         asyncio.run(_garbage(url))
-        _, again = asyncio.run(_client(url, want={metrics_t: 3}))
+        _, again = asyncio.run(_client(url, want={metrics_t: 3}, subprotocols=NEW_NAME))
         ticks = [row["tick"] for _ns, row in again[metrics_t]]
         assert len(ticks) == 3 and ticks[0] > got[metrics_t][-1][1]["tick"]  # fresh samples, still flowing
         assert bridge.poll() is None, (tmp_path / "bridge.log").read_text()
@@ -304,3 +306,58 @@ def test_the_bridge_serves_the_run_live_and_survives_bad_clients(tmp_path):
             except subprocess.TimeoutExpired:
                 bridge.kill()
         h.close()
+
+
+def test_a_replay_watched_through_the_bridge_shows_what_was_recorded(recorded_run, tmp_path):
+    """`phalanx replay` under a run of its own, `phalanx foxglove --run <it> --scenario <the file>`:
+    the live metrics are the recording's own metrics channel, sample for sample."""
+    pytest.importorskip("foxglove")
+    pytest.importorskip("websockets")
+    import websockets
+    from procs import free_port
+
+    out, run, *_ = recorded_run
+    recorded = {r["tick"]: r for r in (orjson.loads(m.data) for m in
+                                        mcapio.open_recording(out).messages(topics=[fx.metrics_topic(run)]))}
+    port, replay_run = free_port(), "replay-fx"
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "bridge", "--run", replay_run, "--listen", f"tcp/127.0.0.1:{port}", "--port", "0",
+         "--scenario", str(out), "--quiet"],
+        env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=open(tmp_path / "bridge.log", "wb"), stdin=subprocess.DEVNULL)
+    replay = None
+
+    async def watch() -> list[dict]:
+        nonlocal replay
+        rows: list[dict] = []
+        async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
+            end = time.monotonic() + 120
+            while time.monotonic() < end and len(rows) < 60:
+                msg = await asyncio.wait_for(ws.recv(), timeout=max(0.1, end - time.monotonic()))
+                if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+                    ch = next(c for c in json.loads(msg)["channels"] if c["topic"] == fx.metrics_topic(replay_run))
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ch["id"]}]}))
+                    await asyncio.sleep(0.5)
+                    replay = subprocess.Popen(
+                        [sys.executable, "-m", "phalanx", "replay", str(out), "--run", replay_run, "--rate", "4",
+                         "--connect", f"tcp/127.0.0.1:{port}", "--no-progress", "--wait-s", "1"],
+                        env=ENV, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                elif isinstance(msg, bytes) and msg[0] == 0x01:
+                    rows.append(json.loads(msg[13:]))
+        return rows
+
+    try:
+        line = bridge.stdout.readline().decode()
+        assert line.startswith("foxglove: ws://"), (tmp_path / "bridge.log").read_text()
+        url = line.split()[1]
+        rows = asyncio.run(watch())
+        assert len(rows) == 60, len(rows)
+        for row in rows:
+            assert row == recorded[row["tick"]]
+    finally:
+        for p in (replay, bridge):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
