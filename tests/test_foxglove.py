@@ -352,6 +352,13 @@ def test_report_reads_recordings_made_before_and_after_the_derived_channels(tmp_
         outs[name] = json.loads(js.read_text())
     assert outs["old"] == outs["new"]
     assert len(outs["old"]["times"]) == 11
+    fixed = tmp_path / "fixed.mcap"  # phalanx recover keeps the derived channels and counts them apart
+    res = mcapio.salvage(new, fixed)
+    got = mcapio.open_recording(fixed)
+    assert res.counts == r_new.counts == got.counts
+    assert got.metadata[mcapio.META_DERIVED] == r_new.metadata[mcapio.META_DERIVED]
+    assert sum(1 for m in got.messages(derived=True) if mcapio.is_derived(m.topic)) == sum(
+        int(v) for v in r_new.metadata[mcapio.META_DERIVED].values())
 
 
 def test_the_committed_layout_is_current_and_names_real_fields(case1):
@@ -379,3 +386,25 @@ def test_the_front_door_renames_only_a_legacy_handshake():
     answer = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
     assert rewrite_response(answer) == (b"HTTP/1.1 101 Switching Protocols\r\nSec-WebSocket-Protocol: "
                                         b"foxglove.websocket.v1\r\n\r\n")
+
+
+def test_up_with_foxglove_starts_one_bridge_from_its_settings_model(tmp_path, monkeypatch):
+    import argparse
+
+    from phalanx.shell import up
+    from phalanx.shell.settings import FoxgloveSettings, UpSettings, add_arguments
+
+    for k in list(__import__("os").environ):
+        if k.startswith("PHALANX_"):
+            monkeypatch.delenv(k)
+    plan = up.plan(UpSettings.build(scenario="paper-case1", run="r9", foxglove=True, foxglove_port=0,
+                                    dashboard=False), tmp_path)
+    bridges = [c for c in plan.children if c.role == "foxglove"]
+    assert len(bridges) == 1 and bridges[0].argv[1:3] == ["-m", "bridge"]
+    p = argparse.ArgumentParser()
+    add_arguments(p, FoxgloveSettings)
+    fox = FoxgloveSettings.from_args(p.parse_args(bridges[0].argv[3:]))
+    assert (fox.run, fox.foxglove_port, fox.foxglove_host, fox.scenario) == ("r9", 0, "127.0.0.1", "paper-case1")
+    assert fox.zenoh_connect == plan.seed_ep
+    assert not [c for c in up.plan(UpSettings.build(scenario="paper-case1", dashboard=False), tmp_path).children
+                if c.role == "foxglove"]

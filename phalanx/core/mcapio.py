@@ -376,6 +376,7 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
     chan_map: dict[int, int] = {}
     chan_topic: dict[int, str] = {}
     counts: Counter[str] = Counter()
+    derived: Counter[str] = Counter()
     n_att = n_meta = 0
     started = False
     torn = False
@@ -419,7 +420,9 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
                     continue
                 out.add_message(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
                 topic = chan_topic[rec.channel_id]
-                if not topic.endswith("/alive") and not is_derived(topic):
+                if is_derived(topic):
+                    derived[topic] += 1
+                elif not topic.endswith("/alive"):
                     counts[topic] += 1
                 if not start_ns:
                     start_ns = rec.log_time
@@ -444,6 +447,8 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
         out.add_metadata(m.name, dict(m.metadata))
         n_meta += 1
     out.add_metadata(META_COUNTS, {k: str(v) for k, v in sorted(counts.items())})
+    if derived:
+        out.add_metadata(META_DERIVED, {k: str(v) for k, v in sorted(derived.items())})
     out.add_metadata(
         META_STATS,
         {
