@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from phalanx.core.scenario import Scenario
-from phalanx.core.wire import AttackMsg, LeaderMsg, StatusMsg, TelemetryMsg, TopologyMsg
+from phalanx.core.wire import AttackMsg, LeaderMsg, StatusMsg, TelemetryMsg, TopologyMsg, jsonable
 
 
 @dataclass(frozen=True)
@@ -46,19 +46,9 @@ class SwarmShape:
 
 
 def _clean(a: np.ndarray) -> list[Any]:
-    """A float array as nested lists with NaN/inf as None (JSON has no NaN) and subnormal values
-    as 0 (a chart's autorange fails on a span of 1e-322)."""
-    a = np.asarray(a)
-    if a.dtype.kind == "f":
-        a = np.where(np.abs(a) < 1e-300, 0.0, a)
-    out = a.tolist()
-
-    def fix(v: Any) -> Any:
-        if isinstance(v, list):
-            return [fix(x) for x in v]
-        return None if (isinstance(v, float) and not math.isfinite(v)) else v
-
-    return fix(out)
+    """A float array as nested lists with NaN/inf as None and subnormal values as 0."""
+    out: list[Any] = jsonable(np.asarray(a), flush_below=1e-300)
+    return out
 
 
 def decimate_index(n: int, max_points: int) -> np.ndarray:

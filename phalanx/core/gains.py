@@ -6,7 +6,6 @@ dynamics, the simulator and every process can hold a design without importing th
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,6 +13,7 @@ import numpy as np
 
 from phalanx.core.graphs import Graph
 from phalanx.core.scenario import Scenario
+from phalanx.core.wire import jsonable
 
 
 @dataclass(frozen=True)
@@ -106,21 +106,7 @@ def _cplx(z: np.ndarray) -> list[list[float]]:
 
 
 def _clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _clean(v.tolist())
-    if isinstance(v, (np.floating,)):
-        return _clean(float(v))
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
+    return jsonable(v, inf_as_string=True)
 
 
 def design_to_json(d: Design) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
 from phalanx.core.scenario import Attack
 from phalanx.core.schedule import TickSchedule, build_schedule
+from phalanx.core.wire import jsonable
 
 DIVERGED = 1e150
 
@@ -58,18 +59,6 @@ class SimResult:
         return float(self.E[k])
 
 
-def _clean_list(a: np.ndarray) -> list[Any]:
-    out = np.where(np.isfinite(a), a, np.nan).tolist()
-
-    def fix(v: Any) -> Any:
-        if isinstance(v, list):
-            return [fix(x) for x in v]
-        return None if (isinstance(v, float) and math.isnan(v)) else v
-
-    cleaned: list[Any] = fix(out)
-    return cleaned
-
-
 def result_json(r: SimResult) -> dict[str, Any]:
     """The `phalanx simulate --json` object (shared by `phalanx up --json` and `phalanx report`)."""
     return {
@@ -77,11 +66,11 @@ def result_json(r: SimResult) -> dict[str, Any]:
         "method": r.method,
         "dt": r.dt,
         "times": [round(float(t), 12) for t in r.times],
-        "E": _clean_list(r.E),
-        "estimator_error": _clean_list(r.estimator_error),
-        "tracking_error": {str(i): _clean_list(r.tracking_error[k]) for k, i in enumerate(r.ids)},
+        "E": jsonable(r.E),
+        "estimator_error": jsonable(r.estimator_error),
+        "tracking_error": {str(i): jsonable(r.tracking_error[k]) for k, i in enumerate(r.ids)},
         "attack": {
-            str(i): {"true": _clean_list(r.attack_true[k]), "estimated": _clean_list(r.attack_est[k])}
+            str(i): {"true": jsonable(r.attack_true[k]), "estimated": jsonable(r.attack_est[k])}
             for k, i in enumerate(r.ids)
         },
         "topology": list(r.topology),

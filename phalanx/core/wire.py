@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from typing import Any, Literal, TypeVar
 
+import numpy as np
 import orjson
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -272,13 +273,29 @@ def run_of_key(keyexpr: str) -> str | None:
 # Encoding
 
 
-def _finite(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, list):
-        return [_finite(x) for x in v]
+def jsonable(v: Any, *, inf_as_string: bool = False, flush_below: float = 0.0) -> Any:
+    """Plain JSON values of numbers, arrays, lists, tuples and dicts: JSON has no NaN or inf, so
+    they become null (or "inf"/"-inf" with ``inf_as_string``, as the design JSON keeps them);
+    with ``flush_below``, smaller magnitudes become 0 (a chart's autorange fails on 1e-322).
+    The one place that turns arrays into lists (the simulator's and the design's JSON, the
+    dashboard's series)."""
+    if isinstance(v, np.ndarray):
+        if v.dtype.kind == "f" and flush_below > 0:
+            v = np.where(np.abs(v) < flush_below, 0.0, v)
+        return jsonable(v.tolist(), inf_as_string=inf_as_string)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        if math.isfinite(f):
+            return 0.0 if abs(f) < flush_below else f
+        return ("inf" if f > 0 else "-inf") if inf_as_string and not math.isnan(f) else None
     if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
+        return {k: jsonable(x, inf_as_string=inf_as_string, flush_below=flush_below) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [jsonable(x, inf_as_string=inf_as_string, flush_below=flush_below) for x in v]
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
     return v
 
 
