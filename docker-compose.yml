@@ -6,16 +6,17 @@
 #
 # Every service runs the same image and differs only in command/environment. Docker networks have no
 # multicast, so every process is a Zenoh client of the `zenoh` router service (tcp/zenoh:7447), which
-# also publishes the shared realtime epoch (the part `phalanx up` plays outside compose).
-# Knobs (environment or .env): PHALANX_SCENARIO, PHALANX_RUN, PHALANX_MODE, PHALANX_RATE (Hz, default
-# 100; set PHALANX_DT=1/rate with it, for the recorder), PHALANX_DT,
-# PHALANX_EPOCH, PHALANX_EPOCH_DELAY, PHALANX_ZENOH_MODE, PHALANX_TOKEN, PHALANX_DASHBOARD_PORT,
+# also starts the realtime run (the part `phalanx up` plays outside compose): once every process of
+# the scenario is alive it times their short lockstep probe, picks half its tick rate
+# (PHALANX_RATE=auto, the default: a rate this machine sustains today) and publishes the epoch.
+# Knobs (environment or .env): PHALANX_SCENARIO, PHALANX_RUN, PHALANX_MODE, PHALANX_RATE (Hz or auto),
+# PHALANX_EPOCH, PHALANX_ZENOH_MODE, PHALANX_TOKEN, PHALANX_DASHBOARD_PORT,
 # PHALANX_IMAGE, BASE_IMAGE, EXTRA_CA_CERTS. See docs/deployment.md.
 
 x-env: &env
   PHALANX_RUN: ${PHALANX_RUN:-compose}
   PHALANX_MODE: ${PHALANX_MODE:-realtime}
-  PHALANX_RATE: ${PHALANX_RATE:-100}
+  PHALANX_RATE: ${PHALANX_RATE:-auto}
   PHALANX_EPOCH: ${PHALANX_EPOCH:-auto}
   PHALANX_ZENOH_MODE: ${PHALANX_ZENOH_MODE:-client}
   PHALANX_ZENOH_CONNECT: tcp/zenoh:7447
@@ -45,8 +46,8 @@ x-phalanx: &phalanx
       condition: service_healthy
 
 # The agents wait for the recorder, so that it hears the run from tick 0; everything else only for
-# the router. All start well before the epoch (PHALANX_EPOCH_DELAY after the router), and one that
-# starts late (or is restarted) joins the running swarm at the current tick.
+# the router. The router fixes the epoch once every process is up (after their probe at --rate auto),
+# and one that starts late (or is restarted) joins the running swarm at the current tick.
 x-after-recorder: &after-recorder
   zenoh: {condition: service_healthy}
   recorder: {condition: service_healthy}
@@ -54,18 +55,19 @@ x-after-recorder: &after-recorder
 services:
   zenoh:
     <<: *phalanx
-    command: ["phalanx-zenoh-router", "--listen", "tcp/0.0.0.0:7447", "--heartbeat", "/tmp/phalanx.heartbeat"]
+    command: ["phalanx-zenoh-router", "--listen", "tcp/0.0.0.0:7447", "--scenario", "${PHALANX_SCENARIO:-paper-case1}",
+              "--heartbeat", "/tmp/phalanx.heartbeat"]
     environment:
       PHALANX_RUN: ${PHALANX_RUN:-compose}
+      PHALANX_MODE: ${PHALANX_MODE:-realtime}
+      PHALANX_RATE: ${PHALANX_RATE:-auto}
       PHALANX_EPOCH: ${PHALANX_EPOCH:-auto}
-      PHALANX_EPOCH_DELAY: ${PHALANX_EPOCH_DELAY:-90}
     depends_on: {}
 
   recorder:
     <<: *phalanx
     command: ["python", "-m", "recorder", "/data/${PHALANX_RUN:-compose}.mcap",
-              "--scenario", "${PHALANX_SCENARIO:-paper-case1}", "--dt", "${PHALANX_DT:-0.01}",
-              "--heartbeat", "/tmp/phalanx.heartbeat"]
+              "--scenario", "${PHALANX_SCENARIO:-paper-case1}", "--heartbeat", "/tmp/phalanx.heartbeat"]
     volumes:
       - recordings:/data
     stop_grace_period: 60s    # SIGTERM -> finish() writes the summary and index

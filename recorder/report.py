@@ -74,6 +74,12 @@ def load_recorded_scenario(rec: mcapio.Recording, override: str | None):
     return scenario_from_dict(d, f"{rec.path}:{mcapio.ATT_SCENARIO}")
 
 
+def dt_of_telemetry(telemetry: list[wire.TelemetryMsg]) -> float | None:
+    """The step a recorded run ticked at: the median t/tick of its telemetry (None: too few)."""
+    ratios = sorted(m.t / m.tick for m in telemetry if m.tick > 0)
+    return ratios[len(ratios) // 2] if ratios else None
+
+
 def results_from_recording(rec: mcapio.Recording, *, scenario: str | None = None, dt: float | None = None,
                            sample_s: float | None = None, last_tick: int | None = None):
     """(scenario, {method: SimResult}, RunMessages) of a recording."""
@@ -83,8 +89,11 @@ def results_from_recording(rec: mcapio.Recording, *, scenario: str | None = None
     msgs = read_run_messages(rec)
     if not msgs.telemetry:
         raise ReportError(f"{rec.path}: no valid telemetry message (channels phalanx/<run>/telemetry/<id>)")
-    dt = float(dt if dt is not None else sc.timing.dt)
-    sample = float(sample_s if sample_s is not None else sc.timing.sample_s)
+    # the run's own step, from its stamps (t = tick·dt): a realtime run at a rate `--rate auto`
+    # picked ticks at a dt no attachment knew when the recording began
+    dt = float(dt if dt is not None else (dt_of_telemetry(msgs.telemetry) or sc.timing.dt))
+    # the processes' grid: the scenario's sample_s, or every tick when dt is longer
+    sample = float(sample_s if sample_s is not None else max(sc.timing.sample_s, dt))
     if last_tick is None:
         # a run of a given duration (phalanx up --duration, passed to the recorder) ends at its last
         # tick, as `phalanx up --json` counts it; otherwise at the last telemetry recorded

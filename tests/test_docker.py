@@ -37,7 +37,7 @@ IMAGE = os.environ.get("PHALANX_TEST_IMAGE", "phalanx:test")
 RUN = "dockertest"
 AGENTS = [1, 2, 3, 4, 5, 6]
 T_ATTACK = 20.5  # run time of the REST attack, s: after E(18..20) is compared with the reference
-RATE = 100.0  # the compose default PHALANX_RATE
+# the compose default PHALANX_RATE is auto: the router picks the rate; the test reads it off the run
 SERVICES = ["zenoh", "recorder", "leader", "netem", "adversary", "dashboard"] + [f"agent-{i}" for i in AGENTS]
 say, _skip = narrator("docker", "tests/test_docker.py")
 
@@ -212,8 +212,9 @@ def test_compose_case1_realtime(image: str) -> None:
                 s = _get(client, "/api/state")
                 return s if s.get("t") is not None and s["t"] >= t_min and s.get("E") is not None else None
 
-            s = _wait("the run to start (t >= 1 s in /api/state)", lambda: state_at(1.0), 180)
-            say(f"run started: t = {s['t']:.2f} s, dashboard E = {s['E']:.3g}, mode {s['mode']}")
+            s = _wait("the run to start (t >= 1 s in /api/state)", lambda: state_at(1.0), 300)
+            rate = s["tick"] / s["t"]  # t = tick·dt: the rate the router picked (--rate auto)
+            say(f"run started: t = {s['t']:.2f} s at {rate:.0f} Hz, dashboard E = {s['E']:.3g}, mode {s['mode']}")
             assert s["mode"] == "realtime", s["mode"]
             dash: list[tuple[float, float]] = []
 
@@ -264,7 +265,7 @@ def test_compose_case1_realtime(image: str) -> None:
             moved = {i: ticks1[i] - ticks0[i] for i in AGENTS}
             say(f"~5 s after the kill: ticks advanced {moved}")
             for i in AGENTS[:-1]:
-                assert moved[i] > 2.0 * RATE, f"agent {i} stopped after agent 6 was killed: {moved}"
+                assert moved[i] > 2.0 * rate, f"agent {i} stopped after agent 6 was killed: {moved}"
             h = proj.health()
             alive = [f"agent-{i}" for i in AGENTS[:-1]] + ["leader", "netem", "adversary", "recorder", "dashboard", "zenoh"]
             assert all(h[s_] == "running/healthy" for s_ in alive), h
@@ -277,7 +278,7 @@ def test_compose_case1_realtime(image: str) -> None:
         say(f"compose down in {time.monotonic() - t:.0f} s")
         sh(["docker", "run", "--rm", "--user", "0", "-v", f"{proj.volume()}:/data:ro", "-v", f"{tmp}:/out",
             "--entrypoint", "cp", image, f"/data/{RUN}.mcap", "/out/run.mcap"])
-        _check_recording(tmp / "run.mcap", t_attack, t_end)
+        _check_recording(tmp / "run.mcap", t_attack, t_end, rate)
     finally:
         if os.environ.get("PHALANX_TEST_KEEP") != "1":
             proj.compose("down", "-v", "--remove-orphans", "--timeout", "10", timeout=240, check=False)
@@ -336,7 +337,7 @@ def _max_miss_ratio(path: Path) -> float:
     return max(ratios, default=1.0)
 
 
-def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
+def _check_recording(path: Path, t_attack: float, t_end: float, rate: float) -> None:
     """The recording was finalized (summary, index) and its E(t) converges as in the realtime run."""
     from mcap.reader import make_reader
 
@@ -371,7 +372,8 @@ def _check_recording(path: Path, t_attack: float, t_end: float) -> None:
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
 
-    ref = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1.0 / RATE, sample_s=0.01)
+    dt = 1.0 / round(rate)  # the router picks whole Hz
+    ref = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=dt, sample_s=max(0.01, dt))
     assert abs(pts[0][1] - ref.E[0]) <= 1e-6 * ref.E[0], "the recorded run did not start from the scenario's state"
     # judged always: with the time-triggered network the containers keep their 10 ms deadlines
     # here (~2 % misses measured); the misses are reported beside the verdict
