@@ -99,13 +99,16 @@ def hosts():
 
 
 class Procs:
-    def __init__(self, logdir: Path) -> None:
+    def __init__(self, logdir: Path, secure: Path | None = None) -> None:
         self.logdir = logdir
         self.procs: dict[str, subprocess.Popen] = {}
         self.env = dict(os.environ, PYTHONUNBUFFERED="1", PHALANX_TOKEN="netns-test",
                         PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-        for k in ("PHALANX_ZENOH_CONNECT", "PHALANX_ZENOH_LISTEN", "PHALANX_ZENOH_MODE", "PHALANX_EPOCH", "PHALANX_RATE"):
+        for k in ("PHALANX_ZENOH_CONNECT", "PHALANX_ZENOH_LISTEN", "PHALANX_ZENOH_MODE", "PHALANX_EPOCH",
+                  "PHALANX_RATE", "PHALANX_SECURE"):
             self.env.pop(k, None)
+        if secure is not None:  # every process by its environment, as on real hosts
+            self.env["PHALANX_SECURE"] = str(secure)
 
     def start(self, name: str, ns: str, argv: list[str]) -> subprocess.Popen:
         log = open(self.logdir / f"{name}.log", "w")
@@ -178,13 +181,34 @@ def test_namespaces_are_isolated_hosts(hosts: Hosts) -> None:
 
 
 def test_swarm_across_two_hosts_converges(hosts: Hosts) -> None:
+    _swarm_across_two_hosts(hosts, secure=None)
+
+
+def test_secure_swarm_across_two_hosts_converges(hosts: Hosts) -> None:
+    """The same run under ``--secure`` (PHALANX_SECURE on every process): tls/ endpoints only, mutual
+    TLS, per-identity access control, the dashboard on HTTPS with the swarm CA's certificate for the
+    control host's address; nothing any process sent is denied."""
+    certs = Path(tempfile.mkdtemp(prefix="phalanx-netns-certs-")) / "certs"
+    p = subprocess.run([sys.executable, "-m", "phalanx", "certs", str(certs), "--scenario", SCENARIO, "--days", "1",
+                        "--host", hosts.ctl_ip], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    try:
+        logs = _swarm_across_two_hosts(hosts, secure=certs)
+        assert "access control: denied" not in logs, logs[-3000:]
+    finally:
+        shutil.rmtree(certs.parent, ignore_errors=True)
+
+
+def _swarm_across_two_hosts(hosts: Hosts, secure: Path | None) -> str:
     tmp = Path(tempfile.mkdtemp(prefix="phalanx-netns-"))
-    procs = Procs(tmp)
-    seed = f"tcp/{hosts.ctl_ip}:7447"
+    procs = Procs(tmp, secure)
+    proto = "tls" if secure is not None else "tcp"
+    seed = f"{proto}/{hosts.ctl_ip}:7447"
     run = f"netns{os.getpid()}"
     common = ["--run", run, "--mode", "lockstep", "--duration", repr(DURATION), "--zenoh-mode", "peer", "--connect", seed]
-    ctl_listen = ["--listen", f"tcp/{hosts.ctl_ip}:0"]
-    swarm_listen = ["--listen", f"tcp/{hosts.swarm_ip}:0"]
+    ctl_listen = ["--listen", f"{proto}/{hosts.ctl_ip}:0"]
+    swarm_listen = ["--listen", f"{proto}/{hosts.swarm_ip}:0"]
+    https = ["--https"] if secure is not None else []  # under --secure a non-loopback dashboard needs HTTPS
     rec = tmp / "run.mcap"
     try:
         # control host: the leader is the seed peer, everything else connects to it
@@ -200,7 +224,7 @@ def test_swarm_across_two_hosts_converges(hosts: Hosts) -> None:
                                          "--heartbeat", str(hb["netem"])])
         procs.start("adversary", hosts.ctl, ["adversary", SCENARIO, *common, *ctl_listen, "--heartbeat", str(hb["adversary"])])
         procs.start("dashboard", hosts.ctl, ["dashboard", SCENARIO, "--run", run, "--host", hosts.ctl_ip, "--port", "8000",
-                                             "--mode", "lockstep", "--connect", seed, *ctl_listen,
+                                             "--mode", "lockstep", "--connect", seed, *ctl_listen, *https,
                                              "--heartbeat", str(hb["dashboard"])])
         for n in ("recorder", "netem", "adversary", "dashboard"):
             _wait_file(hb[n], procs, n, 90)
@@ -210,13 +234,15 @@ def test_swarm_across_two_hosts_converges(hosts: Hosts) -> None:
             procs.start(f"agent-{i}", hosts.swarm, ["agents", SCENARIO, "--id", str(i), *common, *swarm_listen,
                                                     "--heartbeat", str(hb[str(i)])])
         # the dashboard on the control host sees the agents of the other host (liveliness over the veth)
+        verify = f"ssl.create_default_context(cafile={str(secure / 'ca.pem')!r})" if secure is not None else "True"
         health_code = (
-            "import httpx,json,time\n"
-            f"u='http://{hosts.ctl_ip}:8000/api/health'\n"
+            "import httpx,json,ssl,time\n"
+            f"u='{'https' if secure is not None else 'http'}://{hosts.ctl_ip}:8000/api/health'\n"
+            f"v={verify}\n"
             "end=time.time()+90\n"
             "while time.time()<end:\n"
             "    try:\n"
-            "        p=httpx.get(u,timeout=2).json()['processes']\n"
+            "        p=httpx.get(u,timeout=2,verify=v).json()['processes']\n"
             f"        if all(p.get(f'agent/{{i}}') for i in {AGENTS}): print(json.dumps(p)); break\n"
             "    except Exception: pass\n"
             "    time.sleep(0.2)\n"
@@ -253,4 +279,6 @@ def test_swarm_across_two_hosts_converges(hosts: Hosts) -> None:
     assert all(math.isfinite(e) for _, e, _ in pairs)
     assert worst < 1e-6, worst
     assert e_end < 0.5 * e0, (e0, e_end)
+    logs = "\n".join(f.read_text(errors="replace") for f in sorted(tmp.glob("*.log")))
     shutil.rmtree(tmp, ignore_errors=True)
+    return logs

@@ -272,6 +272,11 @@ function drawTables(f) {
   }).join("");
   $("procs").innerHTML = Object.entries(f.processes || {}).sort().map(([n, ok]) => `<li class="${ok ? "alive" : ""}">${n}</li>`).join("");
   $("counters").textContent = Object.entries(f.counters || {}).map(([k, v]) => `${k} ${v}`).join(", ");
+  // who is connected (liveliness tokens; under --secure only an identity's certificate holder has its token)
+  const denied = Object.entries(f.denials || {}).filter(([, d]) => d.acl_denied || d.tls_refused)
+    .map(([n, d]) => `${n} ${d.acl_denied || 0}` + (d.tls_refused ? ` (+${d.tls_refused} TLS)` : "")).join(", ");
+  $("link").textContent = (f.secure ? "Zenoh: mutual TLS + access control. " : "Zenoh: plain (no --secure). ") +
+    `Connected: ${(f.connected || []).join(", ") || "–"}.` + (denied ? ` Denied: ${denied}.` : "");
   $("history").innerHTML = (f.history || []).slice().reverse().map((h) => `<li>t=${fmt(h.t, 4)} ${h.topology} (${h.mode})</li>`).join("");
 }
 

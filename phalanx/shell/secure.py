@@ -20,9 +20,9 @@ How the denials are seen: Zenoh logs each access-control decision at TRACE level
 ``zenoh::net::routing::interceptor::access_control``, allowed and denied alike) and TLS handshake
 refusals at WARN (``zenoh_link_tls``), to file descriptor 1. :func:`start_denial_log` sets that log
 filter (unless ``RUST_LOG`` is set: Zenoh's own knob, e.g. ``RUST_LOG=error`` turns the denial log
-off) and points fd 1 at a pipe that one thread reads: denials are parsed, counted and logged to
-stderr rate-limited; every other line goes on to the real stdout. Python's own ``sys.stdout`` is
-re-pointed at the real stdout, so prints bypass the pipe.
+off) and points fd 1 at an unlinked file that one thread tails (:func:`_capture_fd1`): denials are
+parsed, counted and logged to stderr rate-limited; every other line goes on to the real stdout.
+Python's own ``sys.stdout`` is re-pointed at the real stdout, so prints bypass the file.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import os
 import re
 import stat
 import sys
+import tempfile
 import threading
 import time
 from collections import defaultdict
@@ -49,6 +50,8 @@ CA_FILE = "ca.pem"
 ACL_TARGET = "zenoh::net::routing::interceptor::access_control"
 TLS_TARGET = "zenoh_link_tls"
 LOG_FILTER = f"error,{TLS_TARGET}=warn,{ACL_TARGET}=trace"
+TAIL_S = 0.1  # how often the log file is read
+MAX_LOG_BYTES = 256 << 20  # emptied unread beyond this (a reader starved for long)
 
 
 class SecureError(PhalanxError):
@@ -396,50 +399,63 @@ def start_denial_log(who: str) -> DenialLog:
 
 
 def _capture_fd1(log: DenialLog) -> int | None:
-    """Point fd 1 at a pipe read by a daemon thread; returns a descriptor of the real stdout."""
+    """Point fd 1 at an unlinked file that a daemon thread tails; returns a descriptor of the real stdout.
+
+    A file, not a pipe: Zenoh writes its trace from its own threads (and from calls made with the
+    interpreter lock held), so a full pipe whose reader waits for the interpreter would stall the
+    session, or deadlock it. Appends to a file never wait; the reader takes what was written every
+    :data:`TAIL_S` and empties the file when it has read it all (a line written in the instant
+    between the last read and the truncation is lost: counts are a lower bound).
+    """
     try:
         sys.stdout.flush()
         real = os.dup(1)
-        r, w = os.pipe()
+        base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+        path = os.path.join(base, f"phalanx-zenoh-log-{os.getpid()}-{threading.get_ident()}")
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o600)
+        os.unlink(path)
     except (OSError, ValueError):
         return None
-    try:
-        import fcntl
+    os.dup2(fd, 1)
 
-        fcntl.fcntl(w, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)  # room for a burst of trace lines
-    except OSError:
-        pass
-    os.dup2(w, 1)
-    os.close(w)
-
-    def pump() -> None:
-        buf = b""
-        while True:
+    def handle(lines: list[bytes]) -> None:
+        keep = []
+        for raw in lines:
+            if b"access_control" in raw or b"zenoh_link_tls" in raw:
+                if any(m in raw for m in _MARKERS):
+                    try:
+                        if log.line(raw.decode("utf-8", "replace")):
+                            continue
+                    except Exception:  # noqa: BLE001 - a log line must never kill the reader
+                        pass
+                if b"TRACE" in raw or b"DEBUG" in raw:
+                    continue  # the access-control trace of an allowed message
+            keep.append(raw)
+        if keep:
             try:
-                chunk = os.read(r, 1 << 16)
+                os.write(real, b"\n".join(keep) + b"\n")
+            except OSError:
+                pass
+
+    def tail() -> None:
+        buf, offset = b"", 0
+        while True:
+            time.sleep(TAIL_S)
+            try:
+                size = os.fstat(fd).st_size
+                while offset < size:
+                    chunk = os.pread(fd, min(1 << 20, size - offset), offset)
+                    if not chunk:
+                        break
+                    offset += len(chunk)
+                    buf += chunk
+                    *lines, buf = buf.split(b"\n")
+                    handle(lines)
+                if os.fstat(fd).st_size == offset or offset > MAX_LOG_BYTES:
+                    os.ftruncate(fd, 0)
+                    offset = 0
             except OSError:
                 return
-            if not chunk:
-                return
-            buf += chunk
-            *lines, buf = buf.split(b"\n")
-            keep = []
-            for raw in lines:
-                if b"access_control" in raw or b"zenoh_link_tls" in raw:
-                    if any(m in raw for m in _MARKERS):
-                        try:
-                            if log.line(raw.decode("utf-8", "replace")):
-                                continue
-                        except Exception:  # noqa: BLE001 - a log line must never kill the pump
-                            pass
-                    if b"TRACE" in raw or b"DEBUG" in raw:
-                        continue  # the access-control trace of an allowed message
-                keep.append(raw)
-            if keep:
-                try:
-                    os.write(real, b"\n".join(keep) + b"\n")
-                except OSError:
-                    pass
 
-    threading.Thread(target=pump, name="zenoh-log", daemon=True).start()
+    threading.Thread(target=tail, name="zenoh-log", daemon=True).start()
     return real
