@@ -1,26 +1,16 @@
-"""``python -m dashboard SCENARIO [--run ID] [--host H] [--port P] ...`` (what ``phalanx up`` starts)."""
+"""``python -m dashboard SCENARIO ...`` = ``phalanx dashboard SCENARIO ...``, ended with ``exit_now`` (no
+seconds-long interpreter finalization once the server stopped: phalanx up's SIGTERM grace is 3 s)."""
 
-from __future__ import annotations
-
-import argparse
-import sys
-
-from dashboard.app import configure, run
-from phalanx.core.errors import PhalanxError
+import signal
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dashboard", description="Phalanx live dashboard and REST control")
-    configure(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except PhalanxError as err:
-        print(f"dashboard: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+def _early_stop(signum, frame):  # until the command installs its own handlers (slow imports)
+    raise SystemExit(0)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+signal.signal(signal.SIGTERM, _early_stop)
+signal.signal(signal.SIGINT, _early_stop)
+
+from phalanx.shell.node import exit_now  # noqa: E402
+
+exit_now("dashboard")

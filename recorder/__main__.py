@@ -1,24 +1,16 @@
-"""``python -m recorder OUT.mcap --run ID [--connect EP] [--listen EP] [--heartbeat FILE] [--scenario S]``."""
+"""``python -m recorder OUT.mcap ...`` = ``phalanx record OUT.mcap ...``, ended with ``exit_now`` (no
+seconds-long interpreter finalization once the file is finished: phalanx up's SIGTERM grace is 3 s)."""
 
-from __future__ import annotations
-
-import argparse
-import sys
-
-from phalanx.core.errors import PhalanxError
-from recorder import node
+import signal
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m recorder", description="record a Phalanx run to MCAP")
-    node.configure(parser)
-    args = parser.parse_args(argv)
-    try:
-        return node.run(args)
-    except PhalanxError as err:
-        print(f"recorder: error: {err}", file=sys.stderr)
-        return 2
+def _early_stop(signum, frame):  # until the command installs its own handlers (slow imports)
+    raise SystemExit(0)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+signal.signal(signal.SIGTERM, _early_stop)
+signal.signal(signal.SIGINT, _early_stop)
+
+from phalanx.shell.node import exit_now  # noqa: E402
+
+exit_now("record")
