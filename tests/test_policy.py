@@ -124,3 +124,19 @@ def test_holding_the_innovation_survives_heavy_loss_where_prediction_only_diverg
     assert held.extra["counters"]["held_innovation_ticks"] > 0.7 * 6 * 8000
     assert abs(held.E_at(8.0) / ref.E_at(8.0) - 1) < 0.05, (held.E_at(8.0), ref.E_at(8.0))
     assert pred.E_at(8.0) > 100 * ref.E_at(8.0), (pred.E_at(8.0), ref.E_at(8.0))
+
+
+def test_phalanx_simulate_models_a_lossy_network_and_says_what_the_policy_did(tmp_path, capsys):
+    from phalanx.shell.cli import main
+
+    out = tmp_path / "lossy.json"
+    assert main(["simulate", "paper-case1", "--duration", "2", "--lost", "0.5", "--net-late", "0.3", "--seed", "1",
+                 "--json", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "innovation held" in err and "predict-only" in err
+    import json
+
+    j = json.loads(out.read_text())
+    assert j["E"][0] is not None and all(v is not None and v < 100 for v in j["E"])
+    assert main(["simulate", "paper-case1", "--lost", "1.5", "--quiet"]) == 2
+    assert "lost must be a probability in [0, 1], got 1.5" in capsys.readouterr().err

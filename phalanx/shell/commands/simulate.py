@@ -40,7 +40,31 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--json", default=None, metavar="FILE")
     p.add_argument("--plots", default=None, metavar="DIR")
+    g = p.add_argument_group("a realtime network (each agent's inputs decided by the realtime agent's own policy)")
+    g.add_argument("--late", type=float, default=None, metavar="P",
+                   help="probability that a y^c misses its tick's wait (arrives 1..--max-late ticks late)")
+    g.add_argument("--lost", type=float, default=None, metavar="P", help="probability that a y^c never arrives")
+    g.add_argument("--net-late", type=float, default=0.0, metavar="P", help="the same for netem's deliveries")
+    g.add_argument("--net-lost", type=float, default=0.0, metavar="P", help="the same for netem's deliveries")
+    g.add_argument("--max-late", type=int, default=1, metavar="TICKS", help="a late message is 1..TICKS ticks late")
+    g.add_argument("--predict-only", action="store_true",
+                   help="on a tick without fresh y^c, predict only instead of holding the innovation (to compare)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the arrival draws")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _arrivals(args: argparse.Namespace):
+    """The realtime network of the flags, or None (the reference simulator's perfect one)."""
+    given = any(v for v in (args.late, args.lost, args.net_late, args.net_lost)) or args.predict_only
+    if not given:
+        return None
+    from phalanx.core.netsim import Arrivals
+
+    try:
+        return Arrivals(late=args.late or 0.0, lost=args.lost or 0.0, net_late=args.net_late, net_lost=args.net_lost,
+                        max_late_ticks=args.max_late, seed=args.seed)
+    except ValueError as err:
+        raise PhalanxError(f"--late/--lost/--net-late/--net-lost/--max-late: {err}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,21 +85,33 @@ def run(args: argparse.Namespace) -> int:
     loader = None
     if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
         from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
+    arrivals = _arrivals(args)
     d = design(sc, dt=dt)
     results = {}
     show = sys.stderr.isatty() and not args.quiet
     for m in methods:
         cb, close = _progress(f"{sc.name} {m}", show)
         try:
-            results[m] = simulate(
-                d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb, replay_loader=loader
-            )
+            if arrivals is None:
+                results[m] = simulate(
+                    d, m, duration_s=args.duration, dt=args.dt, sample_s=sample, progress=cb, replay_loader=loader
+                )
+            else:
+                from phalanx.core.netsim import simulate_arrivals
+                from phalanx.core.policy import PolicyConfig
+
+                results[m] = simulate_arrivals(d, m, arrivals, duration_s=args.duration, dt=dt, sample_s=sample,
+                                               policy=PolicyConfig(dt, hold_innovation=not args.predict_only), progress=cb)
         finally:
             close()
         r = results[m]
         tail = f", diverged at t = {r.diverged_at:.3g} s" if r.diverged_at is not None else ""
         summary = "  ".join(f"E({t:g})={r.E_at(t):.3g}" for t in (5, 10, 20, 60) if t <= r.times[-1] + 1e-9)
         print(f"{sc.name} [{m}] {summary}{tail}", file=sys.stderr)
+        if arrivals is not None:
+            c = r.extra["counters"]
+            print(f"{sc.name} [{m}]: y^c used {c['measured']}, innovation held {c['held_innovation_ticks']}, "
+                  f"predict-only {c['stale_measurement_ticks']}, no delivery {c['net_timeouts']} agent-ticks", file=sys.stderr)
     if args.json:
         out = (
             {m: r.to_json() for m, r in results.items()}
