@@ -48,6 +48,7 @@ class Adversary:
         self.lock = threading.Lock()
         self.now_s = 0.0
         self.seen_sensor = False
+        self.epoch: float | None = None  # realtime: the run's time origin (wall clock)
         self.last_active: dict[int, list[str]] = {}
         run = node.run
         self.pub_m = {i: node.publisher(wire.measured_key(run, i)) for i in self.ids}
@@ -84,7 +85,7 @@ class Adversary:
         if len(m.y) != self.p:
             self.node.drops.drop(key, f"y has {len(m.y)} entries, expected {self.p}")
             return None
-        problem = wire.stamp_problem(m, self.ctx.dt, self.now_s + 1.0 if self.seen_sensor else None)
+        problem = wire.stamp_problem(m, self.ctx.dt, self.latest_ok_t())
         if problem is not None:
             # "now" (for attacks started by command) is the newest sensor time: one message
             # stamped far ahead would postpone every such attack
@@ -108,6 +109,15 @@ class Adversary:
         self.c["relayed"] += 1
         return m
 
+    def latest_ok_t(self) -> float | None:
+        """The latest sensor time that can be real: in realtime, the wall clock's run time (+1 s of
+        skew): an adversary that stalls must not take the swarm's present for "the future" (bounded
+        by the newest time it had seen, a stall over 1 s made it drop every later message for good);
+        in lockstep, 1 s past the newest time seen (the swarm ticks together)."""
+        if self.epoch is not None:
+            return time.time() - self.epoch + 1.0
+        return self.now_s + 1.0 if self.seen_sensor else None
+
     def status(self, force: bool = False) -> None:
         self.node.status(int(round(self.now_s / self.ctx.dt)), self.now_s, force=force)
 
@@ -124,7 +134,7 @@ def serve(node: Node, ctx: SwarmContext, settings: AdversarySettings, *, realtim
     node.queryable(wire.control_key(node.run, "adversary"), adv.on_command)
     node.ready()
     if realtime:
-        _, adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)
+        adv.epoch, adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)
     _loop(node, adv, adv.ctx, settings, realtime=realtime)
     adv.status(force=True)  # the final one: `phalanx up` prints the last status of every process
 

@@ -70,3 +70,17 @@ def test_bad_attacks_are_refused_with_the_reason(sc, spec, message):
 def test_stop_unknown_id(sc):
     r = AttackBook(sc, 2).command(AdversaryCommand(op="stop", id="nope"), now_s=0.0)
     assert not r.ok and "no attack with id 'nope'" in r.error
+
+
+def test_a_stalled_realtime_adversary_takes_the_present_not_the_future():
+    """In realtime the latest believable sensor time is the wall clock's run time, not the newest
+    time seen: after a stall of more than 1 s, the swarm's messages are the present."""
+    import time
+
+    from adversary.node import Adversary
+
+    adv = Adversary.__new__(Adversary)
+    adv.epoch, adv.now_s, adv.seen_sensor = time.time() - 50.0, 10.0, True  # it saw t = 10 s, then stalled
+    assert adv.latest_ok_t() > 49.0
+    adv.epoch = None  # lockstep: the swarm ticks together
+    assert adv.latest_ok_t() == 11.0
