@@ -53,12 +53,14 @@ class SignalEval:
         t = tau[..., None]
         if k == "ramp":
             off = np.array(s.offset) if s.offset is not None else 0.0
-            return off + np.array(s.slope) * t
+            ramp: np.ndarray = off + np.array(s.slope) * t
+            return ramp
         if k == "bias":
             return np.broadcast_to(np.array(s.value), tau.shape + (self.p,)).copy()
         if k == "sine":
             ph = np.array(s.phase) if s.phase is not None else 0.0
-            return np.array(s.amplitude) * np.sin(2 * np.pi * s.frequency_hz * t + ph)
+            sine: np.ndarray = np.array(s.amplitude) * np.sin(2 * np.pi * s.frequency_hz * t + ph)
+            return sine
         if k == "polynomial":
             out = np.zeros(tau.shape + (self.p,))
             for c in reversed(s.coefficients):  # Horner
@@ -78,7 +80,8 @@ class SignalEval:
             self._rates = rng.uniform(-1.0, 1.0, size=(n, self.p)) * np.array(s.max_rate)
         cum = np.vstack([np.zeros((1, self.p)), np.cumsum(self._rates * hold, axis=0)])
         idx = np.floor(tau / hold).astype(int)
-        return cum[idx] + self._rates[idx] * (tau - idx * hold)[..., None]
+        walk: np.ndarray = cum[idx] + self._rates[idx] * (tau - idx * hold)[..., None]
+        return walk
 
 
 @dataclass

@@ -402,7 +402,8 @@ class Certificate(Mapping[str, Any]):
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of ``phalanx design --json`` (its ``certificate``)."""
-        return clean_json(self.as_dict())
+        out: dict[str, Any] = clean_json(self.as_dict())
+        return out
 
     def max_stable_dt(self, method: str) -> float:
         """Largest dt at which ``method``'s sampled loop stays stable (s; 0: not at any dt)."""

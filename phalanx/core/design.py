@@ -129,7 +129,8 @@ def _rank(M: np.ndarray) -> np.ndarray:
     """np.linalg.matrix_rank(M, tol=1e-9·max(1, max|M|)) for each matrix of a stack."""
     s = np.linalg.svd(M, compute_uv=False)
     tol = 1e-9 * np.maximum(1.0, np.abs(M).max(axis=(-2, -1)))
-    return np.sum(s > tol[..., None], axis=-1)
+    rank: np.ndarray = np.sum(s > tol[..., None], axis=-1)
+    return rank
 
 
 def _pbh_batch(
@@ -169,7 +170,8 @@ def _obsv_rank_batch(A: np.ndarray, C: np.ndarray) -> np.ndarray:
 
 def place(A: np.ndarray, B: np.ndarray, poles: list[float] | np.ndarray, what: str) -> np.ndarray:
     """K with eig(A − B K) = poles (scipy's Yang–Tits placement), or a DesignError naming ``what``."""
-    return _place_group(A[None], B[None], np.asarray(poles), [what])[0]
+    K: np.ndarray = _place_group(A[None], B[None], np.asarray(poles), [what])[0]
+    return K
 
 
 def _place_group(A: np.ndarray, B: np.ndarray, poles: np.ndarray, whats: Sequence[str]) -> np.ndarray:
@@ -211,7 +213,8 @@ def invariant_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     Nx = np.block([[np.eye(n), np.zeros((n, m))], [np.zeros((p, n)), np.zeros((p, m))]])
     w = sla.eigvals(Mx, Nx)
     w = w[np.isfinite(w)]
-    return w[np.abs(w) < 1e8]
+    zeros: np.ndarray = w[np.abs(w) < 1e8]
+    return zeros
 
 
 def spectral_abscissa(Mx: np.ndarray) -> float:
@@ -344,15 +347,15 @@ class AgentPlant:
 
     @property
     def n(self) -> int:
-        return self.A.shape[0]
+        return int(self.A.shape[0])
 
     @property
     def m(self) -> int:
-        return self.B.shape[1]
+        return int(self.B.shape[1])
 
     @property
     def p(self) -> int:
-        return self.C.shape[0]
+        return int(self.C.shape[0])
 
 
 def agent_plants(followers: Sequence[Follower]) -> list[AgentPlant]:
@@ -972,7 +975,7 @@ def design_K0(sc: Scenario) -> K0Result:
         beta_p.value = beta
         status = _solve_sdp(prob, solver_notes, "K0 SDP (bisection on β)")
         if status in ("optimal", "optimal_inaccurate") and P.value is not None:
-            Pv = 0.5 * (P.value + P.value.T)
+            Pv: np.ndarray = 0.5 * (P.value + P.value.T)
             l1, _, l2 = _lmi_eigs(Pv, A0, C0, R0i, Q0, eps, beta)
             if l1 < 0 and l2 < 0 and np.linalg.eigvalsh(Pv).min() > 0:
                 return Pv

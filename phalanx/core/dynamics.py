@@ -51,6 +51,7 @@ from functools import cached_property
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from phalanx.core.gains import AgentDesign, Design
 from phalanx.core.scenario import METHODS, Follower
@@ -87,7 +88,9 @@ class Layout:
         return 2 * self.n + self.p * (1 + self.d) + self.eps + self.r + self.nh
 
 
-def _agent_blocks(a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: np.ndarray, A0: np.ndarray):
+def _agent_blocks(
+    a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: np.ndarray, A0: np.ndarray
+) -> tuple[np.ndarray, ...]:
     """F, J, E, Dz, readouts for one agent, padded to the layout."""
     sl = lay.slices
     nz = lay.nz
@@ -158,7 +161,7 @@ def initial_state(f: Follower, a: AgentDesign, lay: Layout, method: str) -> np.n
     sl = lay.slices
     z = np.zeros(lay.nz)
 
-    def put(name: str, v, size: int) -> None:
+    def put(name: str, v: ArrayLike | None, size: int) -> None:
         if v is not None:
             s = sl[name]
             z[s.start : s.start + size] = np.asarray(v, float)
@@ -232,7 +235,7 @@ class Swarm:
         self.F, self.J, self.E, self.Dz, self.Y, self.Cy, self.Ch, self.Ku = (
             np.stack([b[k] for b in blocks]) for k in range(8)
         )
-        self.z0 = np.stack([initial_state(f, a, lay, method) for f, a in zip(followers, agents)])
+        self.z0 = np.stack([initial_state(f, a, lay, method) for f, a in zip(followers, agents, strict=True)])
         self.nonlinear = method == "paper"
         self.paper_G = np.stack([a.paper_G for a in agents])
         self.theta0 = float(sc.controller.theta0)
@@ -343,14 +346,17 @@ class Swarm:
     # ---- readouts --------------------------------------------------------------------------
     def output(self, z: np.ndarray) -> np.ndarray:
         """True plant outputs y_i = C_i x_i, (G, p)."""
-        return np.matmul(self.Cy, z[..., None])[..., 0]
+        y: np.ndarray = np.matmul(self.Cy, z[..., None])[..., 0]
+        return y
 
     def formation_output(self, z: np.ndarray) -> np.ndarray:
         """y_hi = C_hi h_i, (G, p)."""
-        return np.matmul(self.Ch, z[..., None])[..., 0]
+        yh: np.ndarray = np.matmul(self.Ch, z[..., None])[..., 0]
+        return yh
 
     def control(self, z: np.ndarray) -> np.ndarray:
-        return np.einsum("gij,gj->gi", self.Ku, z)
+        u: np.ndarray = np.einsum("gij,gj->gi", self.Ku, z)
+        return u
 
     def zeta(self, z: np.ndarray) -> np.ndarray:
         return z[:, self._zeta]
@@ -370,12 +376,14 @@ class LeaderExosystem:
     """Leaders x_k(t_{k+1}) = expm(A0 dt) x_k(t_k) (LeaderDynamics), exact at the ticks."""
 
     def __init__(self, A0: np.ndarray, C0: np.ndarray, dt: float):
-        self.Phi = sla.expm(np.asarray(A0, float) * dt)
+        self.Phi: np.ndarray = sla.expm(np.asarray(A0, float) * dt)
         self.C0 = np.asarray(C0, float)
 
     def step(self, x: np.ndarray) -> np.ndarray:
         """(M, r) -> (M, r)."""
-        return x @ self.Phi.T
+        x_next: np.ndarray = x @ self.Phi.T
+        return x_next
 
     def output(self, x: np.ndarray) -> np.ndarray:
-        return x @ self.C0.T
+        y: np.ndarray = x @ self.C0.T
+        return y

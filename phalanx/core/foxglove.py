@@ -89,7 +89,8 @@ def metrics_topic(run: str) -> str:
 def published_schema(name: str) -> dict[str, Any]:
     """The published JSON Schema of a Foxglove message (``foxglove.SceneUpdate``, ``foxglove.Log``)."""
     fname = {SCENE_SCHEMA: "SceneUpdate.json", LOG_SCHEMA: "Log.json"}[name]
-    return orjson.loads((resources.files("phalanx.core") / "foxglove_schemas" / fname).read_bytes())
+    schema: dict[str, Any] = orjson.loads((resources.files("phalanx.core") / "foxglove_schemas" / fname).read_bytes())
+    return schema
 
 
 class ChannelSpec(NamedTuple):
@@ -342,7 +343,8 @@ class Sample:
 
     def reference(self) -> np.ndarray:
         """Σ γ_k y_k, the point the formation is built around."""
-        return self.gammas @ self.leader_y
+        ref: np.ndarray = self.gammas @ self.leader_y
+        return ref
 
 
 def scene_update(s: Sample, log_ns: int) -> dict[str, Any]:
@@ -460,7 +462,7 @@ def _ts(obj: Any) -> tuple[int, float] | None:
     return None
 
 
-class _Bounded(dict):
+class _Bounded(dict[int, Any]):
     """tick -> value, keeping the newest ``cap`` ticks."""
 
     def __init__(self, cap: int = 64):
@@ -649,7 +651,7 @@ class FoxgloveTap:
 
     def _attack_msg(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
         ts = _ts(obj)
-        agent = obj.get("agent") if isinstance(obj, dict) else None
+        agent: Any = obj.get("agent") if isinstance(obj, dict) else None  # unvalidated JSON
         if ts is not None and not self._on_grid(ts[0]) and obj.get("active") == self._active.get(agent):
             return []  # off the grid and nothing changed
         try:

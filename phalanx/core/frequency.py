@@ -79,7 +79,7 @@ def _H(dl: _Discrete, z: np.ndarray) -> np.ndarray:
     G, p, k = dl.CV.shape
     # H = Σ_k R_k / (z − λ_k) with the residues R_k = CV[:, k] VB[k, :]
     R = (dl.CV.transpose(0, 2, 1)[:, :, :, None] * dl.VB[:, :, None, :]).reshape(G, k, p * p)
-    H = (inv @ R).reshape(G, inv.shape[1], p, p)
+    H: np.ndarray = (inv @ R).reshape(G, inv.shape[1], p, p)
     bad = np.flatnonzero(~dl.modal)
     if bad.size:
         k = dl.Ad.shape[1]
@@ -92,13 +92,16 @@ def _H(dl: _Discrete, z: np.ndarray) -> np.ndarray:
 def sigma_max(H: np.ndarray) -> np.ndarray:
     """Largest singular value of each p × p matrix in the stack (closed form for p <= 2)."""
     p = H.shape[-1]
+    s: np.ndarray
     if p == 1:
-        return np.abs(H[..., 0, 0])
-    if p == 2:
+        s = np.abs(H[..., 0, 0])
+    elif p == 2:
         fro2 = np.sum(np.abs(H) ** 2, axis=(-2, -1))
         det = np.abs(H[..., 0, 0] * H[..., 1, 1] - H[..., 0, 1] * H[..., 1, 0])
-        return np.sqrt(0.5 * (fro2 + np.sqrt(np.maximum(fro2 * fro2 - 4.0 * det * det, 0.0))))
-    return np.linalg.svd(H, compute_uv=False)[..., 0]
+        s = np.sqrt(0.5 * (fro2 + np.sqrt(np.maximum(fro2 * fro2 - 4.0 * det * det, 0.0))))
+    else:
+        s = np.linalg.svd(H, compute_uv=False)[..., 0]
+    return s
 
 
 def _z(f_hz: np.ndarray, dt: float) -> np.ndarray:
@@ -201,4 +204,5 @@ def transfer_matrix(agent: AgentDesign, method: str, dt: float, freqs_hz: np.nda
     """H(e^{j2πf dt}) of one agent, (F, p, p): what a sine of frequency f in y^a does to e."""
     loop = error_loops([agent], method, paper_gain=1.0 if method == "paper" else 0.0)[0]
     dl = _discrete(loop, dt)
-    return _H(dl, _z(np.atleast_1d(freqs_hz), dt))[0]
+    H: np.ndarray = _H(dl, _z(np.atleast_1d(freqs_hz), dt))[0]
+    return H

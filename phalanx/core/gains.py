@@ -152,7 +152,7 @@ def design_to_json(d: Design) -> dict[str, Any]:
             }
         )
     cert = d.certificate.to_json() if hasattr(d.certificate, "to_json") else d.certificate
-    return _clean(
+    out: dict[str, Any] = _clean(
         {
             "scenario": d.scenario.name,
             "method": d.method,
@@ -161,3 +161,4 @@ def design_to_json(d: Design) -> dict[str, Any]:
             "certificate": cert,
         }
     )
+    return out

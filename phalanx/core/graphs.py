@@ -34,18 +34,21 @@ class Graph:
 
     @property
     def laplacian(self) -> np.ndarray:
-        return np.diag(self.adjacency.sum(axis=1)) - self.adjacency
+        L: np.ndarray = np.diag(self.adjacency.sum(axis=1)) - self.adjacency
+        return L
 
     @property
     def H(self) -> np.ndarray:
         """Information-exchange matrix: L + B for one leader; for several, Σ_k (γ_k L + Λ_k),
         which is L + diag(Σ_k a_ik) because Σ_k γ_k = 1."""
-        return self.laplacian + np.diag(self.leader_adjacency.sum(axis=1))
+        H: np.ndarray = self.laplacian + np.diag(self.leader_adjacency.sum(axis=1))
+        return H
 
     @property
     def in_degree(self) -> np.ndarray:
         """d_i = Σ_j a_ij + Σ_k a_ik: ξ_i = d_i ζ_i − Σ_j a_ij ζ_j − Σ_k a_ik x_k."""
-        return self.adjacency.sum(axis=1) + self.leader_adjacency.sum(axis=1)
+        d: np.ndarray = self.adjacency.sum(axis=1) + self.leader_adjacency.sum(axis=1)
+        return d
 
 
 def build_graph(sc: Scenario, name: str, topo: Topology | None = None) -> Graph:
@@ -88,7 +91,7 @@ def spanning_tree_report(g: Graph) -> tuple[bool, list[int]]:
     if Bl.shape[1] == 1:
         roots = Bl[:, 0] > 0
     else:
-        roots = (Bl > 0).all(axis=1)
+        roots = np.all(Bl > 0, axis=1)
     reached = reachable_from(g.adjacency, roots)
     if Bl.shape[1] > 1:
         informed_some = (Bl > 0).any(axis=1)

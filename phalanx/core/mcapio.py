@@ -26,9 +26,10 @@ from __future__ import annotations
 import fnmatch
 import io
 from collections import Counter
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any, cast
 
 import numpy as np
 import orjson
@@ -110,7 +111,7 @@ class RecordingWriter:
 
     def __init__(self, output: str | Path | IO[bytes], *, chunk_size: int = 1 << 20, compression: str = "zstd"):
         self._own = not hasattr(output, "write")
-        self._stream: IO[bytes] = open(output, "wb") if self._own else output  # type: ignore[arg-type]
+        self._stream: IO[bytes] = open(cast("str | Path", output), "wb") if self._own else cast(IO[bytes], output)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         self._w = Writer(self._stream, chunk_size=chunk_size, compression=comp)
         self._w.start(profile=PROFILE, library=LIBRARY)
@@ -330,7 +331,7 @@ def open_recording(path: str | Path) -> Recording:
     )
 
 
-def topic_filter(globs: list[str] | None):
+def topic_filter(globs: list[str] | None) -> Callable[[str], bool]:
     """A predicate on topics: each glob matches the full key or the part after ``phalanx/<run>/``."""
     if not globs:
         return lambda topic: True
@@ -369,8 +370,8 @@ def salvage(src: str | Path | IO[bytes], dst: str | Path | IO[bytes]) -> Salvage
     in ``phalanx.stats``).
     """
     own = not hasattr(src, "read")
-    stream: IO[bytes] = open(src, "rb") if own else src  # type: ignore[arg-type]
-    out = Writer(str(dst) if not hasattr(dst, "write") else dst, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
+    stream: IO[bytes] = open(cast("str | Path", src), "rb") if own else cast(IO[bytes], src)
+    out = Writer(str(dst) if not hasattr(dst, "write") else cast(IO[bytes], dst), compression=CompressionType.ZSTD)
     header_profile = PROFILE
     schema_map: dict[int, int] = {}
     chan_map: dict[int, int] = {}
@@ -510,7 +511,8 @@ class SensorSeries:
             pos = t0 + np.mod(pos - t0, period)
         idx = np.searchsorted(self.times, pos + 1e-9, side="right") - 1
         idx = np.clip(idx, 0, self.times.size - 1)
-        return self.values[idx]
+        held: np.ndarray = self.values[idx]
+        return held
 
 
 def recorded_sensor_series(path: str | Path, agent: int, offset_s: float = 0.0, loop: bool = True) -> SensorSeries:

@@ -22,6 +22,7 @@ from phalanx.core.attacks import AttackSchedule
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
 from phalanx.core.policy import InputPolicy, PolicyConfig
+from phalanx.core.scenario import Attack
 from phalanx.core.schedule import build_schedule
 from phalanx.core.simulate import SimResult, _empty_outputs, _finite_state, _graph_matrices, _result, metrics
 
@@ -103,7 +104,7 @@ def simulate_arrivals(
     exo = LeaderExosystem(swarm.A0, C0, dt)
     xl = np.array([ld.x0 for ld in sc.leaders], float)
     W, Bl, D = _graph_matrices(design, sched.names, N)
-    by_agent: dict[int, list] = {i: [] for i in ids}
+    by_agent: dict[int, list[Attack]] = {i: [] for i in ids}
     for a in sc.attacks:
         by_agent[a.agent].append(a)
     if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):

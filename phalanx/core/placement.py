@@ -48,12 +48,14 @@ def _update_order(n: int) -> np.ndarray:
     for i in range(1, hnb + 1):
         o0.append(i)
         o1.append(i + hnb)
-    return np.array([o0, o1], dtype=int).T - 1
+    pairs: np.ndarray = np.array([o0, o1], dtype=int).T - 1
+    return pairs
 
 
 def _allclose0(x: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
     """np.allclose(x, 0) per batch item (|x| <= 1e-8 everywhere)."""
-    return np.all(np.abs(x) <= 1e-8, axis=axes)
+    zero: np.ndarray = np.all(np.abs(x) <= 1e-8, axis=axes)
+    return zero
 
 
 def _batchable(A: np.ndarray, B: np.ndarray, poles: np.ndarray) -> bool:

@@ -8,10 +8,16 @@ Figure numbers in the titles refer to the paper (Case 1: Figs. 3–7; Case 2: Fi
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from phalanx.core.gains import Design
 from phalanx.core.simulate import SimResult
+
+if TYPE_CHECKING:  # matplotlib is imported lazily, when a figure is drawn
+    from matplotlib.figure import Figure
 
 METHOD_STYLE = {
     "resilient": dict(color="#1b7837", lw=2.0),
@@ -21,7 +27,7 @@ METHOD_STYLE = {
 }
 
 
-def _plt():
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -35,7 +41,7 @@ def _primary(results: dict[str, SimResult]) -> SimResult:
     return results.get("resilient") or next(iter(results.values()))
 
 
-def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> list[Path]:
+def simulation_figures(design: Design, results: dict[str, SimResult], outdir: Path) -> list[Path]:
     """Write every figure for the given results (one or several methods) into ``outdir``."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -46,7 +52,7 @@ def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> l
     files: list[Path] = []
     colors = plt.cm.tab10(np.arange(len(r.ids)) % 10)
 
-    def save(fig, name: str) -> None:
+    def save(fig: Figure, name: str) -> None:
         path = outdir / name
         fig.tight_layout()
         fig.savefig(path)
@@ -164,7 +170,7 @@ def simulation_figures(design, results: dict[str, SimResult], outdir: Path) -> l
     return files
 
 
-def paper_divergence_figure(design, outdir: Path, agent_id: int | None = None) -> Path:
+def paper_divergence_figure(design: Design, outdir: Path, agent_id: int | None = None) -> Path:
     """Why the paper's compensation diverges: the root locus of its growing gain.
 
     For |ρ̄_j| ≪ ϑ_j the compensation is f^a ≈ diag(ε̂/ϑ) ρ̄ = k G ỹ with k = ε̂/ϑ growing without
@@ -211,7 +217,7 @@ def paper_divergence_figure(design, outdir: Path, agent_id: int | None = None) -
     return path
 
 
-def attack_response_figure(design, outdir: Path, *, max_curves: int = 12) -> Path:
+def attack_response_figure(design: Design, outdir: Path, *, max_curves: int = 12) -> Path:
     """Bode-style magnitude of the attack → tracking-error gain, per method and agent.
 
     σ_max of H(e^{j2πf dt}) for every agent (the certificate's ``attack_response``, computed at the

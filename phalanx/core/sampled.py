@@ -237,12 +237,14 @@ def loop_radius(loop: ErrorLoop, h: float | np.ndarray) -> np.ndarray:
     F, J, Cy = loop.observer
     Ad, _ = hold_map(F, J, Cy, h)
     plant = np.exp(np.asarray(h, float) * loop.plant_abscissa)
-    return np.maximum(spectral_radius(Ad), plant)
+    rho: np.ndarray = np.maximum(spectral_radius(Ad), plant)
+    return rho
 
 
 def _continuous_stable(loop: ErrorLoop) -> np.ndarray:
     F, J, Cy = loop.observer
-    return np.max(np.linalg.eigvals(F + J @ Cy).real, axis=-1) < 0
+    stable: np.ndarray = np.max(np.linalg.eigvals(F + J @ Cy).real, axis=-1) < 0
+    return stable
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,8 +269,8 @@ def leader_radius(eig_H: np.ndarray, A0: np.ndarray, KC: np.ndarray, h: float | 
     Phi, Gam = _leader_hold(A0, hh)
     GK = Gam @ KC  # (H, r, r)
     blocks = Phi[:, None] - eig_H[None, :, None, None] * GK[:, None]  # (H, N, r, r)
-    rho = spectral_radius(blocks).max(axis=1)
-    return rho.reshape(hh.shape)
+    rho: np.ndarray = spectral_radius(blocks).max(axis=1).reshape(hh.shape)
+    return rho
 
 
 def leader_monodromy(
@@ -361,7 +363,8 @@ def _product_radius_per_tick(one: dict[str, np.ndarray], segs: list[tuple[str, i
 
 def _expm(Z: np.ndarray) -> np.ndarray:
     with np.errstate(over="ignore", invalid="ignore"):
-        return sla.expm(Z)
+        E: np.ndarray = sla.expm(Z)
+    return E
 
 
 Stable = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]

@@ -323,7 +323,8 @@ class Scenario(_Model):
     def gammas(self) -> np.ndarray:
         """Containment weights γ_k (default 1/M), normalised to sum 1."""
         g = np.array([k.gamma if k.gamma is not None else 1.0 for k in self.leaders])
-        return g / g.sum()
+        normalised: np.ndarray = g / g.sum()
+        return normalised
 
 
 # --------------------------------------------------------------------------------------------
@@ -446,10 +447,9 @@ def check_scenario(sc: Scenario) -> None:
                 raise ScenarioError(path, f"expected [from, to] or [from, to, weight], got {len(edge)} numbers")
             if not all(math.isfinite(v) for v in edge):
                 raise ScenarioError(path, "contains NaN or inf")
-            j, i = edge[0], edge[1]
-            if j != int(j) or i != int(i):
+            if edge[0] != int(edge[0]) or edge[1] != int(edge[1]):
                 raise ScenarioError(path, "agent ids must be integers")
-            j, i = int(j), int(i)
+            j, i = int(edge[0]), int(edge[1])
             if j not in ids:
                 raise ScenarioError(path, f"edge from agent {j}, which does not exist")
             if i not in follower_ids:

@@ -82,9 +82,9 @@ def build_schedule(sc: Scenario, horizon_s: float | None = None, *, connected: d
     dt = sc.timing.dt
     s = sc.schedule
     if s.segments is not None:
-        names = tuple(n for n, _ in s.segments)
-        lengths = tuple(max(1, int(round(d / dt))) for _, d in s.segments)
-        return TickSchedule(names, lengths, s.repeat, dt)
+        seg_names = tuple(n for n, _ in s.segments)
+        seg_lengths = tuple(max(1, int(round(d / dt))) for _, d in s.segments)
+        return TickSchedule(seg_names, seg_lengths, s.repeat, dt)
     g = s.generate
     assert g is not None
     if connected is None:

@@ -48,7 +48,8 @@ class _LeaderTrack:
         P = self._phi.get(steps)
         if P is None:
             P = self._phi[steps] = sla.expm(self.A0 * self.dt * steps)
-        return P @ x
+        x_later: np.ndarray = P @ x
+        return x_later
 
     def at(self, tick: int) -> np.ndarray:
         if tick in self.x:

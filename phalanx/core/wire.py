@@ -242,7 +242,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
               PublishedMsg)
 }
 
-CHANNEL_KINDS = {
+CHANNEL_KINDS: dict[str, type[Message]] = {
     "sensor": SensorMsg,
     "measured": MeasuredMsg,
     "estimate": EstimateMsg,
