@@ -27,17 +27,17 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
+from netem.logic import NetemLogic
 from phalanx.core import wire
 from phalanx.core.schedule import build_schedule
 from phalanx.shell.clock import Latency, Ticker
 from phalanx.shell.context import SwarmContext, realtime_start, run_node
-from phalanx.shell.node import Item, Node, log
+from phalanx.shell.node import CountedPublisher, Item, Node, log
 from phalanx.shell.settings import NetemSettings, add_arguments
-
-from netem.logic import NetemLogic
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -56,6 +56,8 @@ class Netem:
         self.logic = NetemLogic(sc, build_schedule(sc, horizon_s), np.random.default_rng(seed))
         self.lock = threading.Lock()
         run = node.run
+        self.pub_net: dict[int, CountedPublisher]
+        self.pub_top: CountedPublisher
         if pubs is not None:  # the same publishers (declared once, before the token)
             self.pub_net, self.pub_top = pubs.pub_net, pubs.pub_top
         else:
@@ -69,13 +71,13 @@ class Netem:
         self.ticker: Ticker | None = None
 
     def parse(self, tag: str, key: str, payload: bytes):
-        model = wire.EstimateMsg if tag == "estimate" else wire.LeaderMsg
+        msg: wire.EstimateMsg | wire.LeaderMsg
         try:
-            msg = wire.decode(payload, model)
+            msg = wire.decode(payload, wire.EstimateMsg) if tag == "estimate" else wire.decode(payload, wire.LeaderMsg)
         except wire.BadMessage as err:
             self.node.drops.drop(key, str(err))
             return None
-        src = msg.agent if tag == "estimate" else msg.leader
+        src = msg.agent if isinstance(msg, wire.EstimateMsg) else msg.leader
         key_id = key.rsplit("/", 1)[-1]
         if key_id != str(src):
             self.node.drops.drop(key, f"message of {src} on the key of {key_id}")
@@ -83,7 +85,7 @@ class Netem:
         if src not in (self.followers if tag == "estimate" else self.leaders):
             self.node.drops.drop(key, f"unknown {'follower' if tag == 'estimate' else 'leader'} {src}")
             return None
-        state = msg.zeta if tag == "estimate" else msg.x
+        state = msg.zeta if isinstance(msg, wire.EstimateMsg) else msg.x
         if len(state) != self.r:
             self.node.drops.drop(key, f"state has {len(state)} entries, expected {self.r}")
             return None
@@ -160,7 +162,7 @@ def serve(node: Node, ctx: SwarmContext, settings: NetemSettings, *, realtime: b
     _realtime(node, net, settings, rt, epoch)
 
 
-def _netem(node: Node, ctx: SwarmContext, settings: NetemSettings, *, commands: list[wire.NetemCommand] = (),
+def _netem(node: Node, ctx: SwarmContext, settings: NetemSettings, *, commands: Sequence[wire.NetemCommand] = (),
            pubs: Netem | None = None) -> Netem:
     sc = ctx.scenario
     horizon = ctx.last_tick * ctx.dt if ctx.last_tick is not None else sc.timing.duration_s
@@ -236,7 +238,7 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
             pending.setdefault(msg.tick, {})[(role, src)] = state
         with net.lock:
             # a source missing at tick k has no state stamped k: its links count as dropped
-            for (role, src), state in got.items():
+            for (_role, src), state in got.items():
                 net.logic.observe(src, t, state)
         sent = net.deliver(k, t, max_age=dt * (1 - 1e-6), t=t)
         for i, payload in sent.items():

@@ -42,9 +42,8 @@ from typing import Any
 import numpy as np
 import orjson
 
-from phalanx.core import wire
+from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
-from phalanx.core import mcapio
 from phalanx.shell.settings import ReplaySettings, add_arguments
 from recorder.node import install_stop_handlers, open_session, write_heartbeat
 
@@ -309,11 +308,11 @@ def _keyboard(player: Player, quit_: threading.Event) -> None:
                 elif c in (b"s", b"."):
                     player.command({"op": "step", "n": 1})
                 elif c == b"+":
-                    r = player.st.rate
-                    player.command({"op": "rate", "rate": 1e9 if not math.isfinite(r) else r * 2})
+                    rate = player.st.rate
+                    player.command({"op": "rate", "rate": 1e9 if not math.isfinite(rate) else rate * 2})
                 elif c == b"-":
-                    r = player.st.rate
-                    player.command({"op": "rate", "rate": 1e3 if not math.isfinite(r) else r / 2})
+                    rate = player.st.rate
+                    player.command({"op": "rate", "rate": 1e3 if not math.isfinite(rate) else rate / 2})
                 elif c == b"q":
                     quit_.set()
     finally:

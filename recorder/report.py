@@ -17,16 +17,21 @@ import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
-from phalanx.core import wire
+from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
-from phalanx.core import mcapio
 
 
 class ReportError(PhalanxError):
     pass
+
+
+@dataclass(frozen=True)
+class _Topologies:
+    """What the run figures read of a design (a report computes none): Ξ_c membership per topology."""
+
+    connected: dict[str, bool]
 
 
 @dataclass
@@ -41,7 +46,7 @@ class RunMessages:
     read: int = 0
 
 
-_KINDS = {"telemetry": ("telemetry", wire.TelemetryMsg), "leader": ("leaders", wire.LeaderMsg),
+_KINDS: dict[str, tuple[str, type[wire.Message]]] = {"telemetry": ("telemetry", wire.TelemetryMsg), "leader": ("leaders", wire.LeaderMsg),
           "attack": ("attacks", wire.AttackMsg), "netem": ("topologies", wire.TopologyMsg)}
 
 
@@ -156,6 +161,6 @@ def run(args: argparse.Namespace) -> int:
         from phalanx.core.graphs import classify_topologies
         from phalanx.core.plots import simulation_figures
 
-        files = simulation_figures(SimpleNamespace(connected=classify_topologies(sc)), results, Path(args.out))
+        files = simulation_figures(_Topologies(classify_topologies(sc)), results, Path(args.out))
         print(f"wrote {len(files)} figures to {args.out}", file=sys.stderr)
     return 0

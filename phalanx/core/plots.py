@@ -7,9 +7,10 @@ Figure numbers in the titles refer to the paper (Case 1: Figs. 3–7; Case 2: Fi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -27,6 +28,13 @@ METHOD_STYLE = {
 }
 
 
+class Connectivity(Protocol):
+    """What the run figures read of a design: Ξ_c membership per topology (a Design has it)."""
+
+    @property
+    def connected(self) -> Mapping[str, bool]: ...
+
+
 def _plt() -> ModuleType:
     import matplotlib
 
@@ -41,7 +49,7 @@ def _primary(results: dict[str, SimResult]) -> SimResult:
     return results.get("resilient") or next(iter(results.values()))
 
 
-def simulation_figures(design: Design, results: dict[str, SimResult], outdir: Path) -> list[Path]:
+def simulation_figures(design: Connectivity | None, results: dict[str, SimResult], outdir: Path) -> list[Path]:
     """Write every figure for the given results (one or several methods) into ``outdir``."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -89,7 +97,7 @@ def simulation_figures(design: Design, results: dict[str, SimResult], outdir: Pa
     # Output snapshots (Fig. 5 / Fig. 9)
     snaps = [t for t in (0.0, 8.0, 15.0, 20.0) if t <= r.times[-1] + 1e-9]
     fig, axes = plt.subplots(1, len(snaps), figsize=(3.2 * len(snaps), 3.4), squeeze=False)
-    for ax, t in zip(axes[0], snaps):
+    for ax, t in zip(axes[0], snaps, strict=True):
         s = int(np.argmin(np.abs(r.times - t)))
         lo = max(0, s - int(2.0 / max(r.times[1] - r.times[0], 1e-9)))
         for k, i in enumerate(r.ids):

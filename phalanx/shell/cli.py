@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import NoReturn
 
 from phalanx.core.errors import PhalanxError
 
@@ -43,7 +44,7 @@ def fail(msg: str) -> int:
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse exits 2 already; keep one line
+    def error(self, message: str) -> NoReturn:  # argparse exits 2 already; keep one line
         self.print_usage(sys.stderr)
         print(f"phalanx: error: {message}", file=sys.stderr)
         raise SystemExit(2)

@@ -31,6 +31,7 @@ from typing import Any, ClassVar, Literal
 import yaml
 from pydantic import Field, ValidationError, field_validator
 from pydantic.fields import FieldInfo
+from pydantic.json_schema import JsonDict
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from phalanx.core import wire
@@ -47,7 +48,7 @@ class SettingsError(PhalanxError):
 def setting(default: Any = None, help: str = "", *, flag: str | None = None, positional: bool = False,
             metavar: str | None = None, cli: bool = True, **kw: Any) -> Any:
     """A settings field with its command-line form (``flag`` defaults to ``--field-name``)."""
-    extra = {"flag": flag, "positional": positional, "metavar": metavar, "cli": cli}
+    extra: JsonDict = {"flag": flag, "positional": positional, "metavar": metavar, "cli": cli}
     return Field(default, description=help, json_schema_extra=extra, **kw)
 
 

@@ -7,9 +7,13 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from phalanx.core.errors import PhalanxError
 from phalanx.core.scenario import METHODS
+
+if TYPE_CHECKING:
+    from phalanx.core.attacks import ReplayLoader
 
 
 def _progress(desc: str, enabled: bool):
@@ -82,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if sample < dt * (1 - 1e-9):
         raise PhalanxError(f"--sample {sample} must be >= dt = {dt}")
     methods = list(METHODS) if args.method == "all" else [args.method or sc.controller.method]
-    loader = None
+    loader: ReplayLoader | None = None
     if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
         from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
     arrivals = _arrivals(args)
