@@ -12,8 +12,9 @@ the core does not read MCAP itself.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -94,7 +95,7 @@ class AttackSchedule:
 
     @classmethod
     def from_attacks(cls, attacks: list[Attack], p: int, loader: ReplayLoader | None = None,
-                     where: list[str] | None = None) -> "AttackSchedule":
+                     where: list[str] | None = None) -> AttackSchedule:
         out = cls(p)
         for n, a in enumerate(attacks):
             if isinstance(a.signal, ReplaySignal):

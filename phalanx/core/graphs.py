@@ -129,8 +129,8 @@ class GraphCertificate:
 
 def graph_certificate(graphs: list[Graph], connected: list[bool]) -> GraphCertificate:
     Hs = {g.name: g.H for g in graphs}
-    conn = [g.name for g, c in zip(graphs, connected) if c]
-    disc = [g.name for g, c in zip(graphs, connected) if not c]
+    conn = [g.name for g, c in zip(graphs, connected, strict=True) if c]
+    disc = [g.name for g, c in zip(graphs, connected, strict=True) if not c]
     thetas = {name: theta(Hs[name]) for name in conn}
     if len(conn) > 1:
         mu = max(float(t.max() / t.min()) for t in thetas.values())

@@ -15,7 +15,7 @@ import json
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 import yaml
@@ -164,7 +164,7 @@ class ReplaySignal(_Model):
 
 
 AttackSignal = Annotated[
-    Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, NoSignal, ReplaySignal],
+    RampSignal | BiasSignal | SineSignal | PolynomialSignal | RandomWalkSignal | NoSignal | ReplaySignal,
     Field(discriminator="kind"),
 ]
 

@@ -64,7 +64,7 @@ class TickSchedule:
         names = np.array([self.names[s] for s in seg[np.r_[0, np.flatnonzero(np.diff(seg)) + 1]]])
         switches = int(np.count_nonzero(np.diff(seg)))
         # switches between two segments of the same topology are not switches of σ
-        same = sum(1 for a, b in zip(names[:-1], names[1:]) if a == b)
+        same = sum(1 for a, b in zip(names[:-1], names[1:], strict=True) if a == b)
         switches -= same
         conn = np.array([connected[self.names[s]] for s in range(len(self.names))])[seg]
         t_c = float(conn.sum()) * self.dt
