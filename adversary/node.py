@@ -24,12 +24,11 @@ import argparse
 import threading
 import time
 
+from adversary.logic import AttackBook
 from phalanx.core import wire
 from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AdversarySettings, add_arguments
-
-from adversary.logic import AttackBook
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -97,7 +96,7 @@ class Adversary:
                 self.now_s = m.t
             ya = self.book.value(m.agent, m.t, m.y)
             active = self.book.active_ids(m.agent, m.t)
-        yc = [a + b for a, b in zip(m.y, ya.tolist())] if active else list(m.y)
+        yc = [a + b for a, b in zip(m.y, ya.tolist(), strict=True)] if active else list(m.y)
         self.pub_m[m.agent].put(wire.encode_fields(wire.MeasuredMsg, agent=m.agent, tick=m.tick, t=m.t, yc=yc,
                                                    attacked=bool(active)))
         # the truth for evaluation: on the sample grid, at the end, and whenever the set of attacks

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 
+from agents.logic import AgentLogic
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.policy import InputPolicy, PolicyConfig
@@ -36,8 +37,6 @@ from phalanx.shell.clock import Latency, Ticker
 from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AgentSettings, add_arguments
-
-from agents.logic import AgentLogic
 
 RESEND_S = 0.05  # lockstep: re-publish this tick's messages when nothing moved for this long
 CATCH_UP_MAX = 1000  # realtime: step at most this many missed ticks; beyond, jump (a stalled process)

@@ -17,14 +17,13 @@ from __future__ import annotations
 import argparse
 import time
 
+from leader.logic import LeaderLogic
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.shell.clock import Ticker
 from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Node
 from phalanx.shell.settings import LeaderSettings, add_arguments
-
-from leader.logic import LeaderLogic
 
 RESEND_S = 0.05
 

@@ -44,7 +44,6 @@ def paper_plant(i: int):
 @pytest.fixture
 def cpu_hog():
     """A busy loop pinned to one core for the test's duration: a slow day on demand."""
-    import os
     import subprocess
     import sys
 

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import PAPER_PARAMS, paper_plant
+
 from phalanx.core.design import certify_compensation, design, invariant_zeros
 from phalanx.core.errors import AssumptionError
 from phalanx.core.scenario import load_scenario, scenario_from_dict
@@ -145,7 +145,7 @@ def test_designed_gains_satisfy_every_check(case1):
     sc = _strip_printed(case1)
     d = design(sc)
     for a in d.agents:
-        A, B, C = a.A, a.B, a.C
+        A, B = a.A, a.B
         assert np.linalg.eigvals(A + B @ a.K1).real.max() < 0
         np.testing.assert_allclose(np.sort(np.linalg.eigvals(A + B @ a.K1).real), sorted(-(1.0 + k) for k in range(a.n)), atol=1e-6)
         np.testing.assert_allclose(a.X @ np.array(sc.leader_dynamics.A0), A @ a.X + B @ a.U, atol=1e-9)

@@ -362,7 +362,7 @@ def _check_recording(path: Path, t_attack: float, t_end: float, rate: float) -> 
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-3000:]
     j = json.loads(out.read_text())
-    pts = [(t, e) for t, e in zip(j["times"], j["E"]) if e is not None and math.isfinite(e) and t <= t_end]
+    pts = [(t, e) for t, e in zip(j["times"], j["E"], strict=True) if e is not None and math.isfinite(e) and t <= t_end]
     assert pts, "no E(t) in the recording"
     say(f"recorded E(t): {_fmt(pts)}")
     t_first = pts[0][0]
@@ -380,7 +380,7 @@ def _check_recording(path: Path, t_attack: float, t_end: float, rate: float) -> 
     miss = _max_miss_ratio(path)
     say(f"largest agent deadline-miss ratio: {miss:.1%}")
     win = [e for t, e in pts if 18.0 <= t <= 20.0]
-    ref_win = [e for t, e in zip(ref.times, ref.E) if 18.0 <= t <= 20.0]
+    ref_win = [e for t, e in zip(ref.times, ref.E, strict=True) if 18.0 <= t <= 20.0]
     assert len(win) > 20, f"too few samples in t = 18..20 s: {len(win)}"
     got, want = sum(win) / len(win), sum(ref_win) / len(ref_win)
     say(f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})")
@@ -398,5 +398,5 @@ def _check_kill(j: dict, t_end: float) -> None:
     # after the kill the other agents' telemetry goes on to the end of the run
     times = j["times"]
     for i in AGENTS[:-1]:
-        seen = [t for t, v in zip(times, j["tracking_error"][str(i)]) if v and v[0] is not None]
+        seen = [t for t, v in zip(times, j["tracking_error"][str(i)], strict=True) if v and v[0] is not None]
         assert seen and seen[-1] >= t_end - 2.0, f"agent {i}'s telemetry stops at {seen[-1:]} (run went to {t_end:.1f} s)"

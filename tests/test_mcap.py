@@ -15,10 +15,9 @@ import orjson
 import pytest
 from mcap.reader import make_reader
 
-from phalanx.core import wire
+from phalanx.core import mcapio, wire
 from phalanx.core.scenario import load_scenario
 from phalanx.core.telemetry import results_from_messages
-from phalanx.core import mcapio
 from recorder import recover, replay, report
 from recorder.synth import messages_of_tick
 
@@ -281,7 +280,7 @@ def test_player_publishes_everything_in_order_as_fast_as_possible(recording):
     out: list[tuple[str, bytes]] = []
     p = replay.Player(tl, lambda t, b: out.append((t, b)), rate=math.inf, loop=False, paused=False)
     p.run()
-    assert out == list(zip(tl.topics, tl.payloads))
+    assert out == list(zip(tl.topics, tl.payloads, strict=True))
     assert p.state()["state"] == "done" and p.state()["published"] == len(tl)
 
 

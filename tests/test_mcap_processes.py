@@ -24,9 +24,8 @@ import orjson
 import pytest
 import zenoh
 
-from phalanx.core import wire
+from phalanx.core import mcapio, wire
 from phalanx.core.scenario import load_scenario
-from phalanx.core import mcapio
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow, pytest.mark.timeout(240)]
 

@@ -37,7 +37,7 @@ def test_schedule_edges_follow_sigma(net):
         assert {(j, i) for j, i, _ in edges} == want
         got = {(li["src"], i) for i, lst in inputs.items() for li in lst}
         assert got == want
-        for i, lst in inputs.items():
+        for lst in inputs.values():
             for li in lst:
                 assert li["state"] == [float(li["src"]), float(tick)]
                 assert li["leader"] == (li["src"] == 0)

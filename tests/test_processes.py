@@ -6,21 +6,20 @@ Timing is never asserted beyond generous timeouts; the numbers live in bench/.
 from __future__ import annotations
 
 import json
-import re
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import orjson
 import pytest
+from procs import ROOT, Harness
 
 from phalanx.core import wire
-from procs import ROOT, Harness
 
 pytestmark = [pytest.mark.processes]
 
@@ -192,8 +191,9 @@ def test_realtime_faults_kill_and_restart_each_role(harness_factory):
     h.wait_until(lambda: h.latest(3).tick > first.tick + 500, 60, "agent 3 runs 5 s")
     # its leader estimate reconverges: ζ_3 against x_0 at the same tick, from the leader's
     # exact solution
-    from phalanx.core.scenario import load_scenario
     import scipy.linalg as sla
+
+    from phalanx.core.scenario import load_scenario
 
     sc = load_scenario("paper-case1")
     A0 = np.array(sc.leader_dynamics.A0)

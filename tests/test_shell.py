@@ -16,7 +16,6 @@ import pytest
 from phalanx.core import wire
 from phalanx.core.errors import DesignError
 from phalanx.core.handoff import design_from_payload, design_payload
-from phalanx.core.scenario import load_scenario
 from phalanx.shell.settings import (
     ROLE_SETTINGS,
     AgentSettings,
@@ -147,7 +146,7 @@ def test_the_design_round_trips_exactly_and_a_stale_one_is_refused(case1_design)
     sc = case1_design.scenario
     faster = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": 0.005})})
     d = design_from_payload(design_payload(case1_design), faster)  # a realtime rate changes dt, not the gains
-    for a, b in zip(case1_design.agents, d.agents):
+    for a, b in zip(case1_design.agents, d.agents, strict=True):
         for f in dataclasses.fields(a):
             x, y = getattr(a, f.name), getattr(b, f.name)
             if isinstance(x, np.ndarray):

@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from phalanx.shell.cli import main
 from phalanx.core.design import design
 from phalanx.core.dynamics import Swarm
-from phalanx.core.scenario import load_scenario
 from phalanx.core.simulate import fit_rate, simulate
+from phalanx.shell.cli import main
 
 METHODS = ("resilient", "paper", "no-compensation", "standard")
 
@@ -92,7 +91,7 @@ def test_converges_to_the_continuous_time_model(case1):
         ys.append(r.y[:, -1])
         errs.append(np.abs(r.y[:, -1] - y_ref).max())
     # zero-order hold of the sampled inputs: the error is first order in dt ...
-    for e1, e2 in zip(errs, errs[1:]):
+    for e1, e2 in zip(errs, errs[1:], strict=False):
         assert 0.45 < e2 / e1 < 0.55, errs
     # ... so Richardson extrapolation of the last two runs lands on the continuous model
     rich = 2 * ys[2] - ys[1]
@@ -241,7 +240,7 @@ def test_cli_simulate_json_and_plots(tmp_path, capsys):
 
 def test_topology_follows_the_schedule(case1_design):
     r = simulate(case1_design, "resilient", duration_s=4.0, sample_s=0.01)
-    topo = dict(zip(np.round(r.times, 2), r.topology))
+    topo = dict(zip(np.round(r.times, 2), r.topology, strict=True))
     assert topo[0.0] == "G1" and topo[1.89] == "G1"
     assert topo[1.9] == "G2" and topo[1.94] == "G2"
     assert topo[1.95] == "G1" and topo[3.95] == "G3"

@@ -31,8 +31,9 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
