@@ -270,8 +270,8 @@ def _swarm_across_two_hosts(hosts: Hosts, secure: Path | None) -> str:
         p = subprocess.run([sys.executable, "-m", "phalanx", *cmd], capture_output=True, text=True, timeout=300, cwd=ROOT)
         assert p.returncode == 0, p.stderr[-3000:]
     got, want = json.loads(rep.read_text()), json.loads(ref.read_text())
-    sim = {round(t, 6): e for t, e in zip(want["times"], want["E"])}
-    pairs = [(t, e, sim[round(t, 6)]) for t, e in zip(got["times"], got["E"]) if round(t, 6) in sim and e is not None]
+    sim = {round(t, 6): e for t, e in zip(want["times"], want["E"], strict=True)}
+    pairs = [(t, e, sim[round(t, 6)]) for t, e in zip(got["times"], got["E"], strict=True) if round(t, 6) in sim and e is not None]
     assert len(pairs) >= 0.9 * len(want["times"]), (len(pairs), len(want["times"]))
     worst = max(abs(e - r) for _, e, r in pairs)
     e0, e_end = pairs[0][1], pairs[-1][1]

@@ -268,7 +268,16 @@ def grant(name: str) -> Grant:
     if r.writes_all_in:
         out["put"].append(_any_run(wire.all_keys(_RUN), r.writes_all_in))
     out["liveliness_query"] += [_any_run(f(_RUN)) for f in r.liveliness_queries]
-    return Grant(name, **{k: _unique(v) for k, v in out.items()})
+    return Grant(
+        name,
+        put=_unique(out["put"]),
+        subscribe=_unique(out["subscribe"]),
+        queryable=_unique(out["queryable"]),
+        query=_unique(out["query"]),
+        token=_unique(out["token"]),
+        liveliness_subscribe=_unique(out["liveliness_subscribe"]),
+        liveliness_query=_unique(out["liveliness_query"]),
+    )
 
 
 def grants(names: Iterable[str]) -> list[Grant]:
