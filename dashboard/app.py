@@ -285,9 +285,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"dashboard: warning: serving on {host}, reachable from other machines", file=sys.stderr, flush=True)
         beat = Heartbeat(settings.heartbeat)
         beat.start()
-        ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
         server = uvicorn.Server(
-            uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=1, lifespan="on", access_log=False, **ssl)
+            uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=1, lifespan="on", access_log=False,
+                           ssl_certfile=str(tls[0]) if tls else None, ssl_keyfile=str(tls[1]) if tls else None)
         )
         try:
             server.run(sockets=[sock])

@@ -139,14 +139,15 @@ class Dash:
 
 
 def get_dash(request: Request) -> Dash:
-    return request.app.state.dash  # type: ignore[no-any-return]
+    dash: Dash = request.app.state.dash
+    return dash
 
 
 DashDep = Annotated[Dash, Depends(get_dash)]
 bearer = HTTPBearer(auto_error=False, description="the token printed at start, or PHALANX_TOKEN")
 
 
-def require_token(dash: DashDep, creds: HTTPAuthorizationCredentials | None = Security(bearer)) -> None:
+def require_token(dash: DashDep, creds: Annotated[HTTPAuthorizationCredentials | None, Security(bearer)]) -> None:
     if creds is None or not creds.credentials:
         raise HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
     if not hmac.compare_digest(creds.credentials.encode(), dash.token.encode()):

@@ -199,8 +199,8 @@ class FakeSwarm:
                             ya[j] += v
                             active[j].append(a["id"])
                 edges = self.sc.topologies[name].edges
-                for e in self.sc.topologies["G1" if "G1" in self.sc.topologies else name].edges + edges:
-                    key = f"{int(e[0])}->{int(e[1])}"
+                for edge in self.sc.topologies["G1" if "G1" in self.sc.topologies else name].edges + edges:
+                    key = f"{int(edge[0])}->{int(edge[1])}"
                     self.delivered.setdefault(key, 0)
                     self.dropped.setdefault(key, 0)
                 on = {f"{int(e[0])}->{int(e[1])}" for e in edges}

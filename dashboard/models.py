@@ -9,12 +9,11 @@ names). Every refusal names the field: ``signal.slope: expected length 2, got 3`
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from phalanx.core.errors import ScenarioError
-from phalanx.core.wire import ReplayCommand
 from phalanx.core.scenario import (
     BiasSignal,
     PolynomialSignal,
@@ -25,6 +24,7 @@ from phalanx.core.scenario import (
     SineSignal,
     check_signal,
 )
+from phalanx.core.wire import ReplayCommand
 
 
 class RequestError(ValueError):
@@ -62,7 +62,7 @@ class _Request(BaseModel):
 
 
 AttackSignalIn = Annotated[
-    Union[RampSignal, BiasSignal, SineSignal, PolynomialSignal, RandomWalkSignal, ReplaySignal],
+    RampSignal | BiasSignal | SineSignal | PolynomialSignal | RandomWalkSignal | ReplaySignal,
     Field(discriminator="kind", description="an attack signal as in the scenario; vectors have length p"),
 ]
 
@@ -139,7 +139,7 @@ class NetworkRequest(_Request):
         return self
 
 
-class ReplayRequest(_Request, ReplayCommand):  # type: ignore[misc]
+class ReplayRequest(_Request, ReplayCommand):
     """POST /api/replay: forwarded to the replayer's queryable ctl/replay (``phalanx replay``);
     the wire model :class:`phalanx.core.wire.ReplayCommand` with the REST bodies' range checks."""
 

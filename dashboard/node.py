@@ -16,19 +16,20 @@ from __future__ import annotations
 import collections
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import orjson
 import zenoh
 
 from dashboard.store import Source, SourceUnavailable, Store
-from phalanx.shell.node import drain_thread
 from phalanx.core.wire import (
     AdversaryCommand,
     AttackMsg,
     BadMessage,
     CommandReply,
     LeaderMsg,
+    Message,
     StatusMsg,
     TelemetryMsg,
     TopologyMsg,
@@ -42,6 +43,7 @@ from phalanx.core.wire import (
     telemetry_key,
     topology_key,
 )
+from phalanx.shell.node import drain_thread
 
 QUEUE_LEN = 200_000
 COALESCE_ABOVE = 1000  # a batch longer than this is coalesced (see DashboardNode._slot)
@@ -134,8 +136,8 @@ class DashboardNode(Source):
     # ---- worker ------------------------------------------------------------------------------
     def _work(self) -> None:
         q, st = self._q, self.store
-        models = {"telemetry": TelemetryMsg, "leader": LeaderMsg, "attack": AttackMsg, "topology": TopologyMsg, "status": StatusMsg}
-        sinks = {
+        models: dict[str, type[Message]] = {"telemetry": TelemetryMsg, "leader": LeaderMsg, "attack": AttackMsg, "topology": TopologyMsg, "status": StatusMsg}
+        sinks: dict[str, Callable[[Any], None]] = {  # each takes the model decoded for its kind
             "telemetry": st.add_telemetry,
             "leader": st.add_leader,
             "attack": st.add_attack,
@@ -149,7 +151,7 @@ class DashboardNode(Source):
             while q:
                 batch.append(q.popleft())
             keep = self._keep(batch) if len(batch) > COALESCE_ABOVE else None
-            for k, (kind, ke, payload, recv_ns) in enumerate(batch):
+            for k, (kind, _ke, payload, recv_ns) in enumerate(batch):
                 if kind.startswith("alive:"):
                     st.set_alive(kind[6:], payload == b"1")
                     continue
@@ -161,10 +163,10 @@ class DashboardNode(Source):
                 except BadMessage:
                     st.count_bad()
                     continue
-                if kind == "telemetry":
-                    st.add_telemetry(msg, recv_ns)  # type: ignore[arg-type]
+                if isinstance(msg, TelemetryMsg):  # kind == "telemetry"
+                    st.add_telemetry(msg, recv_ns)
                 else:
-                    sinks[kind](msg)  # type: ignore[operator]
+                    sinks[kind](msg)
 
     # Overload guard. Batches are a message or two when the worker keeps up; when it falls
     # behind (a replay at 10x, a burst) only the first and the last message per key *and per

@@ -317,14 +317,14 @@ class Store:
                 "tick": self.tick[idx].tolist(),
                 "E": _clean(self.E[idx]),
                 "estimator_error": _clean(self.est[idx]),
-                "errors": {str(a): _clean(self.err[idx, c]) for a, c in zip(ids, cols)},
-                "zeta_errors": {str(a): _clean(self.zerr[idx, c]) for a, c in zip(ids, cols)},
+                "errors": {str(a): _clean(self.err[idx, c]) for a, c in zip(ids, cols, strict=True)},
+                "zeta_errors": {str(a): _clean(self.zerr[idx, c]) for a, c in zip(ids, cols, strict=True)},
                 "attack": None,
             }
             if attack:
                 out["attack"] = {
                     str(a): {"true": _clean(self.ya[idx, c]), "estimated": _clean(self.yah[idx, c])}
-                    for a, c in zip(ids, cols)
+                    for a, c in zip(ids, cols, strict=True)
                 }
             return out
 

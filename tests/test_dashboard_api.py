@@ -335,7 +335,7 @@ def _fill(store: Store, sc, n_ticks: int = 50, dt: float = 0.01):
 def test_series_and_state_carry_the_papers_metrics(client, src, sc):
     want = _fill(src.store, sc)
     s = client.get("/api/series").json()
-    got = dict(zip(s["t"], s["E"]))
+    got = dict(zip(s["t"], s["E"], strict=True))
     assert len(s["t"]) == len(want)  # a sample closes as soon as every follower has reported
     for t, E, est, err in want:
         k = s["t"].index(t)
@@ -358,7 +358,7 @@ def test_series_since_and_downsampling(client, src, sc):
     s = client.get("/api/series", params={"max_points": 10}).json()
     assert len(s["t"]) <= 10 and s["t"] == sorted(s["t"])
     s = client.get("/api/series", params={"min_dt": 0.1}).json()
-    assert all(b - a >= 0.1 - 1e-9 for a, b in zip(s["t"], s["t"][1:]))
+    assert all(b - a >= 0.1 - 1e-9 for a, b in zip(s["t"], s["t"][1:], strict=False))
     s = client.get("/api/series", params={"agents": "2", "attack": True, "max_points": 5}).json()
     assert list(s["errors"]) == ["2"] and list(s["attack"]) == ["2"]
     assert len(s["attack"]["2"]["true"]) == len(s["t"])

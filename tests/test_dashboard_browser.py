@@ -11,7 +11,6 @@ import re
 from pathlib import Path
 
 import pytest
-
 from test_dashboard_swarm import TOKEN, Swarm
 
 CHROMIUM = Path("/usr/bin/chromium")

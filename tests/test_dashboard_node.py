@@ -163,7 +163,7 @@ def test_overload_coalescing_serves_what_every_message_would(tmp_path):
     for k in range(3000):  # 3 s at dt = 1 ms: telemetry every tick, 6 agents, the attack truth
         t = k * 0.001
         for i in sc.follower_ids:
-            v = lambda n: (rng.normal(size=n) * (1 + t)).tolist()  # noqa: E731
+            v = lambda n, t=t: (rng.normal(size=n) * (1 + t)).tolist()  # noqa: E731
             tel = wire.TelemetryMsg(agent=i, tick=k, t=t, method="resilient", y=v(2), yh=v(2), zeta=v(2), xhat=v(3),
                                     ya_hat=v(2), eps_hat=v(1), u=v(1), topology="G1")
             msgs.append(("telemetry", wire.telemetry_key("c", i), wire.encode(tel)))

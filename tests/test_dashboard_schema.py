@@ -10,10 +10,10 @@ from __future__ import annotations
 import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
+from test_dashboard_api import AUTH, TOKEN, FakeSource, _fill
 
 from dashboard.app import create_app
 from phalanx.core.scenario import load_scenario
-from test_dashboard_api import AUTH, TOKEN, FakeSource, _fill
 
 _sc = load_scenario("paper-case1")
 _src = FakeSource(_sc)

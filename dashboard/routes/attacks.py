@@ -7,7 +7,15 @@ from typing import Any
 from fastapi import APIRouter, HTTPException
 
 from dashboard.deps import AUTH, ERR_RESPONSES, DashDep
-from dashboard.models import AttackRequest, AttacksResponse, CommandResponse, CreatedResponse, ErrorResponse, RequestError, check_attack
+from dashboard.models import (
+    AttackRequest,
+    AttacksResponse,
+    CommandResponse,
+    CreatedResponse,
+    ErrorResponse,
+    RequestError,
+    check_attack,
+)
 from dashboard.store import SourceUnavailable
 from phalanx.core.wire import AdversaryCommand, AttackSpec, encode
 
