@@ -94,8 +94,9 @@ class Child:
     def key(self) -> str:
         return f"{self.role}/{self.ident if self.ident is not None else 0}"
 
-    def start(self, env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL)
+    def start(self, env: dict[str, str]) -> subprocess.Popen[bytes]:
+        self.proc = proc = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL)
+        return proc
 
     def poll(self) -> int | None:
         if self.rc is None and self.proc is not None:
@@ -135,7 +136,7 @@ class Collector:
 
     def statuses(self) -> dict[str, wire.StatusMsg]:
         out = {}
-        for key, b in list(self.latest_status.items()):
+        for b in list(self.latest_status.values()):
             try:
                 m = wire.decode(b, wire.StatusMsg)
             except wire.BadMessage:
@@ -304,9 +305,9 @@ def _run(p: Plan) -> int:
         sup = Supervisor(node, p, essential, collector)
         try:
             for c in p.children:
-                c.start(env)
+                proc = c.start(env)
                 extra = f"  http{'s' if s.https else ''}://{s.host}:{s.port}/" if c.role == "dashboard" else ""
-                print(f"  {c.name:<12} pid {c.proc.pid:<8} {' '.join(c.argv[2:4])}{extra}", file=sys.stderr)
+                print(f"  {c.name:<12} pid {proc.pid:<8} {' '.join(c.argv[2:4])}{extra}", file=sys.stderr)
             rc = sup.supervise()
         except SystemExit:
             stopped_by_signal = True
