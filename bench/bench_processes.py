@@ -1,15 +1,18 @@
-"""Benchmark of the swarm as processes, printed as tables (ratios measured side by side).
+"""Benchmark of the swarm as processes, printed as tables (ratios measured side by side, one run).
 
-1. Lockstep ticks/s of Case 1 next to the raw Zenoh floor of the same message path
-   (bench/raw_chain.py: the same processes and messages per tick, no control code).
-2. Realtime: deadline-miss ratio and sensor→controller / neighbour latency p50/p99 at
-   100, 200, 500 and 1000 Hz (Case 1).
-3. Lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario).
+1. floor: lockstep ticks/s of Case 1 next to the raw Zenoh floor of the same message path
+   (bench/raw_chain.py: the same processes and messages per tick, no control code), for each way
+   of receiving: ``old`` (a Python thread per subscription, zenoh-python's default, Phalanx before
+   issue 12), ``direct`` (on Zenoh's receive thread: Phalanx now), ``fifo`` (a Rust FIFO read with
+   recv()); each measured twice, interleaved.
+2. realtime: `phalanx up` at each rate for 20 s: the worst agent's miss ratio, latencies, E(20)
+   against `phalanx simulate --dt 1/rate`; the sustained rate (the highest with < 1 % misses per
+   agent and E(20) within 5 %) against the raw chain; and what --rate auto picks.
+3. cost: the swarm's CPU at 100 Hz (every process, /proc), start-up to the first tick.
+4. scale: lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario).
+5. profile (--profile): py-spy of every process of a 100 Hz run, the top functions (GIL held).
 
-Rates are measured on the ticks after start-up (netem's TopologyMsg arrival times at the bench's
-seed session), so the seconds of imports per process do not count.
-
-    python bench/bench_processes.py [--quick] [--sizes 6,12,24,48] [--rates 100,200,500,1000]
+    python bench/bench_processes.py [--quick] [--skip floor,realtime,cost,scale] [--profile]
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -75,7 +77,7 @@ def _tick(b: bytes) -> int:
         return -1
 
 
-def raw_rate(n_agents: int, ticks: int) -> float:
+def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
     from procs import free_port
 
     port = free_port()
@@ -93,7 +95,7 @@ def raw_rate(n_agents: int, ticks: int) -> float:
         sub = s.declare_subscriber(f"raw/{run}/topology", lambda smp: arrivals.append((_tick(smp.payload.to_bytes()), time.perf_counter())))
         token = s.liveliness().declare_token(f"raw/{run}/alive/bench/0")
         base = [sys.executable, str(ROOT / "bench" / "raw_chain.py")]
-        common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks)]
+        common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks), "--path", path]
         try:
             for i in range(1, n_agents + 1):
                 procs.append(subprocess.Popen(base + ["agent", "--id", str(i), *common]))
@@ -146,12 +148,119 @@ def realtime_stats(rate: float, seconds: float, tmp: Path) -> dict[str, float]:
         h.close()
 
 
+def up_json(tmp: Path, *args: str, timeout: float = 300) -> dict:
+    """`phalanx up paper-case1 ARGS --json` and its object (with the exit code)."""
+    out = tmp / f"up{time.monotonic_ns()}.json"
+    r = subprocess.run([sys.executable, "-m", "phalanx", "up", "paper-case1", *args, "--json", str(out), "--no-dashboard",
+                        "--quiet", "--run", f"b{os.getpid()}{time.monotonic_ns() % 100000}"], capture_output=True, text=True,
+                       timeout=timeout, cwd=ROOT)
+    j = json.loads(out.read_text()) if out.exists() else {}
+    j["_rc"], j["_stderr"] = r.returncode, r.stderr
+    return j
+
+
+def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0) -> dict:
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario
+    from phalanx.core.simulate import simulate
+
+    j = up_json(tmp, "--mode", "realtime", "--rate", str(rate), "--duration", str(seconds))
+    h = j.get("realtime", {})
+    r = h.get("rate_hz", float("nan"))
+    agents = {k: v for k, v in h.get("processes", {}).items() if k.startswith("agent/")}
+    E = [v for v in j.get("E", []) if v is not None]
+    ref = simulate(design(load_scenario("paper-case1")), duration_s=seconds, dt=1 / r)
+    cpu = sum(v.get("cpu_load") or 0.0 for v in h.get("processes", {}).values())
+    med = lambda key, q: float(np.median([a[key][q] for a in agents.values() if key in a])) if agents else float("nan")  # noqa: E731
+    return {
+        "rate": r, "auto": h.get("auto"), "rc": j["_rc"],
+        "miss": max((a["miss_ratio"] for a in agents.values()), default=float("nan")),
+        "E_ratio": (E[-1] / ref.E[-1]) if E else float("nan"), "cpu": cpu,
+        "s2c_p50": med("sensor_to_controller_ms", "p50"), "s2c_p99": med("sensor_to_controller_ms", "p99"),
+        "age_p50": med("input_age_ms", "p50"), "age_p99": med("input_age_ms", "p99"),
+        "startup_s": j.get("run", {}).get("startup_s"),
+    }
+
+
+def _thread_cpu(pid: str) -> dict[str, float]:
+    """CPU seconds per thread name of a process, from /proc."""
+    out: dict[str, float] = {}
+    tck = os.sysconf("SC_CLK_TCK")
+    for t in os.listdir(f"/proc/{pid}/task"):
+        try:
+            st = Path(f"/proc/{pid}/task/{t}/stat").read_text()
+        except OSError:
+            continue
+        name = st[st.index("(") + 1: st.rindex(")")]
+        f = st[st.rindex(")") + 2:].split()
+        out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / tck
+    return out
+
+
+def profile(tmp: Path, seconds: float = 6.0) -> list[str]:
+    """Every process of a 100 Hz run: its CPU (per thread kind, from /proc: the interpreter vs
+    Zenoh's runtime threads) and, from py-spy --gil, where its interpreter time goes."""
+    import shutil
+    from collections import Counter
+
+    spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
+    have_spy = Path(spy).exists()
+    proc = subprocess.Popen([sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "realtime", "--rate", "100",
+                             "--duration", "30", "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rows = ["| process | CPU (% of a core) | interpreter threads / Zenoh threads | top functions holding the GIL (py-spy) |",
+            "|---|---|---|---|"]
+    try:
+        time.sleep(14)
+        kids = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        names = {}
+        for pid in kids + [str(proc.pid)]:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            names[pid] = "up" if pid == str(proc.pid) else cmd[2].decode() + (
+                "/" + cmd[cmd.index(b"--id") + 1].decode() if b"--id" in cmd else "")
+        before = {pid: _thread_cpu(pid) for pid in names}
+        jobs = {}
+        for pid in names:
+            if have_spy:
+                outf = tmp / f"spy-{pid}.txt"
+                jobs[pid] = (outf, subprocess.Popen([spy, "record", "--gil", "--nonblocking", "-r", "500", "-d", str(int(seconds)),
+                                                     "-f", "raw", "-o", str(outf), "-p", pid],
+                                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        after = {pid: _thread_cpu(pid) for pid in names}
+        wall = time.monotonic() - t0
+        total = 0.0
+        for pid, name in sorted(names.items(), key=lambda kv: kv[1]):
+            d = {k: after[pid].get(k, 0.0) - before[pid].get(k, 0.0) for k in after[pid]}
+            py = sum(v for k, v in d.items() if k.split("-")[0] not in ("rx", "tx", "acc", "net", "app"))
+            zn = sum(d.values()) - py
+            total += py + zn
+            top = "-"
+            if pid in jobs:
+                outf, j = jobs[pid]
+                j.wait(60)
+                leaf: Counter[str] = Counter()
+                n_all = 0
+                for line in (outf.read_text().splitlines() if outf.exists() else []):
+                    stack, _, n = line.rpartition(" ")
+                    leaf[stack.split(";")[-1].split(" (")[0]] += int(n)
+                    n_all += int(n)
+                top = ", ".join(f"{f} {100 * c / n_all:.0f} %" for f, c in leaf.most_common(4)) if n_all else "-"
+            rows.append(f"| {name} | {100 * (py + zn) / wall:.1f} | {100 * py / wall:.1f} / {100 * zn / wall:.1f} | {top} |")
+        rows.append(f"| all | {100 * total / wall:.0f} | | |")
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    return rows
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="fewer ticks and seconds")
+    p.add_argument("--quick", action="store_true", help="fewer ticks and rates")
     p.add_argument("--sizes", default="6,12,24,48")
-    p.add_argument("--rates", default="100,200,500,1000")
-    p.add_argument("--skip", default="", help="comma list of sections to skip: floor,realtime,scale")
+    p.add_argument("--rates", default="50,100,150,200,300,500")
+    p.add_argument("--skip", default="", help="comma list of sections to skip: floor,realtime,cost,scale")
+    p.add_argument("--profile", action="store_true", help="also py-spy every process of a 100 Hz run")
     a = p.parse_args()
     import signal
 
@@ -161,24 +270,46 @@ def main() -> int:
     signal.signal(signal.SIGTERM, _stop)
     skip = set(a.skip.split(","))
     ticks = 1500 if a.quick else 4000
-    secs = 4.0 if a.quick else 10.0
     tmp = Path(tempfile.mkdtemp(prefix="phalanx-bench-"))
     print(f"# Phalanx processes benchmark ({os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})", flush=True)
+    raw_new = float("nan")
     if "floor" not in skip:
-        lk = lockstep_rate("paper-case1", 6, ticks, tmp)
-        raw = raw_rate(6, ticks)
-        print("\n## Lockstep, Case 1 (6 agents, 1 leader, netem, adversary)")
-        print(f"{'path':<40} {'ticks/s':>10}")
-        print(f"{'phalanx lockstep':<40} {lk:>10.0f}")
-        print(f"{'raw Zenoh relay chain (no control code)':<40} {raw:>10.0f}")
-        print(f"{'phalanx / raw':<40} {lk / raw:>10.2f}   (target: phalanx >= 1000 ticks/s)", flush=True)
+        runs = {"old": [], "direct": [], "fifo": [], "phalanx": []}
+        for _ in range(2):
+            for path in ("old", "direct", "fifo"):
+                runs[path].append(raw_rate(6, ticks, path))
+            runs["phalanx"].append(lockstep_rate("paper-case1", 6, ticks, tmp))
+        m = {k: float(np.mean(v)) for k, v in runs.items()}
+        raw_new = m["direct"]
+        print(f"\n## Lockstep, Case 1 (6 agents, leader, netem, adversary), load {os.getloadavg()[0]:.1f}")
+        print("| path | ticks/s (two runs) | mean |\n|---|---|---|")
+        for k, label in (("old", "raw chain, old path (a Python thread per subscription)"),
+                         ("direct", "raw chain, new path (callbacks on Zenoh's receive thread)"),
+                         ("fifo", "raw chain, Rust FIFO + recv()"), ("phalanx", "Phalanx lockstep (new path)")):
+            print(f"| {label} | {' / '.join(f'{x:.0f}' for x in runs[k])} | {m[k]:.0f} |")
+        print(f"\nnew raw / old raw = {m['direct'] / m['old']:.2f} (target >= 2); "
+              f"Phalanx / its raw chain = {m['phalanx'] / m['direct']:.2f} (target >= 0.7)", flush=True)
     if "realtime" not in skip:
-        print("\n## Realtime, Case 1 (medians over agents)")
-        print(f"{'rate Hz':>8} {'miss ratio':>11} {'netem miss':>11} {'s→c p50 ms':>11} {'s→c p99 ms':>11} {'nbr p50 ms':>11} {'nbr p99 ms':>11}")
-        for r in [float(x) for x in a.rates.split(",") if x]:
-            st = realtime_stats(r, secs, tmp)
-            print(f"{r:>8.0f} {st['miss_ratio']:>11.3f} {st['netem_miss_ratio']:>11.3f} {st['sensor_to_controller_p50']:>11.3f} "
-                  f"{st['sensor_to_controller_p99']:>11.3f} {st['neighbour_p50']:>11.3f} {st['neighbour_p99']:>11.3f}", flush=True)
+        rates = [float(x) for x in a.rates.split(",") if x] if not a.quick else [100.0, 200.0]
+        print(f"\n## Realtime, Case 1, 20 s per rate (worst agent's misses; medians over agents), load {os.getloadavg()[0]:.1f}")
+        print("| rate Hz | exit | worst miss | E(20)/simulate | s→c p50/p99 ms | input age p50/p99 ms | swarm CPU (cores) |")
+        print("|---|---|---|---|---|---|---|")
+        sustained = 0.0
+        for r in rates + ["auto"]:
+            row = realtime_row(tmp, r)
+            label = f"auto → {row['rate']:g}" if r == "auto" else f"{row['rate']:g}"
+            print(f"| {label} | {row['rc']} | {row['miss']:.3f} | {row['E_ratio']:.3f} | {row['s2c_p50']:.1f} / {row['s2c_p99']:.1f} "
+                  f"| {row['age_p50']:.1f} / {row['age_p99']:.1f} | {row['cpu']:.2f} |", flush=True)
+            if r != "auto" and row["miss"] < 0.01 and abs(row["E_ratio"] - 1) < 0.05:
+                sustained = max(sustained, row["rate"])
+        print(f"\nsustained rate (< 1 % misses, E(20) within 5 %): {sustained:g} Hz"
+              + (f"; / raw chain (new path) = {sustained / raw_new:.2f} (target >= 0.5)" if raw_new == raw_new else ""))
+    if "cost" not in skip:
+        row = realtime_row(tmp, 100.0, seconds=10.0)
+        lock = up_json(tmp, "--duration", "1")
+        print(f"\n## Cost, load {os.getloadavg()[0]:.1f}")
+        print(f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)")
+        print(f"start-up to the first tick (lockstep, from starting the processes): {lock['run']['startup_s']:.2f} s (target <= 5 s)")
     if "scale" not in skip:
         from phalanx.core.generate import random_scenario
 
@@ -191,6 +322,9 @@ def main() -> int:
             t = max(600, ticks // max(1, n // 6))
             rate = lockstep_rate(str(f), n, t, tmp)
             print(f"{n:>7} {n + 3:>10} {rate:>10.0f}", flush=True)
+    if a.profile:
+        print(f"\n## Profile of a 100 Hz run (6 s: /proc per thread, py-spy --gil at 500 Hz), load {os.getloadavg()[0]:.1f}")
+        print("\n".join(profile(tmp)))
     return 0
 
 

@@ -5,8 +5,16 @@ a Phalanx lockstep run, with no control code (no validation, no step, no telemet
     agent i   --estimate/i--> netem (waits for all)  --net/i--> agent i, --netem/topology-->
     leader    --leader/0-->   netem;   leader advances on netem/topology
 
-``python bench/raw_chain.py ROLE --n N --run RUN --connect EP [--id I] [--ticks T]``; the bench
-starts one process per role and agent, like `phalanx up`.
+``python bench/raw_chain.py ROLE --n N --run RUN --connect EP [--id I] [--ticks T] [--path P]``;
+the bench starts one process per role and agent, like `phalanx up`. ``--path`` is how a process
+receives (the message path under test, everything else equal):
+
+- ``old``: a Python callback per subscription, each run on a Python thread of its own by
+  zenoh-python (``indirect=True``, the default), into a ``queue.Queue`` (Phalanx before issue 12);
+- ``direct``: ``handlers.Callback(indirect=False)`` — run on Zenoh's receive thread — into one
+  ``queue.SimpleQueue`` (Phalanx's :class:`phalanx.shell.node.Inbox`);
+- ``fifo``: a Rust ``FifoChannel`` handler read with a blocking ``recv()`` (no Python in Zenoh's
+  receive thread at all); an agent's two inputs through one wildcard subscription.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ import os
 import queue
 import signal
 import sys
+import time
 
 import orjson
 import zenoh
@@ -30,6 +39,7 @@ def main() -> int:
     p.add_argument("--run", required=True)
     p.add_argument("--connect", required=True)
     p.add_argument("--ticks", type=int, default=2000)
+    p.add_argument("--path", choices=["old", "direct", "fifo"], default="old")
     a = p.parse_args()
 
     def stop(*_):
@@ -44,10 +54,37 @@ def main() -> int:
     cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     zenoh.init_log_from_env_or("error")
     root = f"raw/{a.run}"
-    q: queue.Queue = queue.Queue()
+    q: queue.Queue | queue.SimpleQueue = queue.Queue() if a.path == "old" else queue.SimpleQueue()
+    fifos: list = []
 
     def cb(s):
         q.put_nowait((str(s.key_expr), s.payload.to_bytes()))
+
+    def handler():
+        if a.path == "direct":
+            return zenoh.handlers.Callback(cb, indirect=False)
+        return cb
+
+    class Fifo:
+        """recv() over FIFO subscriptions: blocking on the only one, else round-robin polling."""
+
+        def get(self):
+            if len(fifos) == 1:
+                smp = fifos[0].handler.recv()
+                return str(smp.key_expr), smp.payload.to_bytes()
+            while True:
+                for f in fifos:
+                    smp = f.handler.try_recv()
+                    if smp is not None:
+                        return str(smp.key_expr), smp.payload.to_bytes()
+                time.sleep(20e-6)
+
+    def sub(key):
+        if a.path == "fifo":
+            s_ = s.declare_subscriber(key, zenoh.handlers.FifoChannel(4096))
+            fifos.append(s_)
+            return s_
+        return s.declare_subscriber(key, handler())
 
     BLOCK = zenoh.CongestionControl.BLOCK
     with zenoh.open(cfg) as s:
@@ -61,17 +98,22 @@ def main() -> int:
         ids = list(range(1, a.n + 1))
         if a.role == "agent":
             i = a.id
-            subs += [s.declare_subscriber(f"{root}/measured/{i}", cb), s.declare_subscriber(f"{root}/net/{i}", cb)]
+            if a.path == "fifo":  # one channel for both inputs: a wildcard, remote puts only
+                s_ = s.declare_subscriber(f"{root}/*/{i}", zenoh.handlers.FifoChannel(4096), allowed_origin=zenoh.Locality.REMOTE)
+                fifos.append(s_)
+                subs.append(s_)
+            else:
+                subs += [sub(f"{root}/measured/{i}"), sub(f"{root}/net/{i}")]
             ps, pe, pt = pub(f"{root}/sensor/{i}"), pub(f"{root}/estimate/{i}"), pub(f"{root}/telemetry/{i}")
         elif a.role == "adversary":
-            subs.append(s.declare_subscriber(f"{root}/sensor/*", cb))
+            subs.append(sub(f"{root}/sensor/*"))
             pm = {i: pub(f"{root}/measured/{i}") for i in ids}
         elif a.role == "netem":
-            subs += [s.declare_subscriber(f"{root}/estimate/*", cb), s.declare_subscriber(f"{root}/leader/*", cb)]
+            subs += [sub(f"{root}/estimate/*"), sub(f"{root}/leader/*")]
             pn = {i: pub(f"{root}/net/{i}") for i in ids}
             ptop = pub(f"{root}/topology")
         else:
-            subs.append(s.declare_subscriber(f"{root}/topology", cb))
+            subs.append(sub(f"{root}/topology"))
             pl = pub(f"{root}/leader/0")
         token = s.liveliness().declare_token(f"{root}/alive/{a.role}/{a.id}")  # noqa: F841
         # wait for everyone (same barrier as netem's start in a Phalanx run)
@@ -92,6 +134,8 @@ def main() -> int:
             while not want2 <= seen2:
                 seen2.add("/".join(lq2.get().split("/")[-2:]))
             live.undeclare()
+        if a.path == "fifo":
+            q = Fifo()  # type: ignore[assignment]
         payload = {"agent": a.id, "tick": 0, "t": 0.0, "y": [0.123456789, -1.23456789], "zeta": [0.5, -0.25]}
         if a.role == "agent":
             for k in range(a.ticks):
@@ -133,8 +177,6 @@ def main() -> int:
                     key, v = q.get()
                     if key != "alive" and orjson.loads(v)["tick"] == k:
                         break
-        import time
-
         time.sleep(0.3)
         for x in subs:
             x.undeclare()

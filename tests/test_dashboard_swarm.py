@@ -192,6 +192,7 @@ def test_forced_topology_loss_and_resume(resilient):
 
 
 def test_health_sees_every_process_and_the_mode(resilient):
+    resilient.wait_running(0.5)  # (alone, it runs first: wait for the swarm as the others do)
     h = resilient.http.get("/api/health").json()
     assert h["status"] == "ok" and h["mode"] == "realtime"
     for p in ["agent/1", "agent/6", "leader/0", "netem/0", "adversary/0"]:

@@ -124,6 +124,7 @@ def test_up_builds_every_childs_flags_from_its_settings_model(tmp_path, monkeypa
     s = UpSettings.build(scenario="paper-case2", mode="realtime", rate=150.0, duration=3.0, run="r1", seed=4,
                          record=tmp_path / "x.mcap", host="127.0.0.1", port=0)
     plan = up.plan(s, tmp_path)
+    up.write_design(plan)  # up writes it while the other processes start, before the agents
     roles = [c.role for c in plan.children]
     assert roles.count("agent") == 6 and roles.count("leader") == 3 and {"netem", "adversary", "recorder"} <= set(roles)
     for c in plan.children:

@@ -23,24 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from phalanx.core.wire import jsonable
+
 
 def clean_json(v: Any) -> Any:
     """Plain JSON values: arrays to lists, numpy scalars to Python, inf to "inf", NaN to None."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, dict):
-        return {str(k): clean_json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [clean_json(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return clean_json(v.tolist())
-    if isinstance(v, np.floating):
-        return clean_json(float(v))
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
+    return jsonable(v, inf_as_string=True)
 
 
 def complex_pairs(z: np.ndarray) -> list[list[float]]:

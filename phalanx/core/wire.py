@@ -102,7 +102,9 @@ def all_keys(run: str) -> str:
 
 
 class Message(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: a NaN or inf anywhere is a validation error, decided in pydantic-core
+    # (no second walk over the payload in Python)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class SensorMsg(Message):
@@ -289,7 +291,7 @@ def jsonable(v: Any, *, inf_as_string: bool = False, flush_below: float = 0.0) -
             return 0.0 if abs(f) < flush_below else f
         return ("inf" if f > 0 else "-inf") if inf_as_string and not math.isnan(f) else None
     if isinstance(v, dict):
-        return {k: jsonable(x, inf_as_string=inf_as_string, flush_below=flush_below) for k, x in v.items()}
+        return {str(k): jsonable(x, inf_as_string=inf_as_string, flush_below=flush_below) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
         return [jsonable(x, inf_as_string=inf_as_string, flush_below=flush_below) for x in v]
     if isinstance(v, np.bool_):
@@ -356,39 +358,21 @@ M = TypeVar("M", bound=Message)
 
 
 def decode(payload: bytes | bytearray | memoryview, model: type[M]) -> M:
-    """Parse and validate a payload; raises :class:`BadMessage` (never anything else)."""
+    """Parse and validate a payload in one pass (pydantic-core's JSON parser: about half the cost
+    of orjson then model_validate then a finiteness walk); raises :class:`BadMessage` (never
+    anything else): not JSON, not an object, a wrong field, NaN/inf/null where a number belongs."""
     data = bytes(payload)
     if len(data) > MAX_PAYLOAD_BYTES:
         raise BadMessage(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        obj = orjson.loads(data)
-    except orjson.JSONDecodeError as err:
-        raise BadMessage(f"not JSON: {err}") from None
-    if not isinstance(obj, dict):
-        raise BadMessage("not a JSON object")
-    try:
-        msg = model.model_validate(obj)
+        return model.model_validate_json(data)
     except ValidationError as err:
         e = err.errors()[0]
+        if e["type"] == "json_invalid":
+            raise BadMessage(f"not JSON: {e['msg']}") from None
+        if e["type"] in ("model_type", "model_attributes_type") and not e["loc"]:
+            raise BadMessage("not a JSON object") from None
         raise BadMessage(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}") from None
-    for name, value in obj.items():
-        if isinstance(value, list) and not _all_finite(value):
-            raise BadMessage(f"{name}: contains NaN, inf or null")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise BadMessage(f"{name}: not finite")
-    return msg
-
-
-def _all_finite(v: list[Any]) -> bool:
-    for x in v:
-        if isinstance(x, list):
-            if not _all_finite(x):
-                return False
-        elif isinstance(x, dict):
-            continue
-        elif x is None or (isinstance(x, float) and not math.isfinite(x)):
-            return False
-    return True
 
 
 def json_schema(model: type[Message]) -> dict[str, Any]:

@@ -110,12 +110,19 @@ class Collector:
     def __init__(self) -> None:
         self.raw: dict[str, list[bytes]] = defaultdict(list)
         self.latest_status: dict[str, bytes] = {}
+        self.first: dict[str, float] = {}  # tag -> time.monotonic() of its first message
 
     def handler(self, tag: str) -> Any:
         import zenoh
 
-        append = self.raw[tag].append
-        return zenoh.handlers.Callback(lambda sample: append(sample.payload.to_bytes()), indirect=False)
+        lst, first = self.raw[tag], self.first
+
+        def cb(sample: Any) -> None:
+            if not lst:
+                first.setdefault(tag, time.monotonic())
+            lst.append(sample.payload.to_bytes())
+
+        return zenoh.handlers.Callback(cb, indirect=False)
 
     def status_handler(self) -> Any:
         import zenoh
@@ -159,6 +166,7 @@ class Plan:
     seed_ep: str | None
     design_file: Path | None
     max_stable_dt: float = math.inf
+    t_start: float = 0.0  # time.monotonic() when the children were started
 
 
 def plan(s: UpSettings, workdir: Path) -> Plan:
@@ -195,8 +203,7 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     }
     if s.rate == "auto" and s.mode != "realtime":
         raise PhalanxError("--rate auto: only with --mode realtime (lockstep has no rate)")
-    design_file, d = _write_design(ctx, workdir)
-    max_dt = max_stable_dt(d, ctx.method)
+    design_file = workdir / "design.json"  # written by _run while the other processes start
     node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
     node_common.pop("await_for", None)
     if s.mode == "realtime":
@@ -237,18 +244,19 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
                                      sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
                                      **run_common)
         children.append(Child("foxglove", None, py + ["bridge", *fox.argv()]))
-    return Plan(s, ctx, children, own, seed_ep, design_file, max_dt)
+    return Plan(s, ctx, children, own, seed_ep, design_file)
 
 
-def _write_design(ctx: SwarmContext, workdir: Path) -> tuple[Path, Any]:
-    """Design once, here (a violated assumption is one line, exit 2, before anything starts)."""
+def write_design(p: Plan) -> None:
+    """Design once, for every agent (a violated assumption is one line, exit 2); the sampled
+    loop's largest stable dt comes with it."""
     from phalanx.core.design import design
     from phalanx.core.handoff import design_payload
 
-    d = design(ctx.scenario)
-    path = workdir / "design.json"
-    path.write_bytes(design_payload(d))
-    return path, d
+    d = design(p.ctx.scenario)
+    assert p.design_file is not None
+    p.design_file.write_bytes(design_payload(d))
+    p.max_stable_dt = max_stable_dt(d, p.ctx.method)
 
 
 def stability_warning(method: str, dt: float, max_dt: float) -> str | None:
@@ -284,9 +292,10 @@ def _run(p: Plan) -> int:
     with Node(p.own, "up", 0) as node:
         run_id = node.run
         ses = node.session
-        for tag in ("telemetry", "leader", "attack"):
-            node.keep(ses.declare_subscriber(wire.key(run_id, tag, "*"), collector.handler(tag)))
-        node.keep(ses.declare_subscriber(wire.topology_key(run_id), collector.handler("topology")))
+        if s.json_out:  # the run's results: only when asked (receiving them is ~10 % of a core at 100 Hz)
+            for tag in ("telemetry", "leader", "attack"):
+                node.keep(ses.declare_subscriber(wire.key(run_id, tag, "*"), collector.handler(tag)))
+            node.keep(ses.declare_subscriber(wire.topology_key(run_id), collector.handler("topology")))
         node.keep(ses.declare_subscriber(wire.key(run_id, "status", "**"), collector.status_handler()))
         node.ready()
         env = env_for_children()
@@ -294,9 +303,6 @@ def _run(p: Plan) -> int:
         where = p.seed_ep or ",".join(s.connect) or "(Zenoh defaults)"
         # the endpoint others join on (stdout, one line: tools and tests read it)
         print(f"zenoh: {p.seed_ep or ','.join(s.listen) or ','.join(s.connect) or '(Zenoh defaults)'}", flush=True)
-        warn = None if s.rate == "auto" else stability_warning(ctx.method, dt, p.max_stable_dt)
-        if warn:
-            print(f"phalanx up: {warn}", file=sys.stderr)
         print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
               + ((" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {1.0 / dt:g} Hz")
                  if s.mode == "realtime" else f", dt = {dt:g} s")
@@ -304,7 +310,17 @@ def _run(p: Plan) -> int:
               + f"; Zenoh seed {where}", file=sys.stderr)
         sup = Supervisor(node, p, essential, collector)
         try:
-            for c in p.children:
+            p.t_start = time.monotonic()
+            # everything but the agents starts at once; the design is computed meanwhile (seconds of
+            # imports and solves that no longer come before every process), then the agents start
+            later = [c for c in p.children if c.role == "agent"]
+            for c in [c for c in p.children if c.role != "agent"] + [None] + later:
+                if c is None:
+                    write_design(p)
+                    warn = None if s.rate == "auto" else stability_warning(ctx.method, dt, p.max_stable_dt)
+                    if warn:
+                        print(f"phalanx up: {warn}", file=sys.stderr)
+                    continue
                 proc = c.start(env)
                 extra = f"  http{'s' if s.https else ''}://{s.host}:{s.port}/" if c.role == "dashboard" else ""
                 print(f"  {c.name:<12} pid {proc.pid:<8} {' '.join(c.argv[2:4])}{extra}", file=sys.stderr)
@@ -431,17 +447,12 @@ class Supervisor:
         agents = sum(1 for r, _ in snap if r == "agent")
         leaders = sum(1 for r, _ in snap if r == "leader")
         others = ",".join(sorted(r for r, _ in snap if r not in ("agent", "leader", "up")))
-        tel = self.collector.raw["telemetry"]
-        tick = 0
-        if tel:
-            try:
-                tick = wire.decode(tel[-1], wire.TelemetryMsg).tick
-            except wire.BadMessage:
-                pass
+        ticks = [m.tick for n, m in self.collector.statuses().items() if n.startswith("agent/")]
+        tick = max(ticks, default=0)
         total = f"/{int(round(s.duration / dt))}" if s.duration else ""
         state = "waiting for the epoch" if s.mode == "realtime" and self.epoch is None else f"tick {tick}{total} t={tick * dt:.2f} s"
         over = f"  OVERRUN: {', '.join(sorted(self.overrun_said))}" if self.overrun_said else ""
-        return f"[{s.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}  telemetry {len(tel)}{over}"
+        return f"[{s.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}{over}"
 
 
 class ChildCPU:
@@ -540,6 +551,9 @@ def _write_json(p: Plan, collector: Collector, health: dict[str, Any] | None, rc
     res["run"] = {
         "mode": s.mode, "rate_hz": 1.0 / ctx.dt, "telemetry_messages": len(tel), "bad_messages": bad_t,
         "processes": {c.name: c.rc for c in p.children}, "exit_code": rc,
+        # from starting the children to the first tick's telemetry (lockstep: the first tick; realtime:
+        # includes the epoch's wait and, at --rate auto, the probe)
+        "startup_s": (collector.first["telemetry"] - p.t_start) if "telemetry" in collector.first and p.t_start else None,
     }
     if health is not None:
         res["realtime"] = health
