@@ -4,5 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# 100 Hz: what ten Python processes sustain on a 2-core machine (the scenario's dt = 1 ms would ask 1 kHz)
-exec .venv/bin/phalanx up paper-case1 --mode realtime --rate 100 "$@"
+# --rate auto: a short lockstep probe of the swarm decides, at half the tick rate this machine sustains today
+exec .venv/bin/phalanx up paper-case1 --mode realtime --rate auto "$@"

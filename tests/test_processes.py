@@ -150,7 +150,8 @@ def test_overload_is_flagged_and_bounded_with_a_cpu_hog(tmp_path, cpu_hog):
                  "--no-dashboard", "--quiet", "--run", "ov" + str(os.getpid()), timeout=380)
     print("\n".join(line for line in r.stderr.splitlines() if "misses" in line or "overrun" in line))
     assert r.returncode == 3, r.stderr[-3000:]
-    assert re.search(r"overrun: \S+ missed \d+ % of its deadlines .* sustains at most about \d+ Hz", r.stderr)
+    assert re.search(r"overrun: \S+ missed \d+ % of its deadlines in the last 0.5 s: this machine kept about \d+ of its "
+                     r"1000 ticks/s on time", r.stderr)
     a = json.loads(out.read_text())
     health = a["realtime"]
     assert health["overrun"] and health["invalid"]

@@ -432,14 +432,11 @@ class Supervisor:
         for name, m in statuses.items():
             if m.stats.get("overrun", 0.0) >= 1.0 and name not in self.overrun_said:
                 self.overrun_said.add(name)
-                h = realtime_health(statuses, 1.0 / self.p.ctx.dt, self.cpu.load)
-                cpu = m.stats.get("cpu_per_tick_ms")
-                period_ms = 1e3 * self.p.ctx.dt
-                print(f"\nphalanx up: overrun: {name} missed {100 * m.stats.get('window_miss_ratio', 0):.0f} % of its deadlines "
-                      f"in the last 0.5 s" + (f" ({cpu:.2f} ms CPU per {period_ms:g} ms tick)" if cpu is not None else "")
-                      + f"; the swarm needs {h['swarm_cpu_per_tick_ms']:.1f} ms of CPU per tick, so this machine sustains "
-                      f"at most about {h['cpu_bound_hz']:.0f} Hz ({h['cores']} cores), less with the message path's latency: "
-                      f"--rate auto measures it", file=sys.stderr, flush=True)
+                rate = 1.0 / self.p.ctx.dt
+                miss = m.stats.get("window_miss_ratio", 0.0)
+                print(f"\nphalanx up: overrun: {name} missed {100 * miss:.0f} % of its deadlines in the last 0.5 s: "
+                      f"this machine kept about {rate * (1 - miss):.0f} of its {rate:g} ticks/s on time; "
+                      f"--rate auto measures a rate it sustains", file=sys.stderr, flush=True)
 
     def progress(self) -> str:
         s, dt = self.p.settings, self.p.ctx.dt
