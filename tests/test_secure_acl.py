@@ -100,7 +100,6 @@ def test_table_rows_build_their_shown_keys():
     assert "| `measured/<i>` | adversary | agent i, recorder," in table
 
 
-@pytest.mark.skip(reason="enable when README.md carries the generated key table (notes/readme-16.md)")
 def test_readme_key_table_is_generated():
     """The README's "Who publishes what" table is the one phalanx/core/acl.py generates."""
     readme = (ROOT / "README.md").read_text()
