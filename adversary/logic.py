@@ -51,8 +51,12 @@ class Attack:
 
     def describe(self) -> dict[str, Any]:
         return {
-            "id": self.id, "agent": self.agent, "signal": self.signal.model_dump(), "start_s": self.start_s,
-            "stop_s": self.stop_s, "source": self.source,
+            "id": self.id,
+            "agent": self.agent,
+            "signal": self.signal.model_dump(),
+            "start_s": self.start_s,
+            "stop_s": self.stop_s,
+            "source": self.source,
         }
 
 
@@ -102,7 +106,8 @@ class AttackBook:
 
     def active_ids(self, agent: int, t: float) -> list[str]:
         return [
-            a.id for a in self._active_cache.get(agent, [])
+            a.id
+            for a in self._active_cache.get(agent, [])
             if a.start_s - 1e-12 <= t < (np.inf if a.stop_s is None else a.stop_s) - 1e-12
         ]
 
@@ -119,7 +124,9 @@ class AttackBook:
             raise AttackError(str(err)) from None
         for i in spec.agents:
             if i not in self.agents:
-                raise AttackError(f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})")
+                raise AttackError(
+                    f"attack.agents: agent {i} is not a follower (followers: {', '.join(map(str, self.agents))})"
+                )
         series = {}
         if isinstance(signal, ReplaySignal):  # read every recording before anything is registered
             for i in spec.agents:
@@ -156,7 +163,10 @@ class AttackBook:
         return {
             "now_s": now_s,
             "attacks": [
-                {**a.describe(), "active": a.start_s - 1e-12 <= now_s < (np.inf if a.stop_s is None else a.stop_s) - 1e-12}
+                {
+                    **a.describe(),
+                    "active": a.start_s - 1e-12 <= now_s < (np.inf if a.stop_s is None else a.stop_s) - 1e-12,
+                }
                 for a in self.attacks.values()
             ],
         }

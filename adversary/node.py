@@ -97,13 +97,15 @@ class Adversary:
             ya = self.book.value(m.agent, m.t, m.y)
             active = self.book.active_ids(m.agent, m.t)
         yc = [a + b for a, b in zip(m.y, ya.tolist(), strict=True)] if active else list(m.y)
-        self.pub_m[m.agent].put(wire.encode_fields(wire.MeasuredMsg, agent=m.agent, tick=m.tick, t=m.t, yc=yc,
-                                                   attacked=bool(active)))
+        self.pub_m[m.agent].put(
+            wire.encode_fields(wire.MeasuredMsg, agent=m.agent, tick=m.tick, t=m.t, yc=yc, attacked=bool(active))
+        )
         # the truth for evaluation: on the sample grid, at the end, and whenever the set of attacks
         # in force changes (so a short attack is never missed)
         if self.ctx.on_grid(m.tick) or active != self.last_active.get(m.agent):
-            self.pub_a[m.agent].put(wire.encode_fields(wire.AttackMsg, agent=m.agent, tick=m.tick, t=m.t,
-                                                       ya=ya.tolist(), active=active))
+            self.pub_a[m.agent].put(
+                wire.encode_fields(wire.AttackMsg, agent=m.agent, tick=m.tick, t=m.t, ya=ya.tolist(), active=active)
+            )
             self.last_active[m.agent] = active
         self.c["relayed"] += 1
         return m

@@ -106,7 +106,10 @@ class AgentLogic:
         sw, z = self.swarm, self.z
         return wire.encode_fields(
             wire.TelemetryMsg,
-            agent=self.i, tick=k, t=t, method=self.method,
+            agent=self.i,
+            tick=k,
+            t=t,
+            method=self.method,
             y=sw.output(z)[0].tolist(),
             yh=sw.formation_output(z)[0].tolist(),
             zeta=sw.zeta(z)[0].tolist(),

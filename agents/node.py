@@ -51,8 +51,10 @@ def run(args: argparse.Namespace) -> int:
     ctx = SwarmContext.of(settings, with_design=True)
     sc = ctx.scenario
     if settings.id not in sc.follower_ids:
-        raise PhalanxError(f"agent {settings.id}: not a follower of scenario '{sc.name}' "
-                           f"(followers: {', '.join(map(str, sc.follower_ids))})")
+        raise PhalanxError(
+            f"agent {settings.id}: not a follower of scenario '{sc.name}' "
+            f"(followers: {', '.join(map(str, sc.follower_ids))})"
+        )
     return run_node(settings, "agent", settings.id, ctx, serve)
 
 
@@ -104,11 +106,16 @@ class Loop:
     def status(self, k: int, force: bool = False) -> None:
         if self.agent.diverged:
             self.c["diverged"] = self.agent.diverged
-        self.node.status(k, k * self.ctx.dt, load=self.ticker.load if self.ticker else None, stats=self._stats, force=force)
+        self.node.status(
+            k, k * self.ctx.dt, load=self.ticker.load if self.ticker else None, stats=self._stats, force=force
+        )
 
     def _stats(self) -> dict[str, float]:
-        return {**self.lat_sensor.stats("sensor_to_controller"), **self.lat_neigh.stats("neighbour"),
-                **self.input_age.stats("input_age")}
+        return {
+            **self.lat_sensor.stats("sensor_to_controller"),
+            **self.lat_neigh.stats("neighbour"),
+            **self.input_age.stats("input_age"),
+        }
 
     @property
     def agent(self) -> AgentLogic:
@@ -185,8 +192,9 @@ class Loop:
             log(self.node.who, f"joining a running swarm at tick {k}")
         return k
 
-    def _wait_inputs(self, k: int, measured: dict[int, wire.MeasuredMsg], delivered: dict[int, wire.DeliveryMsg],
-                     t_start: float) -> int | None:
+    def _wait_inputs(
+        self, k: int, measured: dict[int, wire.MeasuredMsg], delivered: dict[int, wire.DeliveryMsg], t_start: float
+    ) -> int | None:
         """Wait for y^c(k) and delivery(k), re-publishing on a stall; a missing input times out.
 
         Returns a tick to jump to when netem finished tick k without this agent, else None.
@@ -238,8 +246,11 @@ class Loop:
         node, agent, ctx, s = self.node, self.agent, self.ctx, self.settings
         dt, last = ctx.dt, ctx.last_tick
         ticker = self.ticker = Ticker(epoch, dt)
-        cfg = PolicyConfig(dt, sensor_hold_s=s.sensor_timeout if s.sensor_timeout is not None else 1.0,
-                           hold_innovation=s.hold_innovation)
+        cfg = PolicyConfig(
+            dt,
+            sensor_hold_s=s.sensor_timeout if s.sensor_timeout is not None else 1.0,
+            hold_innovation=s.hold_innovation,
+        )
         policy = self.policy = InputPolicy(cfg, start_s=time.time(), counters=self.c)
         self.epoch = epoch
         self.sent_at: dict[int, float] = {}
@@ -309,7 +320,9 @@ class Loop:
         """Decide tick k's inputs, publish its telemetry on the grid, step."""
         agent, ctx = self.agent, self.ctx
         now = time.time()
-        inp = self.policy.inputs(k, now, agent.predicted_output(), agent.output(), self.node.alive.is_alive("adversary"))
+        inp = self.policy.inputs(
+            k, now, agent.predicted_output(), agent.output(), self.node.alive.is_alive("adversary")
+        )
         j = self.policy.latest_measured_tick
         if j is not None:
             self.input_age.add(now - (self.epoch + j * ctx.dt))

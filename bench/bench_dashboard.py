@@ -75,8 +75,23 @@ def measure(n: int, seconds: float, rate: float, tmp: Path) -> dict:
     with zenoh.open(cfg) as s:
         fake = FakeSwarm(sc, s, run=run, dt=1.0 / rate, rate_hz=rate).start()
         dash = subprocess.Popen(
-            [sys.executable, "-m", "dashboard", ref, "--run", run, "--port", str(hport), "--connect", f"tcp/127.0.0.1:{zport}"],
-            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            [
+                sys.executable,
+                "-m",
+                "dashboard",
+                ref,
+                "--run",
+                run,
+                "--port",
+                str(hport),
+                "--connect",
+                f"tcp/127.0.0.1:{zport}",
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         )
         try:
             dash.stdout.readline()  # "dashboard: http://..."
@@ -139,12 +154,18 @@ def main() -> int:
         for n in [int(x) for x in args.agents.split(",")]:
             rows.append(measure(n, args.seconds, args.rate, Path(tmp)))
     load = os.getloadavg()[0]
-    print(f"dashboard latency and update rate ({args.seconds:g} s per row, {args.rate:g} ticks/s, load avg {load:.1f} on {os.cpu_count()} cores)")
-    print(f"{'agents':>6} {'msg/s in':>9} {'publish->browser p50':>21} {'p99':>8} {'publish->frame p50':>19} "
-          f"{'SSE frames/s':>13} {'page redraws/s':>15} {'E(t) redraws/s':>15} {'n':>5}")
+    print(
+        f"dashboard latency and update rate ({args.seconds:g} s per row, {args.rate:g} ticks/s, load avg {load:.1f} on {os.cpu_count()} cores)"
+    )
+    print(
+        f"{'agents':>6} {'msg/s in':>9} {'publish->browser p50':>21} {'p99':>8} {'publish->frame p50':>19} "
+        f"{'SSE frames/s':>13} {'page redraws/s':>15} {'E(t) redraws/s':>15} {'n':>5}"
+    )
     for r in rows:
-        print(f"{r['agents']:>6} {r['msgs_per_s']:>9.0f} {r['p50_ms']:>18.1f} ms {r['p99_ms']:>5.1f} ms {r['server_p50_ms']:>16.1f} ms "
-              f"{r['frames_hz']:>13.1f} {r['redraws_hz']:>15.1f} {r['E_hz']:>15.1f} {r['samples']:>5}")
+        print(
+            f"{r['agents']:>6} {r['msgs_per_s']:>9.0f} {r['p50_ms']:>18.1f} ms {r['p99_ms']:>5.1f} ms {r['server_p50_ms']:>16.1f} ms "
+            f"{r['frames_hz']:>13.1f} {r['redraws_hz']:>15.1f} {r['E_hz']:>15.1f} {r['samples']:>5}"
+        )
     for r in rows:
         if r["page_errors"]:
             print(f"  {r['agents']} agents: {len(r['page_errors'])} page errors, first: {r['page_errors'][0]}")

@@ -87,8 +87,9 @@ async def _collect(url: str, n: int, timeout_s: float) -> list[int]:
                 d = json.loads(msg)
                 if d["op"] == "advertise":
                     scene = [c for c in d["channels"] if c["topic"].endswith("/scene")]
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": 1, "channelId": scene[0]["id"]}]}))
+                    await ws.send(
+                        json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": scene[0]["id"]}]})
+                    )
             elif msg[0] == 1:
                 _sid, log_ns = struct.unpack_from("<IQ", msg, 1)
                 lat.append(time.time_ns() - log_ns)
@@ -97,23 +98,60 @@ async def _collect(url: str, n: int, timeout_s: float) -> list[int]:
 
 def bridge_latency(ticks: int, rate: float) -> dict:
     port, run = free_port(), "bench-fx"
-    bridge = subprocess.Popen([sys.executable, "-m", "bridge", "--run", run, "--listen", f"tcp/127.0.0.1:{port}",
-                               "--port", "0", "--scenario", "paper-case1", "--quiet"],
-                              env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    bridge = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bridge",
+            "--run",
+            run,
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--port",
+            "0",
+            "--scenario",
+            "paper-case1",
+            "--quiet",
+        ],
+        env=ENV,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         url = bridge.stdout.readline().decode().split()[1]
         time.sleep(1.0)
-        pub = subprocess.Popen([sys.executable, "-m", "recorder.synth", "--run", run, "--connect",
-                                f"tcp/127.0.0.1:{port}", "--ticks", str(ticks), "--dt", "0.001", "--rate", str(rate)],
-                               env=ENV, cwd=ROOT, stdout=subprocess.DEVNULL)
+        pub = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "recorder.synth",
+                "--run",
+                run,
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--ticks",
+                str(ticks),
+                "--dt",
+                "0.001",
+                "--rate",
+                str(rate),
+            ],
+            env=ENV,
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+        )
         lat = asyncio.run(_collect(url, n=ticks // 10 - 20, timeout_s=ticks / rate + 60))
         pub.wait(120)
     finally:
         bridge.terminate()
         bridge.wait(10)
     a = np.array(lat[5:], float) / 1e6  # ms; the first few include the client's start
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)) if a.size else float("nan"),
-            "p99": float(np.percentile(a, 99)) if a.size else float("nan")}
+    return {
+        "n": int(a.size),
+        "p50": float(np.percentile(a, 50)) if a.size else float("nan"),
+        "p99": float(np.percentile(a, 99)) if a.size else float("nan"),
+    }
 
 
 def main() -> int:
@@ -129,18 +167,30 @@ def main() -> int:
     msgs = synthetic(args.ticks)
     for label, shape in (("scenario shape", fx.Shape.of(sc, dt=0.001)), ("learned shape", None)):
         us, n = tap_cost(msgs, "bench", shape)
-        rows.append((f"tap, synthetic run ({label})", f"{us:.2f} µs per received message over parsing "
-                                                      f"({len(msgs)} messages, {n} samples drawn)"))
+        rows.append(
+            (
+                f"tap, synthetic run ({label})",
+                f"{us:.2f} µs per received message over parsing ({len(msgs)} messages, {n} samples drawn)",
+            )
+        )
     if args.lockstep:
         rec = mcapio.open_recording(args.lockstep)
         real = [(m.topic, m.data, m.log_time_ns) for m in rec.messages()]
         us, n = tap_cost(real, rec.run or "default", fx.Shape.of(load_scenario("paper-case1")), reps=2)
-        rows.append(("tap, lockstep recording", f"{us:.2f} µs per received message over parsing "
-                                                f"({len(real)} messages, {n} samples drawn)"))
+        rows.append(
+            (
+                "tap, lockstep recording",
+                f"{us:.2f} µs per received message over parsing ({len(real)} messages, {n} samples drawn)",
+            )
+        )
     lat = bridge_latency(args.ticks, args.bridge_rate)
-    rows.append(("bridge: telemetry at the bridge -> scene at a WebSocket client",
-                 f"p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms ({lat['n']} scenes, synthetic "
-                 f"{args.bridge_rate:g} ticks/s)"))
+    rows.append(
+        (
+            "bridge: telemetry at the bridge -> scene at a WebSocket client",
+            f"p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms ({lat['n']} scenes, synthetic "
+            f"{args.bridge_rate:g} ticks/s)",
+        )
+    )
     w = max(len(a) for a, _ in rows)
     print(f"{'benchmark':<{w}}  result")
     print("-" * (w + 60))

@@ -47,17 +47,53 @@ def record_run(tmp: Path, ticks: int, rate: float, dt: float, run: str) -> dict:
     port = free_port()
     out = tmp / f"{run}.mcap"
     hb = tmp / f"{run}.hb"
-    rec = subprocess.Popen([sys.executable, "-m", "recorder", str(out), "--run", run, "--listen",
-                            f"tcp/127.0.0.1:{port}", "--quiet", "--no-liveliness", "--heartbeat", str(hb)],
-                           env=ENV, cwd=ROOT, stderr=subprocess.DEVNULL)
+    rec = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "recorder",
+            str(out),
+            "--run",
+            run,
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--quiet",
+            "--no-liveliness",
+            "--heartbeat",
+            str(hb),
+        ],
+        env=ENV,
+        cwd=ROOT,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 60
         while not hb.exists() and time.monotonic() < deadline:  # started (imports, session) before counting
             time.sleep(0.05)
         cpu0 = cpu_s(rec.pid)
-        pub = subprocess.run([sys.executable, "-m", "recorder.synth", "--run", run, "--connect", f"tcp/127.0.0.1:{port}",
-                              "--wait-recorder", "--ticks", str(ticks), "--dt", str(dt), "--rate", str(rate)],
-                             env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        pub = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "recorder.synth",
+                "--run",
+                run,
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--wait-recorder",
+                "--ticks",
+                str(ticks),
+                "--dt",
+                str(dt),
+                "--rate",
+                str(rate),
+            ],
+            env=ENV,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         res = json.loads(pub.stdout.splitlines()[-1])
         sent = sum(res["counts"].values())
         deadline = time.monotonic() + 60  # let the recorder drain what it has received
@@ -77,8 +113,13 @@ def record_run(tmp: Path, ticks: int, rate: float, dt: float, run: str) -> dict:
     r = mcapio.open_recording(out)
     got = sum(r.counts.get(k, 0) for k in res["counts"])
     return {
-        "path": out, "offered": rate * 20 if rate else None, "sent": sent, "recorded": got, "lost": sent - got,
-        "msg_s": sent / res["elapsed_s"], "cpu_us_per_msg": 1e6 * cpu / max(got, 1),
+        "path": out,
+        "offered": rate * 20 if rate else None,
+        "sent": sent,
+        "recorded": got,
+        "lost": sent - got,
+        "msg_s": sent / res["elapsed_s"],
+        "cpu_us_per_msg": 1e6 * cpu / max(got, 1),
         "bytes_per_agent_s": out.stat().st_size / (6 * ticks * dt),
         "bytes_per_msg": out.stat().st_size / max(got, 1),
     }
@@ -86,9 +127,27 @@ def record_run(tmp: Path, ticks: int, rate: float, dt: float, run: str) -> dict:
 
 def replay_lateness(path: Path, rate: str, run: str) -> dict:
     stats = path.with_suffix(f".{run}.json")
-    r = subprocess.run([sys.executable, "-m", "phalanx", "replay", str(path), "--rate", rate, "--run", run,
-                        "--no-progress", "--stats-json", str(stats)], env=ENV, cwd=ROOT, capture_output=True,
-                       text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "replay",
+            str(path),
+            "--rate",
+            rate,
+            "--run",
+            run,
+            "--no-progress",
+            "--stats-json",
+            str(stats),
+        ],
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     if r.returncode != 0:
         raise SystemExit(r.stderr)
     return json.loads(stats.read_text())
@@ -101,8 +160,13 @@ def report_throughput(path: Path) -> dict:
     rec = mcapio.open_recording(path)
     _, results, msgs = results_from_recording(rec)
     el = time.perf_counter() - t0
-    return {"messages": msgs.read, "s": el, "msg_s": msgs.read / el, "file_msgs": rec.message_count,
-            "file_msg_s": rec.message_count / el}
+    return {
+        "messages": msgs.read,
+        "s": el,
+        "msg_s": msgs.read / el,
+        "file_msgs": rec.message_count,
+        "file_msg_s": rec.message_count / el,
+    }
 
 
 def main() -> int:
@@ -117,8 +181,13 @@ def main() -> int:
         for rate in (1000, 2500, 0):  # ticks/s offered (x20 msg/s); 0 = as fast as the publisher goes
             r = record_run(tmp, args.ticks, rate, 0.001, f"bench-{rate}")
             label = f"{rate * 20} msg/s offered" if rate else "max offered"
-            rows.append((f"recorder, {label}", f"{r['msg_s']:,.0f} msg/s, lost {r['lost']} of {r['sent']}, "
-                         f"{r['cpu_us_per_msg']:.1f} µs CPU/msg, {r['bytes_per_msg']:.0f} B/msg"))
+            rows.append(
+                (
+                    f"recorder, {label}",
+                    f"{r['msg_s']:,.0f} msg/s, lost {r['lost']} of {r['sent']}, "
+                    f"{r['cpu_us_per_msg']:.1f} µs CPU/msg, {r['bytes_per_msg']:.0f} B/msg",
+                )
+            )
             if r["lost"] == 0 and (best is None or r["msg_s"] > best["msg_s"]):
                 best = r
             if rate == 1000:
@@ -127,25 +196,44 @@ def main() -> int:
         if best:
             rows.append(("recorder sustained with 0 lost", f"{best['msg_s']:,.0f} msg/s"))
         lat = replay_lateness(one_khz, "1", "replay-bench-1")
-        rows.append(("replay lateness at rate 1 (synthetic 20 kmsg/s)",
-                     f"p50 {lat['lateness_ms_p50']:.3f} ms, p99 {lat['lateness_ms_p99']:.3f} ms ({lat['published']} msgs)"))
+        rows.append(
+            (
+                "replay lateness at rate 1 (synthetic 20 kmsg/s)",
+                f"p50 {lat['lateness_ms_p50']:.3f} ms, p99 {lat['lateness_ms_p99']:.3f} ms ({lat['published']} msgs)",
+            )
+        )
         fast = replay_lateness(one_khz, "max", "replay-bench-max")
-        rows.append(("replay as fast as possible (no subscriber)", f"{fast['published'] / fast['elapsed_s']:,.0f} msg/s"))
+        rows.append(
+            ("replay as fast as possible (no subscriber)", f"{fast['published'] / fast['elapsed_s']:,.0f} msg/s")
+        )
         target = Path(args.lockstep) if args.lockstep else one_khz
         if args.lockstep:
             rec = mcapio.open_recording(target)
             dur = rec.duration_s
-            rows.append(("lockstep file: bytes per agent-second of run time",
-                         f"{target.stat().st_size / (6 * float(rec.scenario_dict()['timing']['duration_s'])):,.0f} B "
-                         f"({rec.message_count} msgs, {target.stat().st_size / rec.message_count:.0f} B/msg, "
-                         f"{dur:.1f} s wall)"))
+            rows.append(
+                (
+                    "lockstep file: bytes per agent-second of run time",
+                    f"{target.stat().st_size / (6 * float(rec.scenario_dict()['timing']['duration_s'])):,.0f} B "
+                    f"({rec.message_count} msgs, {target.stat().st_size / rec.message_count:.0f} B/msg, "
+                    f"{dur:.1f} s wall)",
+                )
+            )
             lat = replay_lateness(target, "1", "replay-bench-ls")
-            rows.append(("replay lateness at rate 1 (lockstep file)",
-                         f"p50 {lat['lateness_ms_p50']:.3f} ms, p99 {lat['lateness_ms_p99']:.3f} ms ({lat['published']} msgs)"))
+            rows.append(
+                (
+                    "replay lateness at rate 1 (lockstep file)",
+                    f"p50 {lat['lateness_ms_p50']:.3f} ms, p99 {lat['lateness_ms_p99']:.3f} ms ({lat['published']} msgs)",
+                )
+            )
         if args.lockstep:
             rt = report_throughput(target)
-            rows.append(("report throughput", f"{rt['msg_s']:,.0f} evaluation msg/s ({rt['messages']} in {rt['s']:.2f} s; "
-                         f"{rt['file_msg_s']:,.0f} file msg/s)"))
+            rows.append(
+                (
+                    "report throughput",
+                    f"{rt['msg_s']:,.0f} evaluation msg/s ({rt['messages']} in {rt['s']:.2f} s; "
+                    f"{rt['file_msg_s']:,.0f} file msg/s)",
+                )
+            )
     w = max(len(a) for a, _ in rows)
     print(f"{'benchmark':<{w}}  result")
     print("-" * (w + 60))

@@ -92,7 +92,9 @@ def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
     arrivals: list[tuple[int, float]] = []
     procs = []
     with zenoh.open(cfg) as s:
-        sub = s.declare_subscriber(f"raw/{run}/topology", lambda smp: arrivals.append((_tick(smp.payload.to_bytes()), time.perf_counter())))
+        sub = s.declare_subscriber(
+            f"raw/{run}/topology", lambda smp: arrivals.append((_tick(smp.payload.to_bytes()), time.perf_counter()))
+        )
         token = s.liveliness().declare_token(f"raw/{run}/alive/bench/0")
         base = [sys.executable, str(ROOT / "bench" / "raw_chain.py")]
         common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks), "--path", path]
@@ -142,7 +144,9 @@ def realtime_stats(rate: float, seconds: float, tmp: Path) -> dict[str, float]:
                 vals = [m.stats.get(f"{name}_{q}_ms") for m in st if f"{name}_{q}_ms" in m.stats]
                 out[f"{name}_{q}"] = float(np.median(vals)) if vals else float("nan")
         n = h.status.get("netem/0")
-        out["netem_miss_ratio"] = (n.stats.get("deadline_misses", 0) / max(1, n.stats.get("ticks", 1))) if n else float("nan")
+        out["netem_miss_ratio"] = (
+            (n.stats.get("deadline_misses", 0) / max(1, n.stats.get("ticks", 1))) if n else float("nan")
+        )
         return out
     finally:
         h.close()
@@ -151,9 +155,26 @@ def realtime_stats(rate: float, seconds: float, tmp: Path) -> dict[str, float]:
 def up_json(tmp: Path, *args: str, timeout: float = 300) -> dict:
     """`phalanx up paper-case1 ARGS --json` and its object (with the exit code)."""
     out = tmp / f"up{time.monotonic_ns()}.json"
-    r = subprocess.run([sys.executable, "-m", "phalanx", "up", "paper-case1", *args, "--json", str(out), "--no-dashboard",
-                        "--quiet", "--run", f"b{os.getpid()}{time.monotonic_ns() % 100000}"], capture_output=True, text=True,
-                       timeout=timeout, cwd=ROOT)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "paper-case1",
+            *args,
+            "--json",
+            str(out),
+            "--no-dashboard",
+            "--quiet",
+            "--run",
+            f"b{os.getpid()}{time.monotonic_ns() % 100000}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
     j = json.loads(out.read_text()) if out.exists() else {}
     j["_rc"], j["_stderr"] = r.returncode, r.stderr
     return j
@@ -173,11 +194,16 @@ def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0) -> dict:
     cpu = sum(v.get("cpu_load") or 0.0 for v in h.get("processes", {}).values())
     med = lambda key, q: float(np.median([a[key][q] for a in agents.values() if key in a])) if agents else float("nan")  # noqa: E731
     return {
-        "rate": r, "auto": h.get("auto"), "rc": j["_rc"],
+        "rate": r,
+        "auto": h.get("auto"),
+        "rc": j["_rc"],
         "miss": max((a["miss_ratio"] for a in agents.values()), default=float("nan")),
-        "E_ratio": (E[-1] / ref.E[-1]) if E else float("nan"), "cpu": cpu,
-        "s2c_p50": med("sensor_to_controller_ms", "p50"), "s2c_p99": med("sensor_to_controller_ms", "p99"),
-        "age_p50": med("input_age_ms", "p50"), "age_p99": med("input_age_ms", "p99"),
+        "E_ratio": (E[-1] / ref.E[-1]) if E else float("nan"),
+        "cpu": cpu,
+        "s2c_p50": med("sensor_to_controller_ms", "p50"),
+        "s2c_p99": med("sensor_to_controller_ms", "p99"),
+        "age_p50": med("input_age_ms", "p50"),
+        "age_p99": med("input_age_ms", "p99"),
         "startup_s": j.get("run", {}).get("startup_s"),
     }
 
@@ -191,8 +217,8 @@ def _thread_cpu(pid: str) -> dict[str, float]:
             st = Path(f"/proc/{pid}/task/{t}/stat").read_text()
         except OSError:
             continue
-        name = st[st.index("(") + 1: st.rindex(")")]
-        f = st[st.rindex(")") + 2:].split()
+        name = st[st.index("(") + 1 : st.rindex(")")]
+        f = st[st.rindex(")") + 2 :].split()
         out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / tck
     return out
 
@@ -205,26 +231,68 @@ def profile(tmp: Path, seconds: float = 6.0) -> list[str]:
 
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     have_spy = Path(spy).exists()
-    proc = subprocess.Popen([sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "realtime", "--rate", "100",
-                             "--duration", "30", "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rows = ["| process | CPU (% of a core) | interpreter threads / Zenoh threads | top functions holding the GIL (py-spy) |",
-            "|---|---|---|---|"]
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "paper-case1",
+            "--mode",
+            "realtime",
+            "--rate",
+            "100",
+            "--duration",
+            "30",
+            "--quiet",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    rows = [
+        "| process | CPU (% of a core) | interpreter threads / Zenoh threads | top functions holding the GIL (py-spy) |",
+        "|---|---|---|---|",
+    ]
     try:
         time.sleep(14)
         kids = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
         names = {}
         for pid in kids + [str(proc.pid)]:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-            names[pid] = "up" if pid == str(proc.pid) else cmd[2].decode() + (
-                "/" + cmd[cmd.index(b"--id") + 1].decode() if b"--id" in cmd else "")
+            names[pid] = (
+                "up"
+                if pid == str(proc.pid)
+                else cmd[2].decode() + ("/" + cmd[cmd.index(b"--id") + 1].decode() if b"--id" in cmd else "")
+            )
         before = {pid: _thread_cpu(pid) for pid in names}
         jobs = {}
         for pid in names:
             if have_spy:
                 outf = tmp / f"spy-{pid}.txt"
-                jobs[pid] = (outf, subprocess.Popen([spy, "record", "--gil", "--nonblocking", "-r", "500", "-d", str(int(seconds)),
-                                                     "-f", "raw", "-o", str(outf), "-p", pid],
-                                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                jobs[pid] = (
+                    outf,
+                    subprocess.Popen(
+                        [
+                            spy,
+                            "record",
+                            "--gil",
+                            "--nonblocking",
+                            "-r",
+                            "500",
+                            "-d",
+                            str(int(seconds)),
+                            "-f",
+                            "raw",
+                            "-o",
+                            str(outf),
+                            "-p",
+                            pid,
+                        ],
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    ),
+                )
         t0 = time.monotonic()
         time.sleep(seconds)
         after = {pid: _thread_cpu(pid) for pid in names}
@@ -241,12 +309,14 @@ def profile(tmp: Path, seconds: float = 6.0) -> list[str]:
                 j.wait(60)
                 leaf: Counter[str] = Counter()
                 n_all = 0
-                for line in (outf.read_text().splitlines() if outf.exists() else []):
+                for line in outf.read_text().splitlines() if outf.exists() else []:
                     stack, _, n = line.rpartition(" ")
                     leaf[stack.split(";")[-1].split(" (")[0]] += int(n)
                     n_all += int(n)
                 top = ", ".join(f"{f} {100 * c / n_all:.0f} %" for f, c in leaf.most_common(4)) if n_all else "-"
-            rows.append(f"| {name} | {100 * (py + zn) / wall:.1f} | {100 * py / wall:.1f} / {100 * zn / wall:.1f} | {top} |")
+            rows.append(
+                f"| {name} | {100 * (py + zn) / wall:.1f} | {100 * py / wall:.1f} / {100 * zn / wall:.1f} | {top} |"
+            )
         rows.append(f"| all | {100 * total / wall:.0f} | | |")
     finally:
         proc.terminate()
@@ -283,33 +353,52 @@ def main() -> int:
         raw_new = m["direct"]
         print(f"\n## Lockstep, Case 1 (6 agents, leader, netem, adversary), load {os.getloadavg()[0]:.1f}")
         print("| path | ticks/s (two runs) | mean |\n|---|---|---|")
-        for k, label in (("old", "raw chain, old path (a Python thread per subscription)"),
-                         ("direct", "raw chain, new path (callbacks on Zenoh's receive thread)"),
-                         ("fifo", "raw chain, Rust FIFO + recv()"), ("phalanx", "Phalanx lockstep (new path)")):
+        for k, label in (
+            ("old", "raw chain, old path (a Python thread per subscription)"),
+            ("direct", "raw chain, new path (callbacks on Zenoh's receive thread)"),
+            ("fifo", "raw chain, Rust FIFO + recv()"),
+            ("phalanx", "Phalanx lockstep (new path)"),
+        ):
             print(f"| {label} | {' / '.join(f'{x:.0f}' for x in runs[k])} | {m[k]:.0f} |")
-        print(f"\nnew raw / old raw = {m['direct'] / m['old']:.2f} (target >= 2); "
-              f"Phalanx / its raw chain = {m['phalanx'] / m['direct']:.2f} (target >= 0.7)", flush=True)
+        print(
+            f"\nnew raw / old raw = {m['direct'] / m['old']:.2f} (target >= 2); "
+            f"Phalanx / its raw chain = {m['phalanx'] / m['direct']:.2f} (target >= 0.7)",
+            flush=True,
+        )
     if "realtime" not in skip:
         rates = [float(x) for x in a.rates.split(",") if x] if not a.quick else [100.0, 200.0]
-        print(f"\n## Realtime, Case 1, 20 s per rate (worst agent's misses; medians over agents), load {os.getloadavg()[0]:.1f}")
-        print("| rate Hz | exit | worst miss | E(20)/simulate | s→c p50/p99 ms | input age p50/p99 ms | swarm CPU (cores) |")
+        print(
+            f"\n## Realtime, Case 1, 20 s per rate (worst agent's misses; medians over agents), load {os.getloadavg()[0]:.1f}"
+        )
+        print(
+            "| rate Hz | exit | worst miss | E(20)/simulate | s→c p50/p99 ms | input age p50/p99 ms | swarm CPU (cores) |"
+        )
         print("|---|---|---|---|---|---|---|")
         sustained = 0.0
         for r in rates + ["auto"]:
             row = realtime_row(tmp, r)
             label = f"auto → {row['rate']:g}" if r == "auto" else f"{row['rate']:g}"
-            print(f"| {label} | {row['rc']} | {row['miss']:.3f} | {row['E_ratio']:.3f} | {row['s2c_p50']:.1f} / {row['s2c_p99']:.1f} "
-                  f"| {row['age_p50']:.1f} / {row['age_p99']:.1f} | {row['cpu']:.2f} |", flush=True)
+            print(
+                f"| {label} | {row['rc']} | {row['miss']:.3f} | {row['E_ratio']:.3f} | {row['s2c_p50']:.1f} / {row['s2c_p99']:.1f} "
+                f"| {row['age_p50']:.1f} / {row['age_p99']:.1f} | {row['cpu']:.2f} |",
+                flush=True,
+            )
             if r != "auto" and row["miss"] < 0.01 and abs(row["E_ratio"] - 1) < 0.05:
                 sustained = max(sustained, row["rate"])
-        print(f"\nsustained rate (< 1 % misses, E(20) within 5 %): {sustained:g} Hz"
-              + (f"; / raw chain (new path) = {sustained / raw_new:.2f} (target >= 0.5)" if raw_new == raw_new else ""))
+        print(
+            f"\nsustained rate (< 1 % misses, E(20) within 5 %): {sustained:g} Hz"
+            + (f"; / raw chain (new path) = {sustained / raw_new:.2f} (target >= 0.5)" if raw_new == raw_new else "")
+        )
     if "cost" not in skip:
         row = realtime_row(tmp, 100.0, seconds=10.0)
         lock = up_json(tmp, "--duration", "1")
         print(f"\n## Cost, load {os.getloadavg()[0]:.1f}")
-        print(f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)")
-        print(f"start-up to the first tick (lockstep, from starting the processes): {lock['run']['startup_s']:.2f} s (target <= 5 s)")
+        print(
+            f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)"
+        )
+        print(
+            f"start-up to the first tick (lockstep, from starting the processes): {lock['run']['startup_s']:.2f} s (target <= 5 s)"
+        )
     if "scale" not in skip:
         from phalanx.core.generate import random_scenario
 
@@ -323,7 +412,9 @@ def main() -> int:
             rate = lockstep_rate(str(f), n, t, tmp)
             print(f"{n:>7} {n + 3:>10} {rate:>10.0f}", flush=True)
     if a.profile:
-        print(f"\n## Profile of a 100 Hz run (6 s: /proc per thread, py-spy --gil at 500 Hz), load {os.getloadavg()[0]:.1f}")
+        print(
+            f"\n## Profile of a 100 Hz run (6 s: /proc per thread, py-spy --gil at 500 Hz), load {os.getloadavg()[0]:.1f}"
+        )
         print("\n".join(profile(tmp)))
     return 0
 

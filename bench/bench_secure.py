@@ -25,9 +25,27 @@ DT = 0.001  # paper-case1
 
 def _up(duration: float, extra: list[str], env: dict[str, str]) -> float:
     t0 = time.monotonic()
-    p = subprocess.run([sys.executable, "-m", "phalanx", "up", "paper-case1", "--no-dashboard", "--quiet",
-                        "--duration", repr(duration), "--run", f"bench{os.getpid()}", *extra],
-                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=900)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "paper-case1",
+            "--no-dashboard",
+            "--quiet",
+            "--duration",
+            repr(duration),
+            "--run",
+            f"bench{os.getpid()}",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=900,
+    )
     if p.returncode != 0:
         raise SystemExit(f"phalanx up failed ({p.returncode}):\n{p.stderr[-2000:]}")
     return time.monotonic() - t0
@@ -43,8 +61,9 @@ def main() -> int:
     base["PYTHONPATH"] = str(ROOT)
     with tempfile.TemporaryDirectory() as tmp:
         certs = Path(tmp) / "certs"
-        subprocess.run([sys.executable, "-m", "phalanx", "certs", str(certs)], check=True, capture_output=True,
-                       cwd=ROOT, env=base)
+        subprocess.run(
+            [sys.executable, "-m", "phalanx", "certs", str(certs)], check=True, capture_output=True, cwd=ROOT, env=base
+        )
         variants = {
             "plain TCP": ([], base),
             "--secure (mTLS + ACL + denial log)": (["--secure", str(certs)], base),

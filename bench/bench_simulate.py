@@ -151,13 +151,18 @@ def bench_case1(quick: bool) -> None:
     t_same = w_a * (T / T_a)
     y_ref, _ = sampled_data_by_solve_ivp(d, T_a, dt, method="DOP853", rtol=1e-12, atol=1e-13)
     gaps = {}
-    for name, kw in (("events", {"stepper": "events"}), ("ticks", {"stepper": "ticks"}),
-                     ("rk4", {"stepper": "ticks", "integrator": "rk4"})):
+    for name, kw in (
+        ("events", {"stepper": "events"}),
+        ("ticks", {"stepper": "ticks"}),
+        ("rk4", {"stepper": "ticks", "integrator": "rk4"}),
+    ):
         gaps[name] = np.abs(simulate(d, "resilient", duration_s=T_a, dt=dt, **kw).y[:, -1] - y_ref).max()
     gaps["rk45"] = np.abs(y_a - y_ref).max()
 
-    print(f"\nCase 1, resilient, {T:g} s, dt = 1 ms (6 agents, {n_ticks} ticks); load average "
-          + " ".join(f"{v:.2f}" for v in os.getloadavg()))
+    print(
+        f"\nCase 1, resilient, {T:g} s, dt = 1 ms (6 agents, {n_ticks} ticks); load average "
+        + " ".join(f"{v:.2f}" for v in os.getloadavg())
+    )
     print(f"{'integrator':<62} {'wall (s)':>9} {'vs events':>10} {'max |Δy| at 1 s [c]':>20}")
     rows = [
         ("Phalanx events: exact ZOH, cached powers between events", t_ev, gaps["events"]),
@@ -167,8 +172,10 @@ def bench_case1(quick: bool) -> None:
     ]
     for name, t, gap in rows:
         print(f"{name:<62} {t:9.3f} {t / t_ev:9.1f}x {gap:20.2e}")
-    print(f"{'solve_ivp RK45 rtol 1e-8, continuous-time model [b]':<62} {t_cont:9.3f} {t_cont / t_ev:9.1f}x "
-          f"{gap_cont:17.2e} [b]")
+    print(
+        f"{'solve_ivp RK45 rtol 1e-8, continuous-time model [b]':<62} {t_cont:9.3f} {t_cont / t_ev:9.1f}x "
+        f"{gap_cont:17.2e} [b]"
+    )
     print("[a] measured over the first 1 s and scaled to the horizon.")
     print("[b] distance at the horizon of the sampled-data model (events) from continuous time: the O(dt) hold effect.")
     print("[c] against the sampled-data model solved by DOP853, rtol 1e-12, one solve per tick, at 1 s.")
@@ -178,8 +185,10 @@ def bench_scale(quick: bool) -> None:
     sizes = (10, 100) if quick else (10, 100, 1000)
     T = 2.0 if quick else 20.0
     print(f"\nScale: random heterogeneous agents, resilient, {T:g} s at dt = 1 ms")
-    print(f"{'agents':>7} {'design (s)':>11} {'simulate (s)':>13} {'stepper':>8} {'agent-steps/s':>15} "
-          f"{'µs per agent-step':>18}")
+    print(
+        f"{'agents':>7} {'design (s)':>11} {'simulate (s)':>13} {'stepper':>8} {'agent-steps/s':>15} "
+        f"{'µs per agent-step':>18}"
+    )
     for n in sizes:
         sc = random_scenario(n, seed=1, duration_s=T)
         t0 = time.perf_counter()
@@ -189,8 +198,10 @@ def bench_scale(quick: bool) -> None:
         r = simulate(d, "resilient", duration_s=T)
         t_sim = time.perf_counter() - t0
         steps = n * int(round(T / 1e-3))
-        print(f"{n:7d} {t_design:11.2f} {t_sim:13.2f} {r.extra['stepper']:>8} {steps / t_sim:15.3g} "
-              f"{1e6 * t_sim / steps:18.3f}")
+        print(
+            f"{n:7d} {t_design:11.2f} {t_sim:13.2f} {r.extra['stepper']:>8} {steps / t_sim:15.3g} "
+            f"{1e6 * t_sim / steps:18.3f}"
+        )
     print("load average " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 

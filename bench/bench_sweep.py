@@ -58,7 +58,8 @@ def run_sweep(f: Path, out: Path, *extra: str) -> tuple[float, float, str, float
     t0 = time.perf_counter()
     p = subprocess.run(
         [sys.executable, "-m", "phalanx.shell.cli", "sweep", str(f), "--out", str(out), *extra],
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     wall = time.perf_counter() - t0
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -106,28 +107,39 @@ def main() -> None:
         report_engines(tmp, runs, T, args.repeat, locs, rays, starts)
     if args.part != "engines":
         report_workers(tmp, T, args.quick, args.repeat)
-    print(f"\nload average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}; after: "
-          + " ".join(f"{v:.2f}" for v in os.getloadavg()) + f" ({os.cpu_count()} cores)")
+    print(
+        f"\nload average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}; after: "
+        + " ".join(f"{v:.2f}" for v in os.getloadavg())
+        + f" ({os.cpu_count()} cores)"
+    )
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def report_engines(tmp: Path, runs: int, T: float, repeat: int, locs: list[float], rays: list[float],
-                   starts: list[float]) -> None:
+def report_engines(
+    tmp: Path, runs: int, T: float, repeat: int, locs: list[float], rays: list[float], starts: list[float]
+) -> None:
     t_local, t_ray, ray0 = min(locs), min(rays), min(starts)
     same = (tmp / "local" / "results.csv").read_bytes() == (tmp / "ray" / "results.csv").read_bytes()
-    print(f"\n{runs}-run Case 1 sweep, resilient, {T:g} s at dt = 1 ms each, one design; 2 workers; "
-          f"best of {repeat} alternated runs")
+    print(
+        f"\n{runs}-run Case 1 sweep, resilient, {T:g} s at dt = 1 ms each, one design; 2 workers; "
+        f"best of {repeat} alternated runs"
+    )
     print(f"{'engine':<34} {'wall (s)':>9} {'runs/s':>8} {'vs local':>9}   all runs (s)")
-    print(f"{'local process pool (end to end)':<34} {t_local:9.1f} {runs / t_local:8.1f} {'1.00x':>9}   "
-          + ", ".join(f"{v:.1f}" for v in locs))
-    print(f"{'Ray, local instance (end to end)':<34} {t_ray:9.1f} {runs / t_ray:8.1f} {t_ray / t_local:8.2f}x   "
-          + ", ".join(f"{v:.1f}" for v in rays))
-    print(f"{'  of which Ray start + first tasks':<34} {ray0:9.1f} {'':>8} {'':>9}   "
-          + ", ".join(f"{v:.1f}" for v in starts))
+    print(
+        f"{'local process pool (end to end)':<34} {t_local:9.1f} {runs / t_local:8.1f} {'1.00x':>9}   "
+        + ", ".join(f"{v:.1f}" for v in locs)
+    )
+    print(
+        f"{'Ray, local instance (end to end)':<34} {t_ray:9.1f} {runs / t_ray:8.1f} {t_ray / t_local:8.2f}x   "
+        + ", ".join(f"{v:.1f}" for v in rays)
+    )
+    print(
+        f"{'  of which Ray start + first tasks':<34} {ray0:9.1f} {'':>8} {'':>9}   "
+        + ", ".join(f"{v:.1f}" for v in starts)
+    )
     t_warm = t_ray - ray0
     print(f"{'Ray without its start-up':<34} {t_warm:9.1f} {runs / t_warm:8.1f} {t_warm / t_local:8.2f}x")
     print(f"identical tables (results.csv byte for byte): {same}")
-
 
 
 def report_workers(tmp: Path, T: float, quick: bool, repeat: int) -> None:
@@ -138,18 +150,24 @@ def report_workers(tmp: Path, T: float, quick: bool, repeat: int) -> None:
         for w in (1, 2):
             _, wall, _, cpu = run_sweep(small, tmp / f"w{w}", "--engine", "local", "--workers", str(w), "--quiet")
             own[w].append((wall, cpu))
-    print(f"\nThroughput per worker, local engine, {n_small} runs of {T:g} s (the sweep's own wall: engine start "
-          f"to table; CPU: every process of the sweep, user + system), best of {repeat}")
-    print(f"{'workers':>7} {'sweep (s)':>10} {'runs/s':>8} {'runs/s/worker':>14} {'vs 1 worker':>12} "
-          f"{'CPU ms/run':>11} {'vs 1 worker':>12}   all runs (s)")
+    print(
+        f"\nThroughput per worker, local engine, {n_small} runs of {T:g} s (the sweep's own wall: engine start "
+        f"to table; CPU: every process of the sweep, user + system), best of {repeat}"
+    )
+    print(
+        f"{'workers':>7} {'sweep (s)':>10} {'runs/s':>8} {'runs/s/worker':>14} {'vs 1 worker':>12} "
+        f"{'CPU ms/run':>11} {'vs 1 worker':>12}   all runs (s)"
+    )
     base = n_small / min(v[0] for v in own[1])
     cpu1 = min(v[1] for v in own[1]) / n_small
     for w in (1, 2):
         best = min(v[0] for v in own[w])
         cpu = min(v[1] for v in own[w]) / n_small
         per = n_small / best / w
-        print(f"{w:7d} {best:10.1f} {n_small / best:8.1f} {per:14.1f} {per / base:11.2f}x {1e3 * cpu:11.1f} "
-              f"{cpu1 / cpu:11.2f}x   " + ", ".join(f"{v[0]:.1f}" for v in own[w]))
+        print(
+            f"{w:7d} {best:10.1f} {n_small / best:8.1f} {per:14.1f} {per / base:11.2f}x {1e3 * cpu:11.1f} "
+            f"{cpu1 / cpu:11.2f}x   " + ", ".join(f"{v[0]:.1f}" for v in own[w])
+        )
     print("(CPU per run does not depend on the other engineers' load: flat means the workers do not slow each other)")
 
 

@@ -99,7 +99,9 @@ def main() -> int:
         if a.role == "agent":
             i = a.id
             if a.path == "fifo":  # one channel for both inputs: a wildcard, remote puts only
-                s_ = s.declare_subscriber(f"{root}/*/{i}", zenoh.handlers.FifoChannel(4096), allowed_origin=zenoh.Locality.REMOTE)
+                s_ = s.declare_subscriber(
+                    f"{root}/*/{i}", zenoh.handlers.FifoChannel(4096), allowed_origin=zenoh.Locality.REMOTE
+                )
                 fifos.append(s_)
                 subs.append(s_)
             else:
@@ -121,7 +123,9 @@ def main() -> int:
             seen: set[str] = set()
             want = {f"agent/{i}" for i in ids} | {"leader/0", "adversary/0", "bench/0"}
             lq: queue.Queue = queue.Queue()
-            live = s.liveliness().declare_subscriber(f"{root}/alive/**", lambda smp: lq.put_nowait(str(smp.key_expr)), history=True)
+            live = s.liveliness().declare_subscriber(
+                f"{root}/alive/**", lambda smp: lq.put_nowait(str(smp.key_expr)), history=True
+            )
             while not want <= seen:
                 seen.add("/".join(lq.get().split("/")[-2:]))
             live.undeclare()
@@ -130,7 +134,9 @@ def main() -> int:
             seen2: set[str] = set()
             want2 = {"netem/0", "adversary/0"}
             lq2: queue.Queue = queue.Queue()
-            live = s.liveliness().declare_subscriber(f"{root}/alive/**", lambda smp: lq2.put_nowait(str(smp.key_expr)), history=True)
+            live = s.liveliness().declare_subscriber(
+                f"{root}/alive/**", lambda smp: lq2.put_nowait(str(smp.key_expr)), history=True
+            )
             while not want2 <= seen2:
                 seen2.add("/".join(lq2.get().split("/")[-2:]))
             live.undeclare()

@@ -72,8 +72,12 @@ def run(args: argparse.Namespace) -> int:
         server.stop()
         raise PhalanxError(f"--host {host} --port {port}: cannot serve ({err.strerror or err})") from None
     channels = {
-        spec.topic: foxglove.Channel(spec.topic, message_encoding="json", context=ctx, schema=foxglove.Schema(
-            name=spec.schema_name, encoding="jsonschema", data=orjson.dumps(spec.schema)))
+        spec.topic: foxglove.Channel(
+            spec.topic,
+            message_encoding="json",
+            context=ctx,
+            schema=foxglove.Schema(name=spec.schema_name, encoding="jsonschema", data=orjson.dumps(spec.schema)),
+        )
         for spec in logic.channels()
     }
     door.start()
@@ -96,8 +100,7 @@ class FrontDoor:
     def __init__(self, host: str, port: int, upstream_port: int):
         self.upstream_port = upstream_port
         self.loop = asyncio.new_event_loop()
-        self.server = self.loop.run_until_complete(
-            asyncio.start_server(self._client, host, port, limit=MAX_HEAD_BYTES))
+        self.server = self.loop.run_until_complete(asyncio.start_server(self._client, host, port, limit=MAX_HEAD_BYTES))
         self.port = int(self.server.sockets[0].getsockname()[1])
         self.thread = threading.Thread(target=self.loop.run_forever, name="front-door", daemon=True)
 
@@ -167,8 +170,11 @@ def serve(node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bo
     def on_alive(sample: Any) -> None:  # into the same queue as the data, in order
         put(("alive", str(sample.key_expr), b"1" if sample.kind == alive_kind else b"", time.time_ns()))
 
-    node.keep(node.session.liveliness().declare_subscriber(
-        wire.key(run, "alive", "**"), zenoh.handlers.Callback(on_alive, indirect=False), history=True))
+    node.keep(
+        node.session.liveliness().declare_subscriber(
+            wire.key(run, "alive", "**"), zenoh.handlers.Callback(on_alive, indirect=False), history=True
+        )
+    )
     node.ready()
     if not quiet:
         log(node.who, f"serving {wire.key(run, '**')} as {len(channels)} Foxglove channels")
@@ -177,8 +183,9 @@ def serve(node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bo
         first = node.inbox.get(0.2)
         items = ([first] if first is not None else []) + node.inbox.drain()
         for tag, key, payload, recv_ns in items:
-            outs = (logic.liveliness(key, bool(payload), recv_ns) if tag == "alive"
-                    else logic.handle(key, payload, recv_ns))
+            outs = (
+                logic.liveliness(key, bool(payload), recv_ns) if tag == "alive" else logic.handle(key, payload, recv_ns)
+            )
             for o in outs:
                 channels[o.topic].log(o.data, log_time=o.log_ns)
         if logic.wants_listing() and time.monotonic() - last_listing > LISTING_EVERY_S:
@@ -191,8 +198,9 @@ def serve(node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bo
 
 def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
     try:
-        for reply in session.get(wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}),
-                                 timeout=timeout_s):
+        for reply in session.get(
+            wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}), timeout=timeout_s
+        ):
             if reply.ok is not None:
                 msg = wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
                 return msg.data if msg.ok else None

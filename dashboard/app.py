@@ -97,7 +97,13 @@ class BodyLimit:
 
     async def _refuse(self, send: Callable) -> None:
         body = orjson.dumps({"detail": f"request body exceeds {self.max_bytes} bytes", "field": None})
-        await send({"type": "http.response.start", "status": 413, "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 
@@ -271,7 +277,10 @@ def run(args: argparse.Namespace) -> int:
     with DashboardNode(store, cfg, run=settings.run, mode=settings.mode) as node:
         loopback = host in ("127.0.0.1", "::1", "localhost")
         app = create_app(
-            sc, node, token=token, stopping=lambda: server is not None and server.should_exit,
+            sc,
+            node,
+            token=token,
+            stopping=lambda: server is not None and server.should_exit,
             allowed_hosts=["127.0.0.1", "localhost", "[::1]", "::1"] if loopback else None,
             secure=settings.secure is not None,
         )
@@ -286,8 +295,15 @@ def run(args: argparse.Namespace) -> int:
         beat = Heartbeat(settings.heartbeat)
         beat.start()
         server = uvicorn.Server(
-            uvicorn.Config(app, log_level="warning", timeout_graceful_shutdown=1, lifespan="on", access_log=False,
-                           ssl_certfile=str(tls[0]) if tls else None, ssl_keyfile=str(tls[1]) if tls else None)
+            uvicorn.Config(
+                app,
+                log_level="warning",
+                timeout_graceful_shutdown=1,
+                lifespan="on",
+                access_log=False,
+                ssl_certfile=str(tls[0]) if tls else None,
+                ssl_keyfile=str(tls[1]) if tls else None,
+            )
         )
         try:
             server.run(sockets=[sock])

@@ -114,7 +114,9 @@ class Dash:
         """Per process, the access-control denials and refused TLS connections it counted."""
         store = self.store
         with store.lock:
-            out = {n: {k: int(m.counters[k]) for k in DENIAL_COUNTERS if k in m.counters} for n, m in store.status.items()}
+            out = {
+                n: {k: int(m.counters[k]) for k in DENIAL_COUNTERS if k in m.counters} for n, m in store.status.items()
+            }
         if self.secure:
             from phalanx.shell.secure import denial_log
 
@@ -129,8 +131,15 @@ class Dash:
             tp = store.topology
         if tp is None:
             return TopologyState(name=None, mode=None)
-        return TopologyState(name=tp.topology, mode=tp.mode, tick=tp.tick, edges=tp.edges, delivered=tp.delivered,
-                             dropped=tp.dropped, loss=tp.loss)
+        return TopologyState(
+            name=tp.topology,
+            mode=tp.mode,
+            tick=tp.tick,
+            edges=tp.edges,
+            delivered=tp.delivered,
+            dropped=tp.dropped,
+            loss=tp.loss,
+        )
 
     def active_map(self) -> dict[str, list[str]]:
         store = self.store

@@ -51,7 +51,16 @@ from phalanx.core.wire import (
 class FakeSwarm:
     """Publishes a made-up run of scenario ``sc`` at ``rate_hz`` ticks per wall second."""
 
-    def __init__(self, sc: Scenario, session: zenoh.Session, *, run: str, dt: float = 0.01, rate_hz: float = 100.0, method: str = "resilient"):
+    def __init__(
+        self,
+        sc: Scenario,
+        session: zenoh.Session,
+        *,
+        run: str,
+        dt: float = 0.01,
+        rate_hz: float = 100.0,
+        method: str = "resilient",
+    ):
         self.sc, self.s, self.run, self.dt, self.rate_hz, self.method = sc, session, run, dt, rate_hz, method
         self.ids = sc.follower_ids
         self.p = len(sc.leader_dynamics.C0)
@@ -129,7 +138,14 @@ class FakeSwarm:
                 ident = f"a{next(self._ids)}"
                 start = a.start_s if a.start_s is not None else t
                 stop = start + a.duration_s if a.duration_s is not None else None
-                self.attacks[ident] = {"id": ident, "agents": a.agents, "signal": a.signal, "start_s": start, "stop_s": stop, "_eval": SignalEval(sig, self.p)}
+                self.attacks[ident] = {
+                    "id": ident,
+                    "agents": a.agents,
+                    "signal": a.signal,
+                    "start_s": start,
+                    "stop_s": stop,
+                    "_eval": SignalEval(sig, self.p),
+                }
                 return self._reply(query, CommandReply(ok=True, data={"id": ident}))
             if cmd.op == "stop":
                 if cmd.id not in self.attacks:
@@ -164,7 +180,10 @@ class FakeSwarm:
                 self.loss = cmd.p or 0.0
             elif cmd.op == "heal":
                 self.partition, self.loss = None, 0.0
-            return self._reply(query, CommandReply(ok=True, data={"topology": self._topology(), "forced": self.forced, "loss": self.loss}))
+            return self._reply(
+                query,
+                CommandReply(ok=True, data={"topology": self._topology(), "forced": self.forced, "loss": self.loss}),
+            )
 
     def _topology(self) -> str:
         return self.forced or self.schedule.topology_at(self.tick)
@@ -175,7 +194,12 @@ class FakeSwarm:
         next_t = time.perf_counter()
         run, ids, p, dt = self.run, self.ids, self.p, self.dt
         N = len(ids)
-        h = np.array([[10 * math.cos(2 * math.pi * k / N), 10 * math.sin(2 * math.pi * k / N)][:p] + [0.0] * max(0, p - 2) for k in range(N)])
+        h = np.array(
+            [
+                [10 * math.cos(2 * math.pi * k / N), 10 * math.sin(2 * math.pi * k / N)][:p] + [0.0] * max(0, p - 2)
+                for k in range(N)
+            ]
+        )
         e0 = np.array([[0.5 + 0.1 * k, -0.3][:p] + [0.0] * max(0, p - 2) for k in range(N)])
         while not self.stop.is_set():
             k = self.tick
@@ -219,13 +243,27 @@ class FakeSwarm:
                 e = e0 * math.exp(-t) + 0.2 * (ya - self._yah)
             y = h + yl + e
             for ld in self.sc.leader_ids:
-                self._pub(leader_key(run, ld)).put(encode(LeaderMsg(leader=ld, tick=k, t=t, x=x.tolist(), y=yl.tolist())))
+                self._pub(leader_key(run, ld)).put(
+                    encode(LeaderMsg(leader=ld, tick=k, t=t, x=x.tolist(), y=yl.tolist()))
+                )
             for j, i in enumerate(ids):
-                self._pub(attack_key(run, i)).put(encode(AttackMsg(agent=i, tick=k, t=t, ya=ya[j].tolist(), active=active[j])))
+                self._pub(attack_key(run, i)).put(
+                    encode(AttackMsg(agent=i, tick=k, t=t, ya=ya[j].tolist(), active=active[j]))
+                )
             for j, i in enumerate(ids):
                 msg = TelemetryMsg(
-                    agent=i, tick=k, t=t, method=self.method, y=y[j].tolist(), yh=h[j].tolist(), zeta=x.tolist(),
-                    xhat=[0.0, 0.0], ya_hat=self._yah[j].tolist(), eps_hat=[0.0] * p, u=[0.0], topology=name,
+                    agent=i,
+                    tick=k,
+                    t=t,
+                    method=self.method,
+                    y=y[j].tolist(),
+                    yh=h[j].tolist(),
+                    zeta=x.tolist(),
+                    xhat=[0.0, 0.0],
+                    ya_hat=self._yah[j].tolist(),
+                    eps_hat=[0.0] * p,
+                    u=[0.0],
+                    topology=name,
                 )
                 if j == 0:
                     self.publish_ns[k] = time.time_ns()
@@ -235,7 +273,11 @@ class FakeSwarm:
                 self._pub(telemetry_key(run, i)).put(encode(msg))
             mode = "forced" if self.forced else ("partition" if self.partition else "schedule")
             self._pub(topology_key(run)).put(
-                encode(TopologyMsg(tick=k, t=t, topology=name, mode=mode, edges=edges, delivered=delivered, dropped=dropped))
+                encode(
+                    TopologyMsg(
+                        tick=k, t=t, topology=name, mode=mode, edges=edges, delivered=delivered, dropped=dropped
+                    )
+                )
             )
             self.tick += 1
             next_t += period

@@ -74,7 +74,9 @@ class AttackRequest(_Request):
         extra="forbid",
         allow_inf_nan=False,
         json_schema_extra={
-            "examples": [{"agents": [2, 5], "signal": {"kind": "ramp", "slope": [0.1, 0.2]}, "start_s": None, "duration_s": 10}]
+            "examples": [
+                {"agents": [2, 5], "signal": {"kind": "ramp", "slope": [0.1, 0.2]}, "start_s": None, "duration_s": 10}
+            ]
         },
     )
 
@@ -91,7 +93,9 @@ class AttackRequest(_Request):
     agents: list[int] = Field(min_length=1, max_length=4096, description="follower ids")
     signal: AttackSignalIn
     start_s: float | None = Field(None, ge=0, description="run time to start; null = now")
-    duration_s: float | None = Field(None, gt=0, description="the attack stops by itself after this long; null = until deleted")
+    duration_s: float | None = Field(
+        None, gt=0, description="the attack stops by itself after this long; null = until deleted"
+    )
 
 
 class LossRequest(_Request):
@@ -144,7 +148,9 @@ class ReplayRequest(_Request, ReplayCommand):
     the wire model :class:`phalanx.core.wire.ReplayCommand` with the REST bodies' range checks."""
 
     model_config = ConfigDict(
-        extra="forbid", frozen=True, allow_inf_nan=False,
+        extra="forbid",
+        frozen=True,
+        allow_inf_nan=False,
         json_schema_extra={"examples": [{"op": "pause"}, {"op": "seek", "t": 2.5}]},
     )
 
@@ -210,12 +216,18 @@ class HealthResponse(BaseModel):
     mode: str | None = Field(description="lockstep or realtime, when known")
     processes: dict[str, bool] = Field(description="role/id -> alive (liveliness token present)")
     zenoh: bool = Field(description="the dashboard's Zenoh session is open")
-    secure: bool = Field(False, description="Zenoh over mutual TLS with access control (--secure): a connected "
-                                            "role/id is the holder of that identity's certificate")
-    connected: list[str] = Field(default_factory=list, description="role/id of every process holding a liveliness "
-                                                                   "token now, expected or not")
-    denials: dict[str, dict[str, int]] = Field(default_factory=dict, description="role/id -> its access-control "
-                                               "denials (acl_denied) and refused TLS connections (tls_refused)")
+    secure: bool = Field(
+        False,
+        description="Zenoh over mutual TLS with access control (--secure): a connected "
+        "role/id is the holder of that identity's certificate",
+    )
+    connected: list[str] = Field(
+        default_factory=list, description="role/id of every process holding a liveliness token now, expected or not"
+    )
+    denials: dict[str, dict[str, int]] = Field(
+        default_factory=dict,
+        description="role/id -> its access-control denials (acl_denied) and refused TLS connections (tls_refused)",
+    )
 
 
 class AgentState(BaseModel):
@@ -280,8 +292,10 @@ class AttacksResponse(BaseModel):
 
 
 class CreatedResponse(BaseModel):
-    id: str = Field(description="DELETE /api/attacks/{id} stops it (the adversary keeps one attack per agent; "
-                    "with several agents this is their ids joined by commas)")
+    id: str = Field(
+        description="DELETE /api/attacks/{id} stops it (the adversary keeps one attack per agent; "
+        "with several agents this is their ids joined by commas)"
+    )
     ids: list[str] = Field(description="the adversary's id of each agent's attack")
     agents: list[int]
 

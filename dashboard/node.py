@@ -93,8 +93,11 @@ class DashboardNode(Source):
             self._handles.append(drain_thread(s, ke, self._enqueuer(kind), name=f"dashboard-{kind}"))
         prefix = alive_key(run, "x", 0).rsplit("/", 2)[0] + "/"
         self._alive_prefix = prefix
-        self._handles.append(s.liveliness().declare_subscriber(
-            prefix + "**", zenoh.handlers.Callback(self._on_alive, indirect=False), history=True))
+        self._handles.append(
+            s.liveliness().declare_subscriber(
+                prefix + "**", zenoh.handlers.Callback(self._on_alive, indirect=False), history=True
+            )
+        )
         for target, name in ((self._work, "dashboard-decode"), (self._poll, "dashboard-poll")):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
@@ -136,7 +139,13 @@ class DashboardNode(Source):
     # ---- worker ------------------------------------------------------------------------------
     def _work(self) -> None:
         q, st = self._q, self.store
-        models: dict[str, type[Message]] = {"telemetry": TelemetryMsg, "leader": LeaderMsg, "attack": AttackMsg, "topology": TopologyMsg, "status": StatusMsg}
+        models: dict[str, type[Message]] = {
+            "telemetry": TelemetryMsg,
+            "leader": LeaderMsg,
+            "attack": AttackMsg,
+            "topology": TopologyMsg,
+            "status": StatusMsg,
+        }
         sinks: dict[str, Callable[[Any], None]] = {  # each takes the model decoded for its kind
             "telemetry": st.add_telemetry,
             "leader": st.add_leader,

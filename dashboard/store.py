@@ -333,7 +333,12 @@ class Store:
             if self.n == 0:
                 return None
             j = (self.n - 1) % self.capacity
-            return {"t": float(self.t[j]), "tick": int(self.tick[j]), "E": _f(self.E[j]), "estimator_error": _f(self.est[j])}
+            return {
+                "t": float(self.t[j]),
+                "tick": int(self.tick[j]),
+                "E": _f(self.E[j]),
+                "estimator_error": _f(self.est[j]),
+            }
 
     def agents_view(self) -> dict[str, Any]:
         """Latest per-agent values, columnar (row k is ids[k])."""

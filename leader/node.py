@@ -37,8 +37,10 @@ def run(args: argparse.Namespace) -> int:
     ctx = SwarmContext.of(settings)
     sc = ctx.scenario
     if settings.id not in sc.leader_ids:
-        raise PhalanxError(f"leader {settings.id}: not a leader of scenario '{sc.name}' "
-                           f"(leaders: {', '.join(map(str, sc.leader_ids))})")
+        raise PhalanxError(
+            f"leader {settings.id}: not a leader of scenario '{sc.name}' "
+            f"(leaders: {', '.join(map(str, sc.leader_ids))})"
+        )
     return run_node(settings, "leader", settings.id, ctx, serve)
 
 

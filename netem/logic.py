@@ -65,8 +65,12 @@ class LinkModel:
 
     def describe(self) -> dict[str, Any]:
         return {
-            "model": self.model, "p": self.p, "p_good_bad": self.p_good_bad, "p_bad_good": self.p_bad_good,
-            "delay_ms": self.delay_ms, "jitter_ms": self.jitter_ms,
+            "model": self.model,
+            "p": self.p,
+            "p_good_bad": self.p_good_bad,
+            "p_bad_good": self.p_bad_good,
+            "delay_ms": self.delay_ms,
+            "jitter_ms": self.jitter_ms,
         }
 
 
@@ -178,7 +182,9 @@ class NetemLogic:
         """A source is gone (its liveliness token disappeared): its links deliver nothing."""
         self.history.pop(src, None)
 
-    def deliver(self, tick: int, now: float, *, max_age: float | None = None) -> tuple[str, list[tuple[int, int, float]], dict[int, list[dict[str, Any]]]]:
+    def deliver(
+        self, tick: int, now: float, *, max_age: float | None = None
+    ) -> tuple[str, list[tuple[int, int, float]], dict[int, list[dict[str, Any]]]]:
         """(topology, active edges, inputs per follower) at ``now`` for tick ``tick``.
 
         A link delivers the newest state of its source stamped at or before now − delay, unless

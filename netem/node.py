@@ -117,7 +117,9 @@ class Netem:
             mode = self.logic.mode
         out = {}
         for i in self.followers:
-            out[i] = payload = wire.encode_fields(wire.DeliveryMsg, agent=i, tick=k, t=t, topology=name, inputs=inputs[i])
+            out[i] = payload = wire.encode_fields(
+                wire.DeliveryMsg, agent=i, tick=k, t=t, topology=name, inputs=inputs[i]
+            )
             self.pub_net[i].put(payload)
         self.last_topology = (name, edges, mode)
         return out
@@ -129,15 +131,27 @@ class Netem:
             else:
                 edges, mode = self.logic.active_edges(k)[1], self.logic.mode
             payload = wire.encode_fields(
-                wire.TopologyMsg, tick=k, t=t, topology=name, mode=mode, edges=[[j, i, w] for j, i, w in edges],
-                delivered=dict(self.logic.delivered), dropped=dict(self.logic.dropped), loss=self.logic.loss_map(),
+                wire.TopologyMsg,
+                tick=k,
+                t=t,
+                topology=name,
+                mode=mode,
+                edges=[[j, i, w] for j, i, w in edges],
+                delivered=dict(self.logic.delivered),
+                dropped=dict(self.logic.dropped),
+                loss=self.logic.loss_map(),
             )
         self.pub_top.put(payload)
         return payload
 
     def status(self, k: int, t: float, force: bool = False) -> None:
-        self.node.status(k, t, load=self.ticker.load if self.ticker else None,
-                         stats=lambda: self.lat_in.stats("estimate_lateness"), force=force)
+        self.node.status(
+            k,
+            t,
+            load=self.ticker.load if self.ticker else None,
+            stats=lambda: self.lat_in.stats("estimate_lateness"),
+            force=force,
+        )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -162,8 +176,14 @@ def serve(node: Node, ctx: SwarmContext, settings: NetemSettings, *, realtime: b
     _realtime(node, net, settings, rt, epoch)
 
 
-def _netem(node: Node, ctx: SwarmContext, settings: NetemSettings, *, commands: Sequence[wire.NetemCommand] = (),
-           pubs: Netem | None = None) -> Netem:
+def _netem(
+    node: Node,
+    ctx: SwarmContext,
+    settings: NetemSettings,
+    *,
+    commands: Sequence[wire.NetemCommand] = (),
+    pubs: Netem | None = None,
+) -> Netem:
     sc = ctx.scenario
     horizon = ctx.last_tick * ctx.dt if ctx.last_tick is not None else sc.timing.duration_s
     net = Netem(node, sc, ctx.dt, horizon, settings.seed if settings.seed is not None else sc.seed, pubs=pubs)
@@ -178,7 +198,10 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
     who = [("agent", str(i)) for i in net.followers] + [("leader", str(k)) for k in net.leaders] + settings.awaited
     missing = node.wait_alive(who, settings.start_timeout)
     if missing:
-        log(node.who, f"starting without {', '.join('/'.join(m) for m in missing)} (not alive after {settings.start_timeout:g} s)")
+        log(
+            node.who,
+            f"starting without {', '.join('/'.join(m) for m in missing)} (not alive after {settings.start_timeout:g} s)",
+        )
     pending: dict[int, dict[tuple[str, int], list[float]]] = {}
     cache_net: dict[int, tuple[int, bytes]] = {}
     last_top: tuple[int, bytes] | None = None
@@ -208,8 +231,12 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
             if now - t_tick > settings.tick_timeout:
                 net.counters["timeouts"] += 1
                 names = ", ".join(f"{r} {s}" for r, s in waiting)
-                node.drops.drop(f"tick-timeout/{names}", f"tick {k}: nothing from {names} for {settings.tick_timeout:g} s: "
-                                "their links count as dropped until they speak again", counter="timeouts_logged")
+                node.drops.drop(
+                    f"tick-timeout/{names}",
+                    f"tick {k}: nothing from {names} for {settings.tick_timeout:g} s: "
+                    "their links count as dropped until they speak again",
+                    counter="timeouts_logged",
+                )
                 suspect.update(waiting)
                 break
             item = node.inbox.get(0.05)

@@ -97,8 +97,9 @@ def write_heartbeat(path: str | None, status: dict[str, Any]) -> None:
 # Scenario and design for the file's self-description
 
 
-def effective_scenario(ref: str, *, dt: float | None = None, duration_s: float | None = None,
-                       sample_s: float | None = None):
+def effective_scenario(
+    ref: str, *, dt: float | None = None, duration_s: float | None = None, sample_s: float | None = None
+):
     from phalanx.core.scenario import load_scenario
 
     sc = load_scenario(ref)
@@ -115,8 +116,16 @@ def effective_scenario(ref: str, *, dt: float | None = None, duration_s: float |
 class Recorder:
     """Queue + writer thread around a RecordingWriter; feed it with :meth:`on_sample`."""
 
-    def __init__(self, out: str | Path, run: str, *, flush_s: float = 0.5, chunk_size: int = 1 << 20,
-                 heartbeat: str | None = None, tap: FoxgloveTap | None = None):
+    def __init__(
+        self,
+        out: str | Path,
+        run: str,
+        *,
+        flush_s: float = 0.5,
+        chunk_size: int = 1 << 20,
+        heartbeat: str | None = None,
+        tap: FoxgloveTap | None = None,
+    ):
         self.out = Path(out)
         self.run = run
         self.flush_s = flush_s
@@ -187,17 +196,20 @@ class Recorder:
         self._beat(final=True)
 
     def _beat(self, final: bool = False) -> None:
-        write_heartbeat(self.heartbeat, {
-            "role": "recorder",
-            "run": self.run,
-            "t_ns": time.time_ns(),
-            "messages": sum(self.writer.counts.values()),
-            "keys": len(self.writer.counts),
-            "queue": self.q.qsize(),
-            "attachments": list(self.attached),
-            "derived": sum(self.writer.derived.values()),
-            "finished": final,
-        })
+        write_heartbeat(
+            self.heartbeat,
+            {
+                "role": "recorder",
+                "run": self.run,
+                "t_ns": time.time_ns(),
+                "messages": sum(self.writer.counts.values()),
+                "keys": len(self.writer.counts),
+                "queue": self.q.qsize(),
+                "attachments": list(self.attached),
+                "derived": sum(self.writer.derived.values()),
+                "finished": final,
+            },
+        )
 
     def _handle(self, item) -> None:
         key, payload, t_ns = item
@@ -305,8 +317,9 @@ def _listings(rec: Recorder, session: Any, run: str, stop: threading.Event) -> N
 def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
     """The adversary's attacks (``ctl/adversary`` ``list``), or None when it does not answer."""
     try:
-        for reply in session.get(wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}),
-                                 timeout=timeout_s):
+        for reply in session.get(
+            wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}), timeout=timeout_s
+        ):
             if reply.ok is not None:
                 msg = wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
                 return msg.data if msg.ok else None
@@ -326,8 +339,14 @@ def record(settings: RecorderSettings) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     shape = Shape.of(sc) if sc is not None else Shape(dt=args.dt, sample_s=args.sample or 0.01)
-    rec = Recorder(out, zs.run, flush_s=args.flush_s, chunk_size=args.chunk_size,
-                   heartbeat=str(args.heartbeat) if args.heartbeat else None, tap=FoxgloveTap(zs.run, shape))
+    rec = Recorder(
+        out,
+        zs.run,
+        flush_s=args.flush_s,
+        chunk_size=args.chunk_size,
+        heartbeat=str(args.heartbeat) if args.heartbeat else None,
+        tap=FoxgloveTap(zs.run, shape),
+    )
     meta = {
         "run": zs.run,
         "version": __version__,
@@ -352,7 +371,10 @@ def record(settings: RecorderSettings) -> int:
             live = None
             if args.liveliness:
                 live = session.liveliness().declare_subscriber(
-                    wire.key(zs.run, "alive", "**"), zenoh.handlers.Callback(rec.on_liveliness, indirect=False), history=True)
+                    wire.key(zs.run, "alive", "**"),
+                    zenoh.handlers.Callback(rec.on_liveliness, indirect=False),
+                    history=True,
+                )
             token = session.liveliness().declare_token(wire.alive_key(zs.run, "recorder"))
             log.info("recording %s to %s", wire.all_keys(zs.run), out)
             if not args.quiet:

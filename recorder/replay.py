@@ -83,8 +83,9 @@ class Timeline:
         return (self.window_ns[1] - self.window_ns[0]) / NS
 
 
-def load_timeline(path: str | Path, *, start_s: float | None = None, end_s: float | None = None,
-                  topics: list[str] | None = None) -> Timeline:
+def load_timeline(
+    path: str | Path, *, start_s: float | None = None, end_s: float | None = None, topics: list[str] | None = None
+) -> Timeline:
     rec = mcapio.open_recording(path)
     if rec.message_count == 0:
         raise ReplayError(f"{path}: the recording holds no message")
@@ -384,9 +385,12 @@ def run(cli_args: argparse.Namespace) -> int:
         status_pub = session.declare_publisher(wire.status_key(run_id, "replay"))
         src = mcapio.open_recording(args.file).run or "?"
         rate_s = "max" if not math.isfinite(args.rate_factor) else f"{args.rate_factor:g}"
-        print(f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at rate {rate_s}"
-              f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
-              file=sys.stderr, flush=True)
+        print(
+            f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at rate {rate_s}"
+            f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
+            file=sys.stderr,
+            flush=True,
+        )
         if args.wait_s > 0:
             stop.wait(args.wait_s)
         quit_ = threading.Event()
@@ -396,8 +400,13 @@ def run(cli_args: argparse.Namespace) -> int:
         if sys.stderr.isatty() and args.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=round(tl.duration_s, 3), unit="s", desc=f"replay {run_id}", file=sys.stderr,
-                       bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}")
+            bar = tqdm(
+                total=round(tl.duration_s, 3),
+                unit="s",
+                desc=f"replay {run_id}",
+                file=sys.stderr,
+                bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}",
+            )
         th = threading.Thread(target=player.run, name="replay", daemon=True)
         t0 = time.perf_counter()
         th.start()
@@ -412,12 +421,23 @@ def run(cli_args: argparse.Namespace) -> int:
                     bar.set_postfix_str(f"{s['state']} ×{s['rate'] or 'max'} {s['published']} msgs", refresh=True)
                 if now - last_status >= 0.5:
                     last_status = now
-                    status_pub.put(wire.encode(wire.StatusMsg(
-                        role="replay", counters={"published": s["published"], "loops": s["loops"]},
-                        stats={"position_s": s["position_s"], "duration_s": s["duration_s"],
-                               "rate": s["rate"] or 0.0, "paused": float(s["state"] == "paused")},
-                    )))
-                    write_heartbeat(str(args.heartbeat) if args.heartbeat else None, {"role": "replay", "run": run_id, **s})
+                    status_pub.put(
+                        wire.encode(
+                            wire.StatusMsg(
+                                role="replay",
+                                counters={"published": s["published"], "loops": s["loops"]},
+                                stats={
+                                    "position_s": s["position_s"],
+                                    "duration_s": s["duration_s"],
+                                    "rate": s["rate"] or 0.0,
+                                    "paused": float(s["state"] == "paused"),
+                                },
+                            )
+                        )
+                    )
+                    write_heartbeat(
+                        str(args.heartbeat) if args.heartbeat else None, {"role": "replay", "run": run_id, **s}
+                    )
         finally:
             player.stop.set()
             with player.cv:
@@ -432,12 +452,23 @@ def run(cli_args: argparse.Namespace) -> int:
     st = player.st
     lat = np.array(st.lateness_ns, dtype=float) / 1e6
     p50, p99 = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99))) if lat.size else (math.nan, math.nan)
-    print(f"replay: published {st.published} messages in {elapsed:.2f} s"
-          f"{f'; lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms' if lat.size else ''}", file=sys.stderr)
+    print(
+        f"replay: published {st.published} messages in {elapsed:.2f} s"
+        f"{f'; lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms' if lat.size else ''}",
+        file=sys.stderr,
+    )
     if args.stats_json:
-        Path(args.stats_json).write_text(orjson.dumps({
-            "run": run_id, "published": st.published, "counts": dict(st.counts), "elapsed_s": elapsed,
-            "lateness_ms_p50": p50 if lat.size else None, "lateness_ms_p99": p99 if lat.size else None,
-            "loops": st.loops,
-        }).decode())
+        Path(args.stats_json).write_text(
+            orjson.dumps(
+                {
+                    "run": run_id,
+                    "published": st.published,
+                    "counts": dict(st.counts),
+                    "elapsed_s": elapsed,
+                    "lateness_ms_p50": p50 if lat.size else None,
+                    "lateness_ms_p99": p99 if lat.size else None,
+                    "loops": st.loops,
+                }
+            ).decode()
+        )
     return 0

@@ -46,8 +46,12 @@ class RunMessages:
     read: int = 0
 
 
-_KINDS: dict[str, tuple[str, type[wire.Message]]] = {"telemetry": ("telemetry", wire.TelemetryMsg), "leader": ("leaders", wire.LeaderMsg),
-          "attack": ("attacks", wire.AttackMsg), "netem": ("topologies", wire.TopologyMsg)}
+_KINDS: dict[str, tuple[str, type[wire.Message]]] = {
+    "telemetry": ("telemetry", wire.TelemetryMsg),
+    "leader": ("leaders", wire.LeaderMsg),
+    "attack": ("attacks", wire.AttackMsg),
+    "netem": ("topologies", wire.TopologyMsg),
+}
 
 
 def read_run_messages(rec: mcapio.Recording) -> RunMessages:
@@ -75,7 +79,9 @@ def load_recorded_scenario(rec: mcapio.Recording, override: str | None):
         return load_scenario(override)
     d = rec.scenario_dict()
     if d is None:
-        raise ReportError(f"{rec.path}: the recording holds no scenario (record with --scenario, or pass --scenario here)")
+        raise ReportError(
+            f"{rec.path}: the recording holds no scenario (record with --scenario, or pass --scenario here)"
+        )
     return scenario_from_dict(d, f"{rec.path}:{mcapio.ATT_SCENARIO}")
 
 
@@ -85,8 +91,14 @@ def dt_of_telemetry(telemetry: list[wire.TelemetryMsg]) -> float | None:
     return ratios[len(ratios) // 2] if ratios else None
 
 
-def results_from_recording(rec: mcapio.Recording, *, scenario: str | None = None, dt: float | None = None,
-                           sample_s: float | None = None, last_tick: int | None = None):
+def results_from_recording(
+    rec: mcapio.Recording,
+    *,
+    scenario: str | None = None,
+    dt: float | None = None,
+    sample_s: float | None = None,
+    last_tick: int | None = None,
+):
     """(scenario, {method: SimResult}, RunMessages) of a recording."""
     from phalanx.core.telemetry import sim_result_from_messages
 
@@ -111,7 +123,14 @@ def results_from_recording(rec: mcapio.Recording, *, scenario: str | None = None
         by_method[m.method].append(m)
     results = {
         method: sim_result_from_messages(
-            sc, tel, msgs.leaders, msgs.attacks, msgs.topologies, method=method, dt=dt, sample_s=sample,
+            sc,
+            tel,
+            msgs.leaders,
+            msgs.attacks,
+            msgs.topologies,
+            method=method,
+            dt=dt,
+            sample_s=sample,
             last_tick=last_tick,
         )
         for method, tel in by_method.items()
@@ -136,8 +155,9 @@ def run(args: argparse.Namespace) -> int:
         raise ReportError("nothing to do: give --out DIR and/or --json FILE")
     t0 = time.perf_counter()
     rec = mcapio.open_recording(args.file)
-    sc, results, msgs = results_from_recording(rec, scenario=args.scenario, dt=args.dt, sample_s=args.sample,
-                                               last_tick=args.last_tick)
+    sc, results, msgs = results_from_recording(
+        rec, scenario=args.scenario, dt=args.dt, sample_s=args.sample, last_tick=args.last_tick
+    )
     elapsed = time.perf_counter() - t0
     for m, r in results.items():
         tail = f", diverged at t = {r.diverged_at:.3g} s" if r.diverged_at is not None else ""
@@ -151,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.json:
         out: dict[str, Any] = (
-            result_json(next(iter(results.values()))) if len(results) == 1
+            result_json(next(iter(results.values())))
+            if len(results) == 1
             else {m: result_json(r) for m, r in results.items()}
         )
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

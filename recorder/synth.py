@@ -35,14 +35,27 @@ def messages_of_tick(k: int, dt: float, agents: list[int], leaders: list[int]) -
         ya = [0.1 * i * t, 0.2 * i * t]
         out.append((f"sensor/{i}", wire.SensorMsg(agent=i, tick=k, t=t, y=y)))
         out.append((f"attack/{i}", wire.AttackMsg(agent=i, tick=k, t=t, ya=ya, active=["ramp"])))
-        out.append((
-            f"telemetry/{i}",
-            wire.TelemetryMsg(
-                agent=i, tick=k, t=t, method="resilient", y=y, yh=[0.0, 0.0], zeta=x0, xhat=[0.0, 0.0],
-                e=[y[0] - x0[0], y[1] + 3 * x0[1]], zeta_error=0.0,
-                ya_hat=[v * (1 - math.exp(-t)) for v in ya], eps_hat=[0.0, 0.0], u=[0.0], topology="G1",
-            ),
-        ))
+        out.append(
+            (
+                f"telemetry/{i}",
+                wire.TelemetryMsg(
+                    agent=i,
+                    tick=k,
+                    t=t,
+                    method="resilient",
+                    y=y,
+                    yh=[0.0, 0.0],
+                    zeta=x0,
+                    xhat=[0.0, 0.0],
+                    e=[y[0] - x0[0], y[1] + 3 * x0[1]],
+                    zeta_error=0.0,
+                    ya_hat=[v * (1 - math.exp(-t)) for v in ya],
+                    eps_hat=[0.0, 0.0],
+                    u=[0.0],
+                    topology="G1",
+                ),
+            )
+        )
     out.append(("netem/topology", wire.TopologyMsg(tick=k, t=t, topology="G1", edges=[[0, 1]])))
     return out
 

@@ -9,7 +9,14 @@ from phalanx.core.design import design
 from phalanx.core.scenario import load_scenario
 
 # The paper's Section V parameters (a, b, c, d, e) of agents 1..6, typed in from the paper.
-PAPER_PARAMS = [(-1, 1, 0, 1, 1), (-1.5, 2, 0, 1, 1), (-2, 3, 0, 1, 1), (2.5, 4, 4, 1, 1), (3, 5, 5, 1, 1), (3.5, 6, 6, 1, 1)]
+PAPER_PARAMS = [
+    (-1, 1, 0, 1, 1),
+    (-1.5, 2, 0, 1, 1),
+    (-2, 3, 0, 1, 1),
+    (2.5, 4, 4, 1, 1),
+    (3, 5, 5, 1, 1),
+    (3.5, 6, 6, 1, 1),
+]
 
 
 @pytest.fixture(scope="session")
@@ -47,7 +54,11 @@ def cpu_hog():
     import subprocess
     import sys
 
-    cmd = [sys.executable, "-c", "import os; os.sched_setaffinity(0, {0}) if hasattr(os, 'sched_setaffinity') else None\nwhile True: pass"]
+    cmd = [
+        sys.executable,
+        "-c",
+        "import os; os.sched_setaffinity(0, {0}) if hasattr(os, 'sched_setaffinity') else None\nwhile True: pass",
+    ]
     p = subprocess.Popen(cmd)
     try:
         yield p

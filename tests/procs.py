@@ -51,8 +51,16 @@ def free_port() -> int:
 
 
 class Harness:
-    def __init__(self, tmp: Path, scenario: str = "paper-case1", *, mode: str = "lockstep", rate: float | None = None,
-                 duration: float | None = None, extra: list[str] | None = None):
+    def __init__(
+        self,
+        tmp: Path,
+        scenario: str = "paper-case1",
+        *,
+        mode: str = "lockstep",
+        rate: float | None = None,
+        duration: float | None = None,
+        extra: list[str] | None = None,
+    ):
         self.tmp = Path(tmp)
         self.scenario = scenario
         self.mode = mode
@@ -84,7 +92,9 @@ class Harness:
         ]
         self.alive: set[str] = set()
         self._handles.append(
-            self.session.liveliness().declare_subscriber(wire.key(self.run, "alive", "**"), self._on_alive, history=True)
+            self.session.liveliness().declare_subscriber(
+                wire.key(self.run, "alive", "**"), self._on_alive, history=True
+            )
         )
         self._pub_epoch = self.session.declare_publisher(wire.status_key(self.run, "up", 0))
         self._token = self.session.liveliness().declare_token(wire.alive_key(self.run, "up", 0))
@@ -132,8 +142,21 @@ class Harness:
     # ---- processes ----------------------------------------------------------------------------
     def argv(self, role: str, ident: int | None = None) -> list[str]:
         pkg = {"agent": "agents"}.get(role, role)
-        a = [sys.executable, "-m", pkg, self.scenario, "--run", self.run, "--mode", self.mode,
-             "--connect", self.endpoint, "--listen", "tcp/127.0.0.1:0", *self.extra]
+        a = [
+            sys.executable,
+            "-m",
+            pkg,
+            self.scenario,
+            "--run",
+            self.run,
+            "--mode",
+            self.mode,
+            "--connect",
+            self.endpoint,
+            "--listen",
+            "tcp/127.0.0.1:0",
+            *self.extra,
+        ]
         if ident is not None:
             a += ["--id", str(ident)]
         if self.rate:
@@ -151,7 +174,9 @@ class Harness:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
         with open(log, "wb") as fh:
-            p = subprocess.Popen(self.argv(role, ident), stdout=fh, stderr=subprocess.STDOUT, env=env, stdin=subprocess.DEVNULL)
+            p = subprocess.Popen(
+                self.argv(role, ident), stdout=fh, stderr=subprocess.STDOUT, env=env, stdin=subprocess.DEVNULL
+            )
         self.procs[name] = p
         return p
 

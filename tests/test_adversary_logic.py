@@ -31,7 +31,9 @@ def test_start_with_duration_reverts_by_itself(sc):
     book.clear()
     assert np.array_equal(book.value(3, 5.0), [0.0, 0.0])
     r = book.command(
-        AdversaryCommand(op="start", attack=AttackSpec(agents=[3, 4], signal={"kind": "bias", "value": [1.0, -2.0]}, duration_s=2.0)),
+        AdversaryCommand(
+            op="start", attack=AttackSpec(agents=[3, 4], signal={"kind": "bias", "value": [1.0, -2.0]}, duration_s=2.0)
+        ),
         now_s=10.0,
     )
     assert r.ok and len(r.data["ids"]) == 2

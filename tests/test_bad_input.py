@@ -62,25 +62,50 @@ CASES = [
     ("no leaders", "leaders", [], "leaders: give at least one leader"),
     ("leader x0 length", "leaders.0.x0", [1, 2, 3], "leaders[0].x0: expected length 2, got 3"),
     ("A0 not square", "leader_dynamics.A0", [[1, 2, 3], [1, 2, 3]], "leader_dynamics.A0: expected a square matrix"),
-    ("unknown topology in schedule", "schedule.segments.1", ["G9", 0.05], "schedule.segments[1]: unknown topology 'G9'"),
+    (
+        "unknown topology in schedule",
+        "schedule.segments.1",
+        ["G9", 0.05],
+        "schedule.segments[1]: unknown topology 'G9'",
+    ),
     ("zero dwell", "schedule.segments.0", ["G1", 0.0], "schedule.segments[0]: duration must be > 0 s, got 0.0"),
     ("negative dwell", "schedule.segments.0", ["G1", -1.0], "schedule.segments[0]: duration must be > 0 s, got -1.0"),
     ("dwell shorter than dt", "schedule.segments.0", ["G1", 0.0001], "shorter than dt"),
-    ("edge to missing agent", "topologies.G1.edges.0", [0, 17], "topologies.G1.edges[0]: edge to agent 17, which does not exist"),
-    ("edge from missing agent", "topologies.G1.edges.0", [42, 1], "topologies.G1.edges[0]: edge from agent 42, which does not exist"),
+    (
+        "edge to missing agent",
+        "topologies.G1.edges.0",
+        [0, 17],
+        "topologies.G1.edges[0]: edge to agent 17, which does not exist",
+    ),
+    (
+        "edge from missing agent",
+        "topologies.G1.edges.0",
+        [42, 1],
+        "topologies.G1.edges[0]: edge from agent 42, which does not exist",
+    ),
     ("edge into a leader", "topologies.G1.edges.0", [1, 0], "edge to agent 0, a leader"),
     ("self loop", "topologies.G1.edges.1", [2, 2], "self-loop on agent 2"),
     ("negative weight", "topologies.G1.edges.1", [1, 2, -1.0], "weight must be > 0"),
     ("edge arity", "topologies.G1.edges.1", [1, 2, 3, 4], "expected [from, to] or [from, to, weight]"),
     ("attack unknown agent", "attacks.0.agent", 12, "attacks[0].agent: no follower with id 12"),
-    ("attack slope length", "attacks.0.signal", {"kind": "ramp", "slope": [1, 2, 3]}, "attacks[0].signal.slope: expected length 2, got 3"),
+    (
+        "attack slope length",
+        "attacks.0.signal",
+        {"kind": "ramp", "slope": [1, 2, 3]},
+        "attacks[0].signal.slope: expected length 2, got 3",
+    ),
     ("attack unknown kind", "attacks.0.signal", {"kind": "laser"}, "attacks[0].signal"),
     ("attack stop before start", "attacks.0.stop_s", -1.0, "attacks[0].stop_s: must be after start_s"),
     ("negative dt", "timing.dt", -0.001, "timing.dt: Input should be greater than 0"),
     ("sample below dt", "timing.sample_s", 0.0001, "timing.sample_s: must be >= dt"),
     ("K0 wrong shape", "controller.K0", [[1, 2]], "controller.K0: expected 2x2, got 1x2"),
     ("unknown method", "controller.method", "magic", "controller.method: Input should be"),
-    ("negative kappa0", "controller.K0_design.kappa0", -2.0, "controller.K0_design.kappa0: Input should be greater than 0"),
+    (
+        "negative kappa0",
+        "controller.K0_design.kappa0",
+        -2.0,
+        "controller.K0_design.kappa0: Input should be greater than 0",
+    ),
 ]
 
 
@@ -159,4 +184,6 @@ def test_the_committed_json_schema_is_the_current_one():
     from phalanx.core.scenario import scenario_json_schema
 
     committed = json.loads((Path(__file__).resolve().parents[1] / "docs" / "scenario.schema.json").read_text())
-    assert committed == json.loads(json.dumps(scenario_json_schema())), "run: phalanx schema > docs/scenario.schema.json"
+    assert committed == json.loads(json.dumps(scenario_json_schema())), (
+        "run: phalanx schema > docs/scenario.schema.json"
+    )

@@ -23,18 +23,27 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {k: v for k, v in os.environ.items() if not k.startswith("PHALANX_")}
-ENV.update(PYTHONUNBUFFERED="1",
-           PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+ENV.update(
+    PYTHONUNBUFFERED="1", PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+)
 
 
 def _phalanx(*args: str, timeout: float = 120, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=timeout,
-                          env=env or ENV, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "phalanx", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or ENV,
+        cwd=ROOT,
+    )
 
 
 def _snapshot(d: Path) -> dict[str, tuple[str, int, int]]:
-    return {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns, stat.S_IMODE(p.stat().st_mode))
-            for p in sorted(d.iterdir())}
+    return {
+        p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns, stat.S_IMODE(p.stat().st_mode))
+        for p in sorted(d.iterdir())
+    }
 
 
 def _one_error_line(p: subprocess.CompletedProcess) -> str:
@@ -47,8 +56,9 @@ def _one_error_line(p: subprocess.CompletedProcess) -> str:
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("c") / "certs"
-    p = _phalanx("certs", str(d), "--scenario", "paper-case2", "--days", "3", "--host", "10.1.2.3",
-                 "--host", "swarm.lab")
+    p = _phalanx(
+        "certs", str(d), "--scenario", "paper-case2", "--days", "3", "--host", "10.1.2.3", "--host", "swarm.lab"
+    )
     assert p.returncode == 0, p.stderr
     return d
 
@@ -61,10 +71,24 @@ def test_certs_make_a_ca_and_one_pair_per_identity(certs: Path) -> None:
     assert stat.S_IMODE(certs.stat().st_mode) == 0o700
     assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in certs.iterdir())
     names = json.loads((certs / "identities.json").read_text())["identities"]
-    assert names == [*(f"agent-{i}" for i in range(1, 7)), "leader-7", "leader-8", "leader-9", "netem", "adversary",
-                     "dashboard", "recorder", "up", "replay", "foxglove", "client", "router"]
+    assert names == [
+        *(f"agent-{i}" for i in range(1, 7)),
+        "leader-7",
+        "leader-8",
+        "leader-9",
+        "netem",
+        "adversary",
+        "dashboard",
+        "recorder",
+        "up",
+        "replay",
+        "foxglove",
+        "client",
+        "router",
+    ]
     assert sorted(p.name for p in certs.iterdir()) == sorted(
-        ["ca.pem", "identities.json", *(f"{n}.{e}" for n in names for e in ("pem", "key"))])
+        ["ca.pem", "identities.json", *(f"{n}.{e}" for n in names for e in ("pem", "key"))]
+    )
     assert not list(certs.glob("ca.key"))  # the CA's key is not kept: nobody can mint an identity
     ca = x509.load_pem_x509_certificate((certs / "ca.pem").read_bytes())
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
@@ -79,8 +103,11 @@ def test_certs_make_a_ca_and_one_pair_per_identity(certs: Path) -> None:
         eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
         assert {ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH} <= set(eku)
         assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
-    san = x509.load_pem_x509_certificate((certs / "dashboard.pem").read_bytes()).extensions.get_extension_for_class(
-        x509.SubjectAlternativeName).value
+    san = (
+        x509.load_pem_x509_certificate((certs / "dashboard.pem").read_bytes())
+        .extensions.get_extension_for_class(x509.SubjectAlternativeName)
+        .value
+    )
     assert {"dashboard", "localhost", "swarm.lab"} <= set(san.get_values_for_type(x509.DNSName))
     assert {"127.0.0.1", "10.1.2.3"} <= {str(a) for a in san.get_values_for_type(x509.IPAddress)}
 
@@ -124,15 +151,26 @@ def test_secure_errors_are_one_line(certs: Path, tmp_path: Path) -> None:
 
 
 def test_dashboard_refuses_plain_http_off_loopback_under_secure(certs: Path) -> None:
-    line = _one_error_line(_phalanx("dashboard", "paper-case2", "--secure", str(certs), "--host", "0.0.0.0",
-                                    "--port", "0"))
+    line = _one_error_line(
+        _phalanx("dashboard", "paper-case2", "--secure", str(certs), "--host", "0.0.0.0", "--port", "0")
+    )
     assert "plain HTTP" in line and "--https" in line and "--insecure-http" in line
 
 
 def test_dashboard_serves_https_from_the_swarm_ca(certs: Path) -> None:
     env = dict(ENV, PHALANX_TOKEN="https-test")
-    argv = [sys.executable, "-m", "phalanx", "dashboard", "paper-case2", "--secure", str(certs), "--https",
-            "--port", "0"]
+    argv = [
+        sys.executable,
+        "-m",
+        "phalanx",
+        "dashboard",
+        "paper-case2",
+        "--secure",
+        str(certs),
+        "--https",
+        "--port",
+        "0",
+    ]
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     try:
         url = None

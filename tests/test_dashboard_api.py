@@ -98,7 +98,10 @@ def test_mutating_call_with_wrong_token_is_403_and_sends_nothing(client, src, me
 def test_auth_is_checked_before_the_body(client, src):
     assert client.post("/api/attacks", json={"agents": [99]}).status_code == 401
     assert client.post("/api/attacks", json={"agents": [99]}, headers={"Authorization": "Bearer x"}).status_code == 403
-    assert client.post("/api/attacks", json={"agents": [99]}, headers={"Authorization": f"Basic {TOKEN}"}).status_code == 401
+    assert (
+        client.post("/api/attacks", json={"agents": [99]}, headers={"Authorization": f"Basic {TOKEN}"}).status_code
+        == 401
+    )
     assert src.sent == []
 
 
@@ -118,7 +121,15 @@ def test_post_attack_maps_to_one_adversary_start(client, src):
     [(role, cmd)] = src.sent
     assert role == "adversary"
     want = AdversaryCommand.model_validate(
-        {"op": "start", "attack": {"agents": [2, 5], "signal": {"kind": "ramp", "slope": [0.1, 0.2]}, "start_s": None, "duration_s": 10}}
+        {
+            "op": "start",
+            "attack": {
+                "agents": [2, 5],
+                "signal": {"kind": "ramp", "slope": [0.1, 0.2]},
+                "start_s": None,
+                "duration_s": 10,
+            },
+        }
     )
     assert AdversaryCommand.model_validate(cmd) == want
 
@@ -141,12 +152,15 @@ def test_delete_all_attacks_is_clear(client, src):
     assert src.sent == [("adversary", {"op": "clear", "attack": None, "id": None})]
 
 
-@pytest.mark.parametrize("kind,params", [
-    ("bias", {"value": [1.0, -1.0]}),
-    ("sine", {"amplitude": [1.0, 0.5], "frequency_hz": 0.5}),
-    ("polynomial", {"coefficients": [[0.0, 0.0], [0.1, 0.1], [0.01, 0.0]]}),
-    ("random_walk", {"max_rate": [0.5, 0.5], "hold_s": 0.2, "seed": 3}),
-])
+@pytest.mark.parametrize(
+    "kind,params",
+    [
+        ("bias", {"value": [1.0, -1.0]}),
+        ("sine", {"amplitude": [1.0, 0.5], "frequency_hz": 0.5}),
+        ("polynomial", {"coefficients": [[0.0, 0.0], [0.1, 0.1], [0.01, 0.0]]}),
+        ("random_walk", {"max_rate": [0.5, 0.5], "hold_s": 0.2, "seed": 3}),
+    ],
+)
 def test_every_scenario_signal_kind_is_accepted(client, src, kind, params):
     r = client.post("/api/attacks", json={"agents": [1], "signal": {"kind": kind, **params}}, headers=AUTH)
     assert r.status_code == 201, r.text
@@ -178,9 +192,17 @@ BAD_ATTACKS = [
     ({**GOOD, "signal": {"kind": "ramp", "slope": [0.1, 0.2], "speed": 1}}, "signal.speed", "unknown field"),
     ({**GOOD, "signal": {"kind": "laser", "slope": [0.1, 0.2]}}, "signal.kind", "unknown kind 'laser'"),
     ({**GOOD, "signal": {"slope": [0.1, 0.2]}}, "signal.kind", "kinds: ramp"),
-    ({**GOOD, "signal": {"kind": "sine", "amplitude": [1, 1], "frequency_hz": -1}}, "signal.frequency_hz", "greater than 0"),
+    (
+        {**GOOD, "signal": {"kind": "sine", "amplitude": [1, 1], "frequency_hz": -1}},
+        "signal.frequency_hz",
+        "greater than 0",
+    ),
     ({**GOOD, "signal": {"kind": "polynomial", "coefficients": []}}, "signal.coefficients", "is empty"),
-    ({**GOOD, "signal": {"kind": "polynomial", "coefficients": [[1, 2], [3]]}}, "signal.coefficients[1]", "expected length 2"),
+    (
+        {**GOOD, "signal": {"kind": "polynomial", "coefficients": [[1, 2], [3]]}},
+        "signal.coefficients[1]",
+        "expected length 2",
+    ),
     ({**GOOD, "signal": {"kind": "random_walk", "max_rate": [-1, 1]}}, "signal.max_rate", "must be >= 0"),
     ({**GOOD, "duration_s": -1}, "duration_s", "greater than 0"),
     ({**GOOD, "duration_s": 0}, "duration_s", "greater than 0"),
@@ -200,13 +222,19 @@ def test_bad_attack_is_422_naming_the_field_and_sends_nothing(client, src, body,
     assert src.sent == []
 
 
-@pytest.mark.parametrize("raw,field", [
-    (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [NaN, 0.2]}}', "signal.slope[0]"),
-    (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [0.1, Infinity]}}', "signal.slope[1]"),
-    (b'{"agents": [2], "signal": {"kind": "sine", "amplitude": [1, 1], "frequency_hz": NaN}}', "signal.frequency_hz"),
-    (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [1, 2]}, "duration_s": Infinity}', "duration_s"),
-    (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [1, 2]}, "start_s": -Infinity}', "start_s"),
-])
+@pytest.mark.parametrize(
+    "raw,field",
+    [
+        (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [NaN, 0.2]}}', "signal.slope[0]"),
+        (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [0.1, Infinity]}}', "signal.slope[1]"),
+        (
+            b'{"agents": [2], "signal": {"kind": "sine", "amplitude": [1, 1], "frequency_hz": NaN}}',
+            "signal.frequency_hz",
+        ),
+        (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [1, 2]}, "duration_s": Infinity}', "duration_s"),
+        (b'{"agents": [2], "signal": {"kind": "ramp", "slope": [1, 2]}, "start_s": -Infinity}', "start_s"),
+    ],
+)
 def test_nan_and_inf_are_refused_naming_the_field(client, src, raw, field):
     r = client.post("/api/attacks", content=raw, headers={**AUTH, "Content-Type": "application/json"})
     assert r.status_code == 422, r.text
@@ -216,7 +244,11 @@ def test_nan_and_inf_are_refused_naming_the_field(client, src, raw, field):
 
 
 def test_huge_integers_are_refused_naming_the_field(client, src):
-    r = client.post("/api/attacks", json={"agents": [2], "signal": {"kind": "random_walk", "max_rate": [1, 1], "seed": 2**70}}, headers=AUTH)
+    r = client.post(
+        "/api/attacks",
+        json={"agents": [2], "signal": {"kind": "random_walk", "max_rate": [1, 1], "seed": 2**70}},
+        headers=AUTH,
+    )
     assert r.status_code == 422 and r.json()["field"] == "signal.seed"
     r = client.post("/api/replay", json={"op": "step", "n": 2**64}, headers=AUTH)
     assert r.status_code == 422 and r.json()["field"] == "n"
@@ -255,14 +287,20 @@ def test_swarm_not_answering_is_503_not_a_crash(sc):
 # ---- network -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("body,want", [
-    ({"topology": "G2"}, {"op": "topology", "name": "G2"}),
-    ({"schedule": "resume"}, {"op": "resume"}),
-    ({"partition": [[1, 2, 3], [4, 5, 6]]}, {"op": "partition", "groups": [[1, 2, 3], [4, 5, 6]]}),
-    ({"loss": {"edges": "all", "p": 0.2}}, {"op": "loss", "edges": "all", "p": 0.2}),
-    ({"loss": {"edges": [[1, 2]], "p": 0.5, "model": "gilbert"}}, {"op": "loss", "edges": [[1, 2]], "p": 0.5, "model": "gilbert"}),
-    ({"heal": True}, {"op": "heal"}),
-])
+@pytest.mark.parametrize(
+    "body,want",
+    [
+        ({"topology": "G2"}, {"op": "topology", "name": "G2"}),
+        ({"schedule": "resume"}, {"op": "resume"}),
+        ({"partition": [[1, 2, 3], [4, 5, 6]]}, {"op": "partition", "groups": [[1, 2, 3], [4, 5, 6]]}),
+        ({"loss": {"edges": "all", "p": 0.2}}, {"op": "loss", "edges": "all", "p": 0.2}),
+        (
+            {"loss": {"edges": [[1, 2]], "p": 0.5, "model": "gilbert"}},
+            {"op": "loss", "edges": [[1, 2]], "p": 0.5, "model": "gilbert"},
+        ),
+        ({"heal": True}, {"op": "heal"}),
+    ],
+)
 def test_network_commands_map_to_netem(client, src, body, want):
     r = client.post("/api/network", json=body, headers=AUTH)
     assert r.status_code == 200, r.text
@@ -271,19 +309,22 @@ def test_network_commands_map_to_netem(client, src, body, want):
     assert NetemCommand.model_validate(cmd) == NetemCommand.model_validate(want)
 
 
-@pytest.mark.parametrize("body,field,words", [
-    ({"topology": "G9"}, "topology", "unknown topology 'G9' (known: G1, G2, G3)"),
-    ({"schedule": "pause"}, "schedule", "'resume'"),
-    ({"partition": [[1, 2], [2, 3]]}, "partition[1][0]", "already in group 0"),
-    ({"partition": [[1, 77]]}, "partition[0][1]", "unknown agent 77"),
-    ({"partition": [[]]}, "partition[0]", "is empty"),
-    ({"loss": {"edges": "all", "p": 1.5}}, "loss.p", "less than or equal to 1"),
-    ({"loss": {"edges": "all"}}, "loss.p", "field required"),
-    ({"loss": {"edges": [[1, 2, 3]], "p": 0.1}}, "loss.edges[0]", "at most 2"),
-    ({"loss": {"edges": [[1, 0]], "p": 0.1}}, "loss.edges[0]", "not a follower"),
-    ({}, "", "exactly one of"),
-    ({"topology": "G1", "heal": True}, "", "exactly one of"),
-])
+@pytest.mark.parametrize(
+    "body,field,words",
+    [
+        ({"topology": "G9"}, "topology", "unknown topology 'G9' (known: G1, G2, G3)"),
+        ({"schedule": "pause"}, "schedule", "'resume'"),
+        ({"partition": [[1, 2], [2, 3]]}, "partition[1][0]", "already in group 0"),
+        ({"partition": [[1, 77]]}, "partition[0][1]", "unknown agent 77"),
+        ({"partition": [[]]}, "partition[0]", "is empty"),
+        ({"loss": {"edges": "all", "p": 1.5}}, "loss.p", "less than or equal to 1"),
+        ({"loss": {"edges": "all"}}, "loss.p", "field required"),
+        ({"loss": {"edges": [[1, 2, 3]], "p": 0.1}}, "loss.edges[0]", "at most 2"),
+        ({"loss": {"edges": [[1, 0]], "p": 0.1}}, "loss.edges[0]", "not a follower"),
+        ({}, "", "exactly one of"),
+        ({"topology": "G1", "heal": True}, "", "exactly one of"),
+    ],
+)
 def test_bad_network_body_is_422_and_sends_nothing(client, src, body, field, words):
     r = client.post("/api/network", json=body, headers=AUTH)
     assert r.status_code == 422, r.text
@@ -321,14 +362,34 @@ def _fill(store: Store, sc, n_ticks: int = 50, dt: float = 0.01):
             y, yh, zeta = rng.normal(size=2), rng.normal(size=2), x + rng.normal(scale=0.1, size=2)
             ys.append(y), yhs.append(yh), zetas.append(zeta)
             store.add_attack(AttackMsg(agent=a, tick=k, t=t, ya=[0.1 * t, 0.2 * t], active=["a1"] if a == 2 else []))
-            store.add_telemetry(TelemetryMsg(
-                agent=a, tick=k, t=t, method="resilient", y=y.tolist(), yh=yh.tolist(), zeta=zeta.tolist(),
-                xhat=[0, 0], ya_hat=[0.1 * t, 0.0], eps_hat=[0, 0], u=[0],
-            ))
+            store.add_telemetry(
+                TelemetryMsg(
+                    agent=a,
+                    tick=k,
+                    t=t,
+                    method="resilient",
+                    y=y.tolist(),
+                    yh=yh.tolist(),
+                    zeta=zeta.tolist(),
+                    xhat=[0, 0],
+                    ya_hat=[0.1 * t, 0.0],
+                    eps_hat=[0, 0],
+                    u=[0],
+                )
+            )
         e, E, est, _ = metrics(np.array(ys), np.array(yhs), x[None, :], np.array(zetas), sc.gammas(), C0)
         out.append((t, E, est, np.linalg.norm(e, axis=1)))
-    store.add_topology(TopologyMsg(tick=n_ticks - 1, t=(n_ticks - 1) * dt, topology="G2", mode="forced",
-                                   edges=[[0, 1], [1, 2]], delivered={"0->1": 5}, dropped={"1->3": 7}))
+    store.add_topology(
+        TopologyMsg(
+            tick=n_ticks - 1,
+            t=(n_ticks - 1) * dt,
+            topology="G2",
+            mode="forced",
+            edges=[[0, 1], [1, 2]],
+            delivered={"0->1": 5},
+            dropped={"1->3": 7},
+        )
+    )
     return out
 
 
@@ -377,7 +438,16 @@ def test_health_lists_the_scenarios_processes(client, src):
 
 def test_openapi_documents_the_api(client):
     spec = client.get("/openapi.json").json()
-    for path in ("/api/health", "/api/state", "/api/series", "/api/attacks", "/api/attacks/{attack_id}", "/api/network", "/api/design", "/api/replay"):
+    for path in (
+        "/api/health",
+        "/api/state",
+        "/api/series",
+        "/api/attacks",
+        "/api/attacks/{attack_id}",
+        "/api/network",
+        "/api/design",
+        "/api/replay",
+    ):
         assert path in spec["paths"], path
     assert spec["paths"]["/api/attacks"]["post"]["security"]
     assert client.get("/docs").status_code == 200
@@ -403,8 +473,19 @@ def test_time_going_back_restarts_the_series(sc):
 def test_an_agent_lagging_behind_does_not_restart_the_series(sc):
     src = FakeSource(sc)
     _fill(src.store, sc, n_ticks=300)
-    late = TelemetryMsg(agent=3, tick=5, t=0.05, method="resilient", y=[0, 0], yh=[0, 0], zeta=[0, 0],
-                        xhat=[0, 0], ya_hat=[0, 0], eps_hat=[0, 0], u=[0])
+    late = TelemetryMsg(
+        agent=3,
+        tick=5,
+        t=0.05,
+        method="resilient",
+        y=[0, 0],
+        yh=[0, 0],
+        zeta=[0, 0],
+        xhat=[0, 0],
+        ya_hat=[0, 0],
+        eps_hat=[0, 0],
+        u=[0],
+    )
     src.store.agent_t[2] = 0.04  # agent 3 has only reached t = 0.04 (it lags the others by ~3 s)
     src.store.add_telemetry(late)
     assert src.store.epoch == 0 and max(src.store.series()["t"]) == pytest.approx(2.99)

@@ -47,7 +47,11 @@ def test_browser_sees_E_update_starts_an_attack_and_sees_it_listed():
                 expect(page.locator("#conn")).to_have_text("live", timeout=30_000)
                 # E(t) updates without a reload: more points and more redraws a moment later
                 page.wait_for_function("() => phxStats.eDraws.length > 2", timeout=30_000)
-                n0, d0, e0 = _e_points(page), page.evaluate("() => phxStats.eDraws.length"), page.locator("#E").inner_text()
+                n0, d0, e0 = (
+                    _e_points(page),
+                    page.evaluate("() => phxStats.eDraws.length"),
+                    page.locator("#E").inner_text(),
+                )
                 page.wait_for_timeout(2000)
                 n1, d1 = _e_points(page), page.evaluate("() => phxStats.eDraws.length")
                 assert n1 > n0 and d1 > d0, (n0, n1, d0, d1)
@@ -67,9 +71,7 @@ def test_browser_sees_E_update_starts_an_attack_and_sees_it_listed():
                 expect(row).to_contain_text("ramp")
                 assert any(a["id"] == ident for a in sw.http.get("/api/attacks").json()["attacks"])
                 # the attack chart (agent 2 selected) shows y^a growing; let it draw, then the shot
-                page.wait_for_function(
-                    "() => abuf.ya[0].some(v => v !== null && Math.abs(v) > 0.05)", timeout=30_000
-                )
+                page.wait_for_function("() => abuf.ya[0].some(v => v !== null && Math.abs(v) > 0.05)", timeout=30_000)
                 page.wait_for_timeout(1500)
                 SHOT.parent.mkdir(parents=True, exist_ok=True)
                 page.screenshot(path=str(SHOT), full_page=True)

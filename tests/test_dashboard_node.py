@@ -56,12 +56,32 @@ def _start(fake, tmp_path, *, token: str | None):
         env["PHALANX_TOKEN"] = token
     hb = tmp_path / "hb"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dashboard", "paper-case1", "--run", "nodetest", "--port", "0",
-         "--connect", fake.endpoint, "--heartbeat", str(hb), "--mode", "lockstep"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "dashboard",
+            "paper-case1",
+            "--run",
+            "nodetest",
+            "--port",
+            "0",
+            "--connect",
+            fake.endpoint,
+            "--heartbeat",
+            str(hb),
+            "--mode",
+            "lockstep",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     line = proc.stdout.readline().strip()
-    assert line.startswith("dashboard: http://127.0.0.1:"), (line, proc.stderr.read() if proc.poll() is not None else "")
+    assert line.startswith("dashboard: http://127.0.0.1:"), (
+        line,
+        proc.stderr.read() if proc.poll() is not None else "",
+    )
     return proc, line, hb
 
 
@@ -91,8 +111,11 @@ def test_dashboard_process_follows_the_run_and_stops_cleanly(fake, tmp_path, sig
         h = _wait(lambda: (h := c.get("/api/health").json())["processes"]["adversary/0"] and h)
         assert all(h["processes"][f"agent/{i}"] for i in range(1, 7))
         # a command reaches the fake adversary's queryable, with the printed token
-        r = c.post("/api/attacks", headers={"Authorization": f"Bearer {token}"},
-                   json={"agents": [3], "signal": {"kind": "bias", "value": [1, 2]}, "duration_s": 5})
+        r = c.post(
+            "/api/attacks",
+            headers={"Authorization": f"Bearer {token}"},
+            json={"agents": [3], "signal": {"kind": "bias", "value": [1, 2]}, "duration_s": 5},
+        )
         assert r.status_code == 201, r.text
         starts = [x for x in fake.commands if x["op"] == "start"]
         assert len(starts) == 1 and starts[0]["attack"]["agents"] == [3] and starts[0]["attack"]["duration_s"] == 5
@@ -141,7 +164,13 @@ def test_bad_flags_are_one_line_and_exit_2(tmp_path):
         (["no-such-preset"], "unknown preset"),
         (["paper-case1", "--run", "a/b"], "run id"),
     ]:
-        p = subprocess.run([sys.executable, "-m", "dashboard", *argv, "--port", "0"], env=env, capture_output=True, text=True, timeout=60)
+        p = subprocess.run(
+            [sys.executable, "-m", "dashboard", *argv, "--port", "0"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert p.returncode == 2, p.stderr
         assert words in p.stderr and "Traceback" not in p.stderr
         assert len(p.stderr.strip().splitlines()) == 1
@@ -164,8 +193,20 @@ def test_overload_coalescing_serves_what_every_message_would(tmp_path):
         t = k * 0.001
         for i in sc.follower_ids:
             v = lambda n, t=t: (rng.normal(size=n) * (1 + t)).tolist()  # noqa: E731
-            tel = wire.TelemetryMsg(agent=i, tick=k, t=t, method="resilient", y=v(2), yh=v(2), zeta=v(2), xhat=v(3),
-                                    ya_hat=v(2), eps_hat=v(1), u=v(1), topology="G1")
+            tel = wire.TelemetryMsg(
+                agent=i,
+                tick=k,
+                t=t,
+                method="resilient",
+                y=v(2),
+                yh=v(2),
+                zeta=v(2),
+                xhat=v(3),
+                ya_hat=v(2),
+                eps_hat=v(1),
+                u=v(1),
+                topology="G1",
+            )
             msgs.append(("telemetry", wire.telemetry_key("c", i), wire.encode(tel)))
             att = wire.AttackMsg(agent=i, tick=k, t=t, ya=v(2), active=["a1"] if k > 500 else [])
             msgs.append(("attack", wire.attack_key("c", i), wire.encode(att)))

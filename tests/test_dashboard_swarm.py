@@ -43,9 +43,31 @@ class Swarm:
         env.pop("PHALANX_ZENOH_CONNECT", None)
         env.pop("PHALANX_ZENOH_LISTEN", None)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "realtime", "--rate", "auto",
-             "--method", method, "--run", self.run, "--port", str(self.port), "--quiet", "--start-timeout", "240"],
-            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            [
+                sys.executable,
+                "-m",
+                "phalanx",
+                "up",
+                "paper-case1",
+                "--mode",
+                "realtime",
+                "--rate",
+                "auto",
+                "--method",
+                method,
+                "--run",
+                self.run,
+                "--port",
+                str(self.port),
+                "--quiet",
+                "--start-timeout",
+                "240",
+            ],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         )
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=10)
 
@@ -92,8 +114,11 @@ def _ramp_episode(sw: Swarm, duration_s: float = 4.0) -> dict:
     while time.monotonic() < end and (sw.state()["E"] or 0.0) > 0.3:
         time.sleep(0.5)
     before = sw.state()
-    r = sw.http.post("/api/attacks", headers=AUTH,
-                     json={"agents": [2], "signal": {"kind": "ramp", "slope": SLOPE}, "start_s": None, "duration_s": duration_s})
+    r = sw.http.post(
+        "/api/attacks",
+        headers=AUTH,
+        json={"agents": [2], "signal": {"kind": "ramp", "slope": SLOPE}, "start_s": None, "duration_s": duration_s},
+    )
     assert r.status_code == 201, r.text
     ident = r.json()["id"]
     listed = sw.http.get("/api/attacks").json()
@@ -106,8 +131,17 @@ def _ramp_episode(sw: Swarm, duration_s: float = 4.0) -> dict:
         samples.append((st["t"], st["E"], a2["ya"], a2["ya_hat"], a2["attacked"]))
         time.sleep(0.2)
     after = sw.http.get("/api/attacks").json()
-    series = sw.http.get("/api/series", params={"since": before["t"], "agents": "2", "attack": True, "max_points": 5000}).json()
-    return {"before": before, "id": ident, "samples": samples, "after": after, "series": series, "duration_s": duration_s}
+    series = sw.http.get(
+        "/api/series", params={"since": before["t"], "agents": "2", "attack": True, "max_points": 5000}
+    ).json()
+    return {
+        "before": before,
+        "id": ident,
+        "samples": samples,
+        "after": after,
+        "series": series,
+        "duration_s": duration_s,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -228,5 +262,7 @@ def test_ramp_makes_E_grow_under_standard():
     start, stop = t[on][0], t[on][-1]
     E_start = np.nanmean(E[(t >= start) & (t < start + 0.3)])
     E_end = np.nanmean(E[(t > stop - 0.5) & (t <= stop)])
-    assert E_end > 2 * E_start and E_end > 0.1, f"E did not grow under the standard method: {E_start:.3g} -> {E_end:.3g}"
+    assert E_end > 2 * E_start and E_end > 0.1, (
+        f"E did not grow under the standard method: {E_start:.3g} -> {E_end:.3g}"
+    )
     assert rc in (0, 130, -2), rc

@@ -70,7 +70,9 @@ def test_printed_L_M_make_A_rho_hurwitz_and_zeros_are_eig_A(case1, case1_design)
         A_rho = np.block([[A - L @ C, -L], [-M @ C, -M]])
         ev = np.linalg.eigvals(A_rho)
         assert ev.real.max() < 0, f"agent {i}: {ev}"
-        np.testing.assert_allclose(np.sort_complex(case1_design.agent(i).observer_poles["paper"]), np.sort_complex(ev), atol=1e-9)
+        np.testing.assert_allclose(
+            np.sort_complex(case1_design.agent(i).observer_poles["paper"]), np.sort_complex(ev), atol=1e-9
+        )
         # the paper's own sign (with -M in the attack estimator) is not Hurwitz: MATH.md §4
         A_bad = np.block([[A - L @ C, -L], [M @ C, M]])
         assert np.linalg.eigvals(A_bad).real.max() > 0
@@ -136,7 +138,10 @@ def test_case1_agents_are_not_certified_for_the_paper_compensation(case1_design)
 
 
 def _strip_printed(sc):
-    followers = [f.model_copy(update={"gains": f.gains.model_copy(update={"K1": None, "L": None, "M": None})}) for f in sc.followers]
+    followers = [
+        f.model_copy(update={"gains": f.gains.model_copy(update={"K1": None, "L": None, "M": None})})
+        for f in sc.followers
+    ]
     ctrl = sc.controller.model_copy(update={"K0": None})
     return sc.model_copy(update={"followers": tuple(followers), "controller": ctrl})
 
@@ -147,7 +152,9 @@ def test_designed_gains_satisfy_every_check(case1):
     for a in d.agents:
         A, B = a.A, a.B
         assert np.linalg.eigvals(A + B @ a.K1).real.max() < 0
-        np.testing.assert_allclose(np.sort(np.linalg.eigvals(A + B @ a.K1).real), sorted(-(1.0 + k) for k in range(a.n)), atol=1e-6)
+        np.testing.assert_allclose(
+            np.sort(np.linalg.eigvals(A + B @ a.K1).real), sorted(-(1.0 + k) for k in range(a.n)), atol=1e-6
+        )
         np.testing.assert_allclose(a.X @ np.array(sc.leader_dynamics.A0), A @ a.X + B @ a.U, atol=1e-9)
         np.testing.assert_allclose(a.K2, a.U - a.K1 @ a.X, atol=1e-12)
         for m in ("resilient", "paper", "standard"):
@@ -209,8 +216,23 @@ def test_design_json_has_the_agreed_names(case1_design):
         assert {"id", "K1", "K2", "K3", "L", "M", "X", "U", "Xh", "Uh", "closed_loop_poles", "observer_poles"} <= set(a)
         assert all(len(pole) == 2 for pole in a["closed_loop_poles"])
     c = j["certificate"]
-    for k in ("mu", "lambda_m", "sigma_m", "alpha", "beta", "kappa0", "kappa0_range", "tau_a_min", "pi_max",
-              "average_dwell_time", "disconnected_share", "eta", "holds", "warnings", "agents"):
+    for k in (
+        "mu",
+        "lambda_m",
+        "sigma_m",
+        "alpha",
+        "beta",
+        "kappa0",
+        "kappa0_range",
+        "tau_a_min",
+        "pi_max",
+        "average_dwell_time",
+        "disconnected_share",
+        "eta",
+        "holds",
+        "warnings",
+        "agents",
+    ):
         assert k in c
     for a in c["agents"]:
         assert {"id", "residual_zeros", "paper_compensation_certified", "internal_model_observable"} <= set(a)
@@ -225,10 +247,22 @@ def base_scenario(**over):
         "leader_dynamics": {"A0": [[1.0, -3.0], [2.0, -1.0]], "C0": [[1.0, 0.0], [0.0, -3.0]]},
         "leaders": [{"id": 0, "x0": [1.0, 0.0]}],
         "followers": [
-            {"id": 1, "A": [[1.0, 1.0], [0.0, -1.0]], "B": [[0.0], [1.0]], "C": [[1.0, 0.0], [0.0, 1.0]],
-             "Ah": [[0.0, 1.0], [-1.0, 0.0]], "Ch": [[1.0, 0.0], [-1.0, 1.0]]},
-            {"id": 2, "A": [[1.0, 1.0], [0.0, -2.0]], "B": [[0.0], [2.0]], "C": [[1.0, 0.0], [0.0, 1.0]],
-             "Ah": [[0.0, 1.0], [-1.0, 0.0]], "Ch": [[1.0, 0.0], [-1.0, 1.0]]},
+            {
+                "id": 1,
+                "A": [[1.0, 1.0], [0.0, -1.0]],
+                "B": [[0.0], [1.0]],
+                "C": [[1.0, 0.0], [0.0, 1.0]],
+                "Ah": [[0.0, 1.0], [-1.0, 0.0]],
+                "Ch": [[1.0, 0.0], [-1.0, 1.0]],
+            },
+            {
+                "id": 2,
+                "A": [[1.0, 1.0], [0.0, -2.0]],
+                "B": [[0.0], [2.0]],
+                "C": [[1.0, 0.0], [0.0, 1.0]],
+                "Ah": [[0.0, 1.0], [-1.0, 0.0]],
+                "Ch": [[1.0, 0.0], [-1.0, 1.0]],
+            },
         ],
         "topologies": {"G1": {"edges": [[0, 1], [1, 2]]}, "G2": {"edges": [[0, 1]]}},
         "schedule": {"segments": [["G1", 1.0], ["G2", 0.05]]},
@@ -255,11 +289,17 @@ def test_base_scenario_designs():
 @pytest.mark.parametrize(
     "over, match",
     [
-        ({"followers.0.A": [[1.0, 0.0], [0.0, 1.0]], "followers.0.B": [[1.0], [1.0]]}, r"agent 1: \(A, B\) is not stabilizable; rank \[A-λI, B\] = 1 < 2 at λ = 1"),
+        (
+            {"followers.0.A": [[1.0, 0.0], [0.0, 1.0]], "followers.0.B": [[1.0], [1.0]]},
+            r"agent 1: \(A, B\) is not stabilizable; rank \[A-λI, B\] = 1 < 2 at λ = 1",
+        ),
         ({"followers.1.C": [[1.0, 0.0], [1.0, 0.0]]}, r"agent 2: .*(not observable|no solution)"),
         ({"followers.0.A": [[1.0, 1.0], [0.0, 0.0]]}, r"agent 1: .*(internal-model|observable)"),
         ({"leader_dynamics.C0": [[0.0, 0.0], [0.0, 0.0]]}, r"leader: \(A0, C0\) is not detectable"),
-        ({"topologies.G1": {"connected": True, "edges": [[1, 2]]}}, r"topology G1: declared connected but has no directed spanning tree"),
+        (
+            {"topologies.G1": {"connected": True, "edges": [[1, 2]]}},
+            r"topology G1: declared connected but has no directed spanning tree",
+        ),
         ({"topologies.G1": {"edges": [[1, 2]]}}, r"schedule: no topology it uses has a directed spanning tree"),
         ({"followers.0.Ch": [[1.0, 0.0], [0.0, 0.0]], "followers.0.C": [[1.0, 0.0], [1.0, 0.0]]}, r"agent 1: .*"),
     ],
@@ -272,7 +312,9 @@ def test_assumption_violations_name_the_culprit(over, match):
 def test_unsolvable_regulator_equation_names_agent_and_equation():
     # B = 0 in the second row: X A0 = A X + B U cannot hold with C X = C0
     sc = base_scenario(**{"followers.1.A": [[-1.0, 0.0], [0.0, -1.0]], "followers.1.B": [[1.0], [1.0]]})
-    with pytest.raises(AssumptionError, match=r"agent 2: regulator equation X A0 = A X \+ B U, C0 = C X has no solution"):
+    with pytest.raises(
+        AssumptionError, match=r"agent 2: regulator equation X A0 = A X \+ B U, C0 = C X has no solution"
+    ):
         design(sc)
 
 

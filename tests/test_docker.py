@@ -57,7 +57,9 @@ def _compose_cmd() -> list[str] | None:
 if shutil.which("docker") is None:
     _skip("no docker client on PATH (no Docker Engine on this machine)")
 try:
-    _info = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"], capture_output=True, text=True, timeout=30)
+    _info = subprocess.run(
+        ["docker", "info", "--format", "{{.ServerVersion}}"], capture_output=True, text=True, timeout=30
+    )
 except subprocess.TimeoutExpired:
     _skip("`docker info` timed out: the Docker Engine does not answer")
 if _info.returncode != 0 or not _info.stdout.strip():
@@ -74,7 +76,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def sh(cmd: list[str], *, timeout: float = 120, check: bool = True, env: dict | None = None) -> subprocess.CompletedProcess:
+def sh(
+    cmd: list[str], *, timeout: float = 120, check: bool = True, env: dict | None = None
+) -> subprocess.CompletedProcess:
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
     if check and p.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} -> {p.returncode}\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
@@ -100,13 +104,27 @@ class Project:
         self.base = f"http://127.0.0.1:{self.port}"
 
     def compose(self, *args: str, timeout: float = 180, check: bool = True) -> subprocess.CompletedProcess:
-        return sh([*COMPOSE, "-p", self.name, "-f", str(ROOT / "docker-compose.yml"), *args],
-                  timeout=timeout, check=check, env=self.env)
+        return sh(
+            [*COMPOSE, "-p", self.name, "-f", str(ROOT / "docker-compose.yml"), *args],
+            timeout=timeout,
+            check=check,
+            env=self.env,
+        )
 
     def _containers(self) -> dict[str, str]:
         """service -> container id, from the compose labels (one docker call, not one compose call each)."""
-        p = sh(["docker", "ps", "-a", "--filter", f"label=com.docker.compose.project={self.name}",
-                "--format", '{{.ID}} {{.Label "com.docker.compose.service"}}'], check=False)
+        p = sh(
+            [
+                "docker",
+                "ps",
+                "-a",
+                "--filter",
+                f"label=com.docker.compose.project={self.name}",
+                "--format",
+                '{{.ID}} {{.Label "com.docker.compose.service"}}',
+            ],
+            check=False,
+        )
         return {svc: cid for cid, svc in (line.split() for line in p.stdout.splitlines() if line.strip())}
 
     def container(self, service: str) -> str:
@@ -118,9 +136,16 @@ class Project:
         ids = self._containers()
         out = {svc: "absent" for svc in SERVICES}
         if ids:
-            p = sh(["docker", "inspect", "-f",
+            p = sh(
+                [
+                    "docker",
+                    "inspect",
+                    "-f",
                     '{{index .Config.Labels "com.docker.compose.service"}} {{.State.Status}}/{{if .State.Health}}{{.State.Health.Status}}{{end}}',
-                    *ids.values()], check=False)
+                    *ids.values(),
+                ],
+                check=False,
+            )
             for line in p.stdout.splitlines():
                 svc, _, st = line.partition(" ")
                 out[svc] = st
@@ -232,7 +257,12 @@ def test_compose_case1_realtime(image: str) -> None:
             say(f"dashboard E(t): {_fmt(dash)}")
 
             # an attack through the REST API: mutating calls need the token
-            body = {"agents": [2, 5], "signal": {"kind": "ramp", "slope": [0.2, -0.1]}, "start_s": None, "duration_s": None}
+            body = {
+                "agents": [2, 5],
+                "signal": {"kind": "ramp", "slope": [0.2, -0.1]},
+                "start_s": None,
+                "duration_s": None,
+            }
             assert client.post("/api/attacks", json=body).status_code == 401
             r = client.post("/api/attacks", json=body, headers=auth)
             assert r.status_code == 201, r.text
@@ -267,7 +297,14 @@ def test_compose_case1_realtime(image: str) -> None:
             for i in AGENTS[:-1]:
                 assert moved[i] > 2.0 * rate, f"agent {i} stopped after agent 6 was killed: {moved}"
             h = proj.health()
-            alive = [f"agent-{i}" for i in AGENTS[:-1]] + ["leader", "netem", "adversary", "recorder", "dashboard", "zenoh"]
+            alive = [f"agent-{i}" for i in AGENTS[:-1]] + [
+                "leader",
+                "netem",
+                "adversary",
+                "recorder",
+                "dashboard",
+                "zenoh",
+            ]
             assert all(h[s_] == "running/healthy" for s_ in alive), h
             assert h["agent-6"].startswith("exited"), h
             t_end = st["t"]
@@ -276,8 +313,24 @@ def test_compose_case1_realtime(image: str) -> None:
         t = time.monotonic()
         proj.compose("down", "--timeout", "60", timeout=240)
         say(f"compose down in {time.monotonic() - t:.0f} s")
-        sh(["docker", "run", "--rm", "--user", "0", "-v", f"{proj.volume()}:/data:ro", "-v", f"{tmp}:/out",
-            "--entrypoint", "cp", image, f"/data/{RUN}.mcap", "/out/run.mcap"])
+        sh(
+            [
+                "docker",
+                "run",
+                "--rm",
+                "--user",
+                "0",
+                "-v",
+                f"{proj.volume()}:/data:ro",
+                "-v",
+                f"{tmp}:/out",
+                "--entrypoint",
+                "cp",
+                image,
+                f"/data/{RUN}.mcap",
+                "/out/run.mcap",
+            ]
+        )
         _check_recording(tmp / "run.mcap", t_attack, t_end, rate)
     finally:
         if os.environ.get("PHALANX_TEST_KEEP") != "1":
@@ -333,7 +386,9 @@ def _max_miss_ratio(path: Path) -> float:
                     last[channel.topic] = json.loads(message.data)
                 except ValueError:
                     pass
-    ratios = [m.get("stats", {}).get("deadline_misses", 0) / max(m.get("stats", {}).get("ticks", 0), 1) for m in last.values()]
+    ratios = [
+        m.get("stats", {}).get("deadline_misses", 0) / max(m.get("stats", {}).get("ticks", 0), 1) for m in last.values()
+    ]
     return max(ratios, default=1.0)
 
 
@@ -358,8 +413,13 @@ def _check_recording(path: Path, t_attack: float, t_end: float, rate: float) -> 
     # E(t) from the recording (phalanx report) against the reference at the same dt, as the
     # realtime run is judged (tests/test_processes.py): Case 1, ramps on every sensor from t = 0.
     out = path.with_suffix(".json")
-    p = subprocess.run([sys.executable, "-m", "phalanx", "report", str(path), "--json", str(out)],
-                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    p = subprocess.run(
+        [sys.executable, "-m", "phalanx", "report", str(path), "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     j = json.loads(out.read_text())
     pts = [(t, e) for t, e in zip(j["times"], j["E"], strict=True) if e is not None and math.isfinite(e) and t <= t_end]
@@ -383,10 +443,13 @@ def _check_recording(path: Path, t_attack: float, t_end: float, rate: float) -> 
     ref_win = [e for t, e in zip(ref.times, ref.E, strict=True) if 18.0 <= t <= 20.0]
     assert len(win) > 20, f"too few samples in t = 18..20 s: {len(win)}"
     got, want = sum(win) / len(win), sum(ref_win) / len(ref_win)
-    say(f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})")
+    say(
+        f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})"
+    )
     assert abs(got - want) <= 0.2 * want, (
         f"E(18..20) = {got:.3g} is not the reference's {want:.3g} within 20 % (agents missed up to {miss:.0%} of "
-        f"their deadlines; process status: {health})")
+        f"their deadlines; process status: {health})"
+    )
     after = [e for t, e in pts if t_attack + 1.0 <= t]
     assert after and max(after) < 3.0, f"E blew up under the REST attack: {max(after or [math.nan]):.3g} ({health})"
     say(f"after the REST attack: E in {min(after):.3g}..{max(after):.3g}")
@@ -399,4 +462,6 @@ def _check_kill(j: dict, t_end: float) -> None:
     times = j["times"]
     for i in AGENTS[:-1]:
         seen = [t for t, v in zip(times, j["tracking_error"][str(i)], strict=True) if v and v[0] is not None]
-        assert seen and seen[-1] >= t_end - 2.0, f"agent {i}'s telemetry stops at {seen[-1:]} (run went to {t_end:.1f} s)"
+        assert seen and seen[-1] >= t_end - 2.0, (
+            f"agent {i}'s telemetry stops at {seen[-1:]} (run went to {t_end:.1f} s)"
+        )

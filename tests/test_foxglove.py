@@ -138,8 +138,9 @@ def test_scene_and_metrics_follow_the_telemetry_and_validate(case1):
             assert row[f"ya_{i}_1"] == att[(i, k)].ya[1]
             assert row[f"ya_hat_{i}_0"] == tel[(i, k)].ya_hat[0]
             assert row[f"attacked_{i}"] == 1
-        assert row["estimator_error"] == pytest.approx(max(
-            np.linalg.norm(np.array(tel[(i, k)].zeta) - np.array(lead[k].x)) for i in IDS), abs=1e-12)
+        assert row["estimator_error"] == pytest.approx(
+            max(np.linalg.norm(np.array(tel[(i, k)].zeta) - np.array(lead[k].x)) for i in IDS), abs=1e-12
+        )
 
 
 def test_a_learned_shape_draws_the_same_scene(case1):
@@ -161,8 +162,21 @@ def test_a_missing_follower_does_not_stall_the_scene(case1):
     tap = fx.FoxgloveTap(RUN, fx.Shape.of(case1, dt=DT))
     items = [it for it in synthetic(101) if not it[0].endswith("telemetry/4")]
     assert not [o for o in feed_all(tap, items) if o.topic == fx.metrics_topic(RUN)]  # 0.1 s: still waiting
-    later = wire.encode(wire.TelemetryMsg(agent=1, tick=110, t=0.11, method="resilient", y=[0, 0], yh=[0, 0],
-                                          zeta=[0, 0], xhat=[], ya_hat=[0, 0], eps_hat=[], u=[]))
+    later = wire.encode(
+        wire.TelemetryMsg(
+            agent=1,
+            tick=110,
+            t=0.11,
+            method="resilient",
+            y=[0, 0],
+            yh=[0, 0],
+            zeta=[0, 0],
+            xhat=[],
+            ya_hat=[0, 0],
+            eps_hat=[],
+            u=[],
+        )
+    )
     outs = tap.feed(wire.telemetry_key(RUN, 1), later, T0 + fx.LATE_NS + 2 * 10**8)  # agent 4: over 2 s late
     rows = [orjson.loads(o.data) for o in outs if o.topic == fx.metrics_topic(RUN)]
     assert [r["tick"] for r in rows] == list(range(0, 101, 10))
@@ -183,16 +197,31 @@ def test_attack_start_stop_and_expiry_are_logged_with_their_parameters(case1):
         logs.extend(validate(o, tap) for o in tap.feed(topic, payload, T0 + k * 10**6))
 
     feed(0, 2, ["scenario-1"])  # the scenario's own attack on agent 2: parameters known at once
-    assert "attack scenario-1 started on agent 2 at t = 0.000 s: ramp slope=[0.2, 0.4], from 0 s (scenario)" \
+    assert (
+        "attack scenario-1 started on agent 2 at t = 0.000 s: ramp slope=[0.2, 0.4], from 0 s (scenario)"
         in logs[-1]["message"]
+    )
     assert logs[-1]["level"] == fx.WARNING and logs[-1]["name"] == "adversary"
     feed(300, 5, ["a1"], (1.0, -0.5))  # by command: parameters unknown until the adversary's listing
     assert tap.wanted_attacks == {"a1"} and len(logs) == 1
-    listing = {"now_s": 0.301, "attacks": [{"id": "a1", "agent": 5, "signal": {"kind": "bias", "value": [1.0, -0.5]},
-                                            "start_s": 0.3, "stop_s": 0.7, "source": "command"}]}
+    listing = {
+        "now_s": 0.301,
+        "attacks": [
+            {
+                "id": "a1",
+                "agent": 5,
+                "signal": {"kind": "bias", "value": [1.0, -0.5]},
+                "start_s": 0.3,
+                "stop_s": 0.7,
+                "source": "command",
+            }
+        ],
+    }
     logs.extend(validate(o, tap) for o in tap.attack_listing(listing, T0 + 302 * 10**6))
-    assert logs[-1]["message"] == ("attack a1 started on agent 5 at t = 0.300 s: bias value=[1, -0.5], "
-                                   "from 0.3 s for 0.4 s (command); y^a = [1, -0.5]")
+    assert logs[-1]["message"] == (
+        "attack a1 started on agent 5 at t = 0.300 s: bias value=[1, -0.5], "
+        "from 0.3 s for 0.4 s (command); y^a = [1, -0.5]"
+    )
     assert logs[-1]["timestamp"] == fx.stamp(T0 + 300 * 10**6)  # stamped when it was first seen in force
     assert not tap.wanted_attacks
     feed(700, 5, [])  # gone at its stop time: expired
@@ -205,14 +234,27 @@ def test_attack_start_stop_and_expiry_are_logged_with_their_parameters(case1):
 
 
 def _status(role, ident, k, overrun=0.0, dropped=0):
-    m = wire.StatusMsg(role=role, ident=ident, tick=k, t=k * DT, counters={"dropped_bad": dropped},
-                       stats={"overrun": overrun, "window_miss_ratio": 0.25, "cpu_per_tick_ms": 1.5})
+    m = wire.StatusMsg(
+        role=role,
+        ident=ident,
+        tick=k,
+        t=k * DT,
+        counters={"dropped_bad": dropped},
+        stats={"overrun": overrun, "window_miss_ratio": 0.25, "cpu_per_tick_ms": 1.5},
+    )
     return wire.status_key(RUN, role, ident), wire.encode(m)
 
 
 def _topo(k, name, mode="schedule", edges=((0, 1, 1.0),), loss=None, dropped=None):
-    m = wire.TopologyMsg(tick=k, t=k * DT, topology=name, mode=mode, edges=[list(e) for e in edges],
-                         loss=loss or {}, dropped=dropped or {})
+    m = wire.TopologyMsg(
+        tick=k,
+        t=k * DT,
+        topology=name,
+        mode=mode,
+        edges=[list(e) for e in edges],
+        loss=loss or {},
+        dropped=dropped or {},
+    )
     return wire.topology_key(RUN), wire.encode(m)
 
 
@@ -242,8 +284,11 @@ def test_network_process_and_overrun_events(case1):
         (fx.WARNING, "netem", "network partitioned: 1 links of G1 left active at t = 2.100 s"),
         (fx.INFO, "netem", "partition healed: schedule resumed with G1 (1 active links) at t = 2.200 s"),
         (fx.WARNING, "netem", "link loss set: 1->2 p=0.2 at t = 2.300 s"),
-        (fx.WARNING, "agent 3", "agent 3 overrun at t = 0.200 s: 25 % of deadlines missed in the last window, "
-                                "1.50 ms CPU per tick"),
+        (
+            fx.WARNING,
+            "agent 3",
+            "agent 3 overrun at t = 0.200 s: 25 % of deadlines missed in the last window, 1.50 ms CPU per tick",
+        ),
         (fx.WARNING, "agent 3", "agent 3 dropped 4 bad messages (4 in all)"),
         (fx.INFO, "agent 3", "agent 3 keeps its rate again at t = 0.400 s"),
     ]
@@ -255,8 +300,11 @@ def test_network_process_and_overrun_events(case1):
     tap.feed(wire.published_key(RUN, "agent", 3), b'{"kind": "published", "role": "agent", "ident": 3}', T0 + 4)
     got += [validate(o, tap) for o in tap.liveliness(alive, False, T0 + 5)]
     assert [(g["level"], g["message"]) for g in got] == [
-        (fx.INFO, "agent 3 joined"), (fx.ERROR, "agent 3 left without its final message (killed or lost)"),
-        (fx.INFO, "agent 3 joined"), (fx.INFO, "agent 3 left")]
+        (fx.INFO, "agent 3 joined"),
+        (fx.ERROR, "agent 3 left without its final message (killed or lost)"),
+        (fx.INFO, "agent 3 joined"),
+        (fx.INFO, "agent 3 left"),
+    ]
 
 
 def test_bad_messages_are_logged_at_most_once_a_second_per_key(case1):
@@ -266,9 +314,25 @@ def test_bad_messages_are_logged_at_most_once_a_second_per_key(case1):
     for n, payload in enumerate([b"\xff garbage", b'{"kind": "telemetry"}', b"[1, 2]", b'{"nan": NaN}']):
         out += tap.feed(key, payload, T0 + n * 100_000_000)  # within one second
     out += tap.feed(key, b"{}", T0 + 1_500_000_000)
-    out += tap.feed(wire.telemetry_key(RUN, 9), wire.encode(wire.TelemetryMsg(
-        agent=9, tick=0, t=0.0, method="resilient", y=[0, 0], yh=[0, 0], zeta=[0, 0], xhat=[], ya_hat=[0, 0],
-        eps_hat=[], u=[])), T0)
+    out += tap.feed(
+        wire.telemetry_key(RUN, 9),
+        wire.encode(
+            wire.TelemetryMsg(
+                agent=9,
+                tick=0,
+                t=0.0,
+                method="resilient",
+                y=[0, 0],
+                yh=[0, 0],
+                zeta=[0, 0],
+                xhat=[],
+                ya_hat=[0, 0],
+                eps_hat=[],
+                u=[],
+            )
+        ),
+        T0,
+    )
     logs = [validate(o, tap)["message"] for o in out]
     assert len(logs) == 3, logs
     assert logs[0].startswith(f"dropped a bad message on {key}: not JSON")
@@ -288,8 +352,19 @@ def test_several_leaders_draw_their_hull():
         tap.feed(wire.leader_key(RUN, k), wire.encode(m), T0)
     outs = []
     for i in sc.follower_ids:
-        m = wire.TelemetryMsg(agent=i, tick=0, t=0.0, method="resilient", y=[1.0, 1.0], yh=[0.0, 0.0],
-                              zeta=[0.0, 0.0], xhat=[], ya_hat=[0.0, 0.0], eps_hat=[], u=[])
+        m = wire.TelemetryMsg(
+            agent=i,
+            tick=0,
+            t=0.0,
+            method="resilient",
+            y=[1.0, 1.0],
+            yh=[0.0, 0.0],
+            zeta=[0.0, 0.0],
+            xhat=[],
+            ya_hat=[0.0, 0.0],
+            eps_hat=[],
+            u=[],
+        )
         outs += tap.feed(wire.telemetry_key(RUN, i), wire.encode(m), T0)
     scene = validate(next(o for o in outs if o.topic == fx.scene_topic(RUN)), tap)
     hull = next(e for e in scene["entities"] if e["id"] == "hull")
@@ -346,8 +421,13 @@ def test_report_reads_recordings_made_before_and_after_the_derived_channels(tmp_
     outs = {}
     for name, path in (("old", old), ("new", new)):
         js = tmp_path / f"{name}.json"
-        r = subprocess.run([sys.executable, "-m", "phalanx", "report", str(path), "--json", str(js)], cwd=ROOT,
-                           capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [sys.executable, "-m", "phalanx", "report", str(path), "--json", str(js)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
         outs[name] = json.loads(js.read_text())
     assert outs["old"] == outs["new"]
@@ -358,7 +438,8 @@ def test_report_reads_recordings_made_before_and_after_the_derived_channels(tmp_
     assert res.counts == r_new.counts == got.counts
     assert got.metadata[mcapio.META_DERIVED] == r_new.metadata[mcapio.META_DERIVED]
     assert sum(1 for m in got.messages(derived=True) if mcapio.is_derived(m.topic)) == sum(
-        int(v) for v in r_new.metadata[mcapio.META_DERIVED].values())
+        int(v) for v in r_new.metadata[mcapio.META_DERIVED].values()
+    )
 
 
 def test_the_committed_layout_is_current_and_names_real_fields(case1):
@@ -378,14 +459,16 @@ def test_the_front_door_renames_only_a_legacy_handshake():
 
     head = b"GET / HTTP/1.1\r\nHost: h\r\nsec-websocket-protocol: foxglove.websocket.v1\r\nX: y\r\n\r\n"
     new, legacy = rewrite_request(head)
-    assert legacy and new == head.replace(b"sec-websocket-protocol: " + LEGACY_PROTOCOL.encode(),
-                                          b"Sec-WebSocket-Protocol: " + SDK_PROTOCOL.encode())
+    assert legacy and new == head.replace(
+        b"sec-websocket-protocol: " + LEGACY_PROTOCOL.encode(), b"Sec-WebSocket-Protocol: " + SDK_PROTOCOL.encode()
+    )
     both = b"GET / HTTP/1.1\r\nSec-WebSocket-Protocol: foxglove.websocket.v1, foxglove.sdk.v1\r\n\r\n"
     assert rewrite_request(both) == (both, False)  # a client that knows the new name is left alone
     assert rewrite_request(b"\x00\xff junk\r\n\r\n") == (b"\x00\xff junk\r\n\r\n", False)
     answer = b"HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n"
-    assert rewrite_response(answer) == (b"HTTP/1.1 101 Switching Protocols\r\nSec-WebSocket-Protocol: "
-                                        b"foxglove.websocket.v1\r\n\r\n")
+    assert rewrite_response(answer) == (
+        b"HTTP/1.1 101 Switching Protocols\r\nSec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n"
+    )
 
 
 def test_up_with_foxglove_starts_one_bridge_from_its_settings_model(tmp_path, monkeypatch):
@@ -397,8 +480,9 @@ def test_up_with_foxglove_starts_one_bridge_from_its_settings_model(tmp_path, mo
     for k in list(__import__("os").environ):
         if k.startswith("PHALANX_"):
             monkeypatch.delenv(k)
-    plan = up.plan(UpSettings.build(scenario="paper-case1", run="r9", foxglove=True, foxglove_port=0,
-                                    dashboard=False), tmp_path)
+    plan = up.plan(
+        UpSettings.build(scenario="paper-case1", run="r9", foxglove=True, foxglove_port=0, dashboard=False), tmp_path
+    )
     bridges = [c for c in plan.children if c.role == "foxglove"]
     assert len(bridges) == 1 and bridges[0].argv[1:3] == ["-m", "bridge"]
     p = argparse.ArgumentParser()
@@ -406,5 +490,8 @@ def test_up_with_foxglove_starts_one_bridge_from_its_settings_model(tmp_path, mo
     fox = FoxgloveSettings.from_args(p.parse_args(bridges[0].argv[3:]))
     assert (fox.run, fox.foxglove_port, fox.foxglove_host, fox.scenario) == ("r9", 0, "127.0.0.1", "paper-case1")
     assert fox.zenoh_connect == plan.seed_ep
-    assert not [c for c in up.plan(UpSettings.build(scenario="paper-case1", dashboard=False), tmp_path).children
-                if c.role == "foxglove"]
+    assert not [
+        c
+        for c in up.plan(UpSettings.build(scenario="paper-case1", dashboard=False), tmp_path).children
+        if c.role == "foxglove"
+    ]

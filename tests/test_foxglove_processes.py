@@ -86,15 +86,39 @@ def recorded_run(tmp_path_factory):
     alive: set[str] = set()
     last_t = [0.0]
     handles = [
-        session.liveliness().declare_subscriber(wire.key(run, "alive", "**"), lambda s: alive.add(
-            "/".join(str(s.key_expr).split("/")[3:5])), history=True),
-        session.declare_subscriber(wire.telemetry_key(run, 1), lambda s: last_t.__setitem__(
-            0, orjson.loads(s.payload.to_bytes())["t"])),
+        session.liveliness().declare_subscriber(
+            wire.key(run, "alive", "**"), lambda s: alive.add("/".join(str(s.key_expr).split("/")[3:5])), history=True
+        ),
+        session.declare_subscriber(
+            wire.telemetry_key(run, 1), lambda s: last_t.__setitem__(0, orjson.loads(s.payload.to_bytes())["t"])
+        ),
     ]
     up = subprocess.Popen(
-        [sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "lockstep", "--duration", "2",
-         "--record", str(out), "--no-dashboard", "--quiet", "--run", run, "--connect", f"tcp/127.0.0.1:{port}"],
-        env=ENV, cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "paper-case1",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "2",
+            "--record",
+            str(out),
+            "--no-dashboard",
+            "--quiet",
+            "--run",
+            run,
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+        ],
+        env=ENV,
+        cwd=tmp,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 300
         while "adversary/0" not in alive and time.monotonic() < deadline and up.poll() is None:
@@ -103,8 +127,9 @@ def recorded_run(tmp_path_factory):
         # a bias on agent 2 from t = 0.5 s for 0.4 s (it expires), a ramp on agent 5 from 1.1 s (stopped by command)
         bias = {"kind": "bias", "value": [1.0, -0.5]}
         ramp = {"kind": "ramp", "slope": [0.5, 0.0]}
-        a = _command(session, run, {"op": "start", "attack": {"agents": [2], "signal": bias, "start_s": 0.5,
-                                                              "duration_s": 0.4}})
+        a = _command(
+            session, run, {"op": "start", "attack": {"agents": [2], "signal": bias, "start_s": 0.5, "duration_s": 0.4}}
+        )
         b = _command(session, run, {"op": "start", "attack": {"agents": [5], "signal": ramp, "start_s": 1.1}})
         (bias_id,), (ramp_id,) = a["ids"], b["ids"]
         while last_t[0] < 1.4 and time.monotonic() < deadline and up.poll() is None:
@@ -124,8 +149,11 @@ def recorded_run(tmp_path_factory):
 def test_the_recording_has_the_foxglove_channels_and_every_message_validates(recorded_run):
     out, run, *_ = recorded_run
     rec = mcapio.open_recording(out)
-    want = {fx.scene_topic(run): fx.SCENE_SCHEMA, fx.events_topic(run): fx.LOG_SCHEMA,
-            fx.metrics_topic(run): fx.METRICS_SCHEMA}
+    want = {
+        fx.scene_topic(run): fx.SCENE_SCHEMA,
+        fx.events_topic(run): fx.LOG_SCHEMA,
+        fx.metrics_topic(run): fx.METRICS_SCHEMA,
+    }
     for topic, name in want.items():
         ch = rec.channels[topic]
         assert ch.message_encoding == "json"
@@ -165,12 +193,15 @@ def test_query_started_attacks_are_logged_with_their_start_and_end(recorded_run)
     logs = [orjson.loads(m.data) for m in rec.messages(topics=[fx.events_topic(run)])]
     text = [g["message"] for g in logs]
     start_a = next(g for g in logs if g["message"].startswith(f"attack {bias_id} started"))
-    assert start_a["message"].startswith(f"attack {bias_id} started on agent 2 at t = 0.500 s: bias value=[1, -0.5], "
-                                         "from 0.5 s for 0.4 s (command)")
+    assert start_a["message"].startswith(
+        f"attack {bias_id} started on agent 2 at t = 0.500 s: bias value=[1, -0.5], from 0.5 s for 0.4 s (command)"
+    )
     assert start_a["level"] == fx.WARNING
     assert f"attack {bias_id} on agent 2 expired at t = 0.900 s after 0.400 s (its duration elapsed)" in text
-    assert any(t.startswith(f"attack {ramp_id} started on agent 5 at t = 1.100 s: ramp slope=[0.5, 0], from 1.1 s "
-                            "(command)") for t in text)
+    assert any(
+        t.startswith(f"attack {ramp_id} started on agent 5 at t = 1.100 s: ramp slope=[0.5, 0], from 1.1 s (command)")
+        for t in text
+    )
     stop = next(t for t in text if t.startswith(f"attack {ramp_id} on agent 5 stopped at t = "))
     t_stop = float(stop.split("t = ")[1].split(" s")[0])
     assert 1.4 <= t_stop <= min(2.0, stop_s + 0.002), stop
@@ -206,8 +237,14 @@ async def _client(url: str, *, want: dict[str, int], timeout_s: float = 90.0, su
                     for c in d["channels"]:
                         channels[c["id"]] = c
                     mine = [c for c in d["channels"] if c["topic"] in want]
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": 100 + n, "channelId": c["id"]} for n, c in enumerate(mine)]}))
+                    await ws.send(
+                        json.dumps(
+                            {
+                                "op": "subscribe",
+                                "subscriptions": [{"id": 100 + n, "channelId": c["id"]} for n, c in enumerate(mine)],
+                            }
+                        )
+                    )
                     subs.update({100 + n: c["topic"] for n, c in enumerate(mine)})
             elif msg[0] == 0x01:  # Message Data: opcode, subscription id (u32), log time (u64), payload
                 sid, log_ns = struct.unpack_from("<IQ", msg, 1)
@@ -224,8 +261,14 @@ async def _vanish(url: str) -> None:
         msg = await ws.recv()
         if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
             chans = json.loads(msg)["channels"]
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": n + 1, "channelId": c["id"]} for n, c in enumerate(chans)]}))
+            await ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [{"id": n + 1, "channelId": c["id"]} for n, c in enumerate(chans)],
+                    }
+                )
+            )
         elif isinstance(msg, bytes):
             ws.transport.abort()
             return
@@ -236,8 +279,14 @@ async def _garbage(url: str) -> None:
 
     try:
         async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
-            for junk in (b"\x00\xff\xfe garbage", "not json {", json.dumps({"op": "subscribe", "subscriptions": "x"}),
-                         json.dumps({"op": "no-such-op"}), b"\x02" + os.urandom(64), "[]" * 1000):
+            for junk in (
+                b"\x00\xff\xfe garbage",
+                "not json {",
+                json.dumps({"op": "subscribe", "subscriptions": "x"}),
+                json.dumps({"op": "no-such-op"}),
+                b"\x02" + os.urandom(64),
+                "[]" * 1000,
+            ):
                 await ws.send(junk)
             await asyncio.sleep(0.5)
     except websockets.ConnectionClosed:
@@ -251,18 +300,38 @@ def test_the_bridge_serves_the_run_live_and_survives_bad_clients(tmp_path):
 
     h = Harness(tmp_path)
     leader: dict[int, wire.LeaderMsg] = {}
-    h._handles.append(h.session.declare_subscriber(
-        wire.leader_key(h.run, 0), lambda s: leader.__setitem__(*(lambda m: (m.tick, m))(
-            wire.decode(s.payload.to_bytes(), wire.LeaderMsg)))))
+    h._handles.append(
+        h.session.declare_subscriber(
+            wire.leader_key(h.run, 0),
+            lambda s: leader.__setitem__(*(lambda m: (m.tick, m))(wire.decode(s.payload.to_bytes(), wire.LeaderMsg))),
+        )
+    )
     bridge = None
     try:
         h.start_swarm()
         env = dict(ENV)
         bridge = subprocess.Popen(
-            [sys.executable, "-m", "bridge", "--run", h.run, "--connect", h.endpoint, "--listen", "tcp/127.0.0.1:0",
-             "--port", "0", "--scenario", "paper-case1"],
-            env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=open(tmp_path / "bridge.log", "wb"),
-            stdin=subprocess.DEVNULL)
+            [
+                sys.executable,
+                "-m",
+                "bridge",
+                "--run",
+                h.run,
+                "--connect",
+                h.endpoint,
+                "--listen",
+                "tcp/127.0.0.1:0",
+                "--port",
+                "0",
+                "--scenario",
+                "paper-case1",
+            ],
+            env=env,
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=open(tmp_path / "bridge.log", "wb"),
+            stdin=subprocess.DEVNULL,
+        )
         line = bridge.stdout.readline().decode()
         assert line.startswith("foxglove: ws://127.0.0.1:"), (tmp_path / "bridge.log").read_text()
         url = line.split()[1]
@@ -271,8 +340,11 @@ def test_the_bridge_serves_the_run_live_and_survives_bad_clients(tmp_path):
         channels, got = asyncio.run(_client(url, want={scene_t: 5, metrics_t: 5}))
         by_topic = {c["topic"]: c for c in channels.values()}
         assert set(by_topic) == {scene_t, fx.events_topic(h.run), metrics_t}
-        for topic, name in ((scene_t, fx.SCENE_SCHEMA), (fx.events_topic(h.run), fx.LOG_SCHEMA),
-                            (metrics_t, fx.METRICS_SCHEMA)):
+        for topic, name in (
+            (scene_t, fx.SCENE_SCHEMA),
+            (fx.events_topic(h.run), fx.LOG_SCHEMA),
+            (metrics_t, fx.METRICS_SCHEMA),
+        ):
             assert by_topic[topic]["schemaName"] == name
             assert by_topic[topic]["encoding"] == "json" and by_topic[topic]["schemaEncoding"] == "jsonschema"
         val = validators()
@@ -317,13 +389,32 @@ def test_a_replay_watched_through_the_bridge_shows_what_was_recorded(recorded_ru
     from procs import free_port
 
     out, run, *_ = recorded_run
-    recorded = {r["tick"]: r for r in (orjson.loads(m.data) for m in
-                                        mcapio.open_recording(out).messages(topics=[fx.metrics_topic(run)]))}
+    recorded = {
+        r["tick"]: r
+        for r in (orjson.loads(m.data) for m in mcapio.open_recording(out).messages(topics=[fx.metrics_topic(run)]))
+    }
     port, replay_run = free_port(), "replay-fx"
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "bridge", "--run", replay_run, "--listen", f"tcp/127.0.0.1:{port}", "--port", "0",
-         "--scenario", str(out), "--quiet"],
-        env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=open(tmp_path / "bridge.log", "wb"), stdin=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "bridge",
+            "--run",
+            replay_run,
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--port",
+            "0",
+            "--scenario",
+            str(out),
+            "--quiet",
+        ],
+        env=ENV,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=open(tmp_path / "bridge.log", "wb"),
+        stdin=subprocess.DEVNULL,
+    )
     replay = None
 
     async def watch() -> list[dict]:
@@ -338,9 +429,27 @@ def test_a_replay_watched_through_the_bridge_shows_what_was_recorded(recorded_ru
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ch["id"]}]}))
                     await asyncio.sleep(0.5)
                     replay = subprocess.Popen(
-                        [sys.executable, "-m", "phalanx", "replay", str(out), "--run", replay_run, "--rate", "4",
-                         "--connect", f"tcp/127.0.0.1:{port}", "--no-progress", "--wait-s", "1"],
-                        env=ENV, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                        [
+                            sys.executable,
+                            "-m",
+                            "phalanx",
+                            "replay",
+                            str(out),
+                            "--run",
+                            replay_run,
+                            "--rate",
+                            "4",
+                            "--connect",
+                            f"tcp/127.0.0.1:{port}",
+                            "--no-progress",
+                            "--wait-s",
+                            "1",
+                        ],
+                        env=ENV,
+                        cwd=ROOT,
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )
                 elif isinstance(msg, bytes) and msg[0] == 0x01:
                     rows.append(json.loads(msg[13:]))
         return rows

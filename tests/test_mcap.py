@@ -25,8 +25,9 @@ RUN = "rec-test"
 T0_NS = 1_790_000_000_000_000_000  # an epoch time in 2026
 
 
-def synth_recording(path: Path, ticks: int = 300, dt: float = 0.001, *, scenario: bool = True,
-                    flush_every: int | None = None) -> dict[str, int]:
+def synth_recording(
+    path: Path, ticks: int = 300, dt: float = 0.001, *, scenario: bool = True, flush_every: int | None = None
+) -> dict[str, int]:
     """Write a synthetic run like the recorder does; returns the per-key counts written."""
     w = mcapio.RecordingWriter(path, chunk_size=64 * 1024)
     w.metadata(mcapio.META_RECORDING, {"run": RUN, "version": "test"})
@@ -191,8 +192,13 @@ def test_recover_cli_messages(tmp_path, capsys):
 def test_recorded_sensor_series_offset_and_loop(recording):
     path, _ = recording
     s = mcapio.recorded_sensor_series(path, 3, offset_s=0.1, loop=True)
-    direct = {m.tick: m.y for m in (wire.decode(r.data, wire.SensorMsg) for r in
-                                    mcapio.open_recording(path).messages(topics=[wire.sensor_key(RUN, 3)]))}
+    direct = {
+        m.tick: m.y
+        for m in (
+            wire.decode(r.data, wire.SensorMsg)
+            for r in mcapio.open_recording(path).messages(topics=[wire.sensor_key(RUN, 3)])
+        )
+    }
     assert s.p == 2 and s.times.size == 300
     np.testing.assert_allclose(s(0.0), direct[100])
     np.testing.assert_allclose(s(0.0505), direct[150])
@@ -227,11 +233,14 @@ def test_report_equals_telemetry_of_the_same_messages(recording, tmp_path):
         [m for m in msgs if isinstance(m, wire.LeaderMsg)],
         [m for m in msgs if isinstance(m, wire.AttackMsg)],
         [m for m in msgs if isinstance(m, wire.TopologyMsg)],
-        method="resilient", dt=sc.timing.dt, sample_s=sc.timing.sample_s,
+        method="resilient",
+        dt=sc.timing.dt,
+        sample_s=sc.timing.sample_s,
     )
     out = tmp_path / "r.json"
-    args = argparse.Namespace(file=str(path), out=None, json=str(out), scenario=None, dt=None, sample=None,
-                              last_tick=None)
+    args = argparse.Namespace(
+        file=str(path), out=None, json=str(out), scenario=None, dt=None, sample=None, last_tick=None
+    )
     assert report.run(args) == 0
     assert json.loads(out.read_text()) == json.loads(json.dumps(expected))
 
@@ -239,8 +248,9 @@ def test_report_equals_telemetry_of_the_same_messages(recording, tmp_path):
 def test_report_without_scenario_says_so(tmp_path):
     p = tmp_path / "nosc.mcap"
     synth_recording(p, ticks=5, scenario=False)
-    args = argparse.Namespace(file=str(p), out=None, json=str(tmp_path / "x.json"), scenario=None, dt=None,
-                              sample=None, last_tick=None)
+    args = argparse.Namespace(
+        file=str(p), out=None, json=str(tmp_path / "x.json"), scenario=None, dt=None, sample=None, last_tick=None
+    )
     with pytest.raises(report.ReportError, match="holds no scenario"):
         report.run(args)
     with pytest.raises(report.ReportError, match="nothing to do"):
@@ -306,8 +316,12 @@ def test_player_pause_step_seek_and_bad_commands(recording):
     assert not th.is_alive()
     first_after = int(np.searchsorted(tl.offsets_ns, 200_000_000))
     assert out[5:] == tl.topics[first_after:]
-    for cmd, msg in (({"op": "jump"}, "unknown op 'jump'"), ({"op": "seek"}, "seek needs a finite number"),
-                     ({"op": "step", "n": 0}, "step 'n' must be"), ({"op": "rate", "rate": -1}, "rate needs")):
+    for cmd, msg in (
+        ({"op": "jump"}, "unknown op 'jump'"),
+        ({"op": "seek"}, "seek needs a finite number"),
+        ({"op": "step", "n": 0}, "step 'n' must be"),
+        ({"op": "rate", "rate": -1}, "rate needs"),
+    ):
         with pytest.raises(replay.ReplayError, match=msg):
             p.command(cmd)
 

@@ -33,9 +33,30 @@ def lockstep_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("lockstep")
     rec, live = tmp / "run.mcap", tmp / "live.json"
     r = subprocess.run(
-        [sys.executable, "-m", "phalanx", "up", "paper-case1", "--mode", "lockstep", "--duration", str(DURATION),
-         "--record", str(rec), "--json", str(live), "--no-dashboard", "--quiet", "--run", "lockstep-rec"],
-        env=ENV, cwd=tmp, capture_output=True, text=True, timeout=500,
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            "paper-case1",
+            "--mode",
+            "lockstep",
+            "--duration",
+            str(DURATION),
+            "--record",
+            str(rec),
+            "--json",
+            str(live),
+            "--no-dashboard",
+            "--quiet",
+            "--run",
+            "lockstep-rec",
+        ],
+        env=ENV,
+        cwd=tmp,
+        capture_output=True,
+        text=True,
+        timeout=500,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     return tmp, rec, live
@@ -65,9 +86,7 @@ def test_every_tick_of_every_stream_is_recorded(lockstep_run):
     for topic in [*kinds["net"], *kinds["netem"]]:
         assert set(range(n)) <= ticks[topic], topic
     assert rec.counts == {t: c for t, c in rec.counts.items() if c > 0}
-    assert sum(rec.counts.values()) == sum(
-        1 for m in rec.messages() if not m.topic.endswith("/alive")
-    )
+    assert sum(rec.counts.values()) == sum(1 for m in rec.messages() if not m.topic.endswith("/alive"))
     assert rec.scenario_dict()["timing"]["duration_s"] == DURATION
     assert rec.design_json() is None or rec.design_json()["scenario"] == "paper-case1"
 
@@ -108,8 +127,14 @@ def test_the_file_passes_an_independent_reader_with_schemas(lockstep_run):
 def test_report_reproduces_the_live_json_exactly(lockstep_run):
     tmp, path, live = lockstep_run
     out = tmp / "r.json"
-    r = subprocess.run([sys.executable, "-m", "phalanx", "report", str(path), "--out", str(tmp / "figs"),
-                        "--json", str(out)], env=ENV, cwd=tmp, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "phalanx", "report", str(path), "--out", str(tmp / "figs"), "--json", str(out)],
+        env=ENV,
+        cwd=tmp,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     live_json = json.loads(live.read_text())
     live_json.pop("run")

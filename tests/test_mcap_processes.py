@@ -46,8 +46,14 @@ class Procs:
 
     def start(self, *args: str, name: str, stdout=None) -> subprocess.Popen:
         err = open(self.tmp / f"{name}.err", "wb")
-        p = subprocess.Popen([sys.executable, *args], env=ENV, cwd=ROOT, stdout=stdout or subprocess.DEVNULL,
-                             stderr=err, stdin=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            [sys.executable, *args],
+            env=ENV,
+            cwd=ROOT,
+            stdout=stdout or subprocess.DEVNULL,
+            stderr=err,
+            stdin=subprocess.DEVNULL,
+        )
         self.all.append(p)
         return p
 
@@ -77,14 +83,35 @@ def procs(tmp_path):
 
 def start_recorder(procs: Procs, out: Path, run: str, port: int, *extra: str, name: str = "recorder"):
     hb = procs.tmp / f"{name}.hb"
-    p = procs.start("-m", "recorder", str(out), "--run", run, "--listen", f"tcp/127.0.0.1:{port}",
-                    "--heartbeat", str(hb), *extra, name=name)
+    p = procs.start(
+        "-m",
+        "recorder",
+        str(out),
+        "--run",
+        run,
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--heartbeat",
+        str(hb),
+        *extra,
+        name=name,
+    )
     return p, hb
 
 
 def synth(procs: Procs, run: str, port: int, *extra: str, name: str = "synth") -> subprocess.Popen:
-    return procs.start("-m", "recorder.synth", "--run", run, "--connect", f"tcp/127.0.0.1:{port}",
-                       "--wait-recorder", *extra, name=name, stdout=subprocess.PIPE)
+    return procs.start(
+        "-m",
+        "recorder.synth",
+        "--run",
+        run,
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--wait-recorder",
+        *extra,
+        name=name,
+        stdout=subprocess.PIPE,
+    )
 
 
 def synth_counts(p: subprocess.Popen) -> dict[str, int]:
@@ -177,8 +204,14 @@ def test_sigkill_then_recover_keeps_every_flushed_message(procs, tmp_path):
     with pytest.raises(mcapio.RecordingError, match="recover"):
         mcapio.open_recording(out)
     fixed = tmp_path / "fixed.mcap"
-    r = subprocess.run([sys.executable, "-m", "phalanx", "recover", str(out), str(fixed)], env=ENV, cwd=ROOT,
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "phalanx", "recover", str(out), str(fixed)],
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     assert "was torn" in r.stderr
     got = mcapio.open_recording(fixed)
@@ -197,8 +230,12 @@ def _store_from_recording(path: Path, sample_s: float):
 
     store = Store(SwarmShape.of(load_scenario("paper-case1")), sample_s=sample_s)
     rec = mcapio.open_recording(path)
-    sinks = {"telemetry": (wire.TelemetryMsg, store.add_telemetry), "leader": (wire.LeaderMsg, store.add_leader),
-             "attack": (wire.AttackMsg, store.add_attack), "netem": (wire.TopologyMsg, store.add_topology)}
+    sinks = {
+        "telemetry": (wire.TelemetryMsg, store.add_telemetry),
+        "leader": (wire.LeaderMsg, store.add_leader),
+        "attack": (wire.AttackMsg, store.add_attack),
+        "netem": (wire.TopologyMsg, store.add_topology),
+    }
     for m in rec.messages():
         kind = m.topic.split("/")[2]
         if kind in sinks:
@@ -211,9 +248,22 @@ def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(rec
     pytest.importorskip("dashboard.app")
     out, counts = recorded
     port = free_port()
-    dash = procs.start("-m", "phalanx", "dashboard", "paper-case1", "--run", "replay-t", "--port", "0",
-                       "--listen", f"tcp/127.0.0.1:{port}", "--sample", "0.02", name="dashboard",
-                       stdout=subprocess.PIPE)
+    dash = procs.start(
+        "-m",
+        "phalanx",
+        "dashboard",
+        "paper-case1",
+        "--run",
+        "replay-t",
+        "--port",
+        "0",
+        "--listen",
+        f"tcp/127.0.0.1:{port}",
+        "--sample",
+        "0.02",
+        name="dashboard",
+        stdout=subprocess.PIPE,
+    )
     line = dash.stdout.readline().decode()
     assert line.startswith("dashboard: http"), procs.stderr("dashboard")
     url = line.split()[1].split("#")[0].rstrip("/")
@@ -225,9 +275,30 @@ def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(rec
         except httpx.HTTPError:
             time.sleep(0.1)
     stats = procs.tmp / "replay.json"
-    r = subprocess.run([sys.executable, "-m", "phalanx", "replay", str(out), "--rate", "10", "--run", "replay-t",
-                        "--connect", f"tcp/127.0.0.1:{port}", "--stats-json", str(stats), "--wait-s", "3"],
-                       env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "replay",
+            str(out),
+            "--rate",
+            "10",
+            "--run",
+            "replay-t",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--stats-json",
+            str(stats),
+            "--wait-s",
+            "3",
+        ],
+        env=ENV,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     st = json.loads(stats.read_text())
     assert st["published"] == sum(counts.values()) and st["run"] == "replay-t"
@@ -265,12 +336,29 @@ def test_replay_control_protocol_pause_step_seek_resume(recorded, procs):
     cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     got: list[tuple[str, int]] = []
     with zenoh.open(cfg) as s:
-        sub = s.declare_subscriber(wire.key(run, "telemetry", "**"),
-                                   lambda smp: got.append((str(smp.key_expr), orjson.loads(smp.payload.to_bytes())["tick"])))
+        sub = s.declare_subscriber(
+            wire.key(run, "telemetry", "**"),
+            lambda smp: got.append((str(smp.key_expr), orjson.loads(smp.payload.to_bytes())["tick"])),
+        )
         stats = procs.tmp / "ctl.json"
-        rp = procs.start("-m", "phalanx", "replay", str(out), "--run", run, "--paused", "--rate", "max",
-                         "--topics", "telemetry/1", "--connect", f"tcp/127.0.0.1:{port}", "--stats-json", str(stats),
-                         name="replay")
+        rp = procs.start(
+            "-m",
+            "phalanx",
+            "replay",
+            str(out),
+            "--run",
+            run,
+            "--paused",
+            "--rate",
+            "max",
+            "--topics",
+            "telemetry/1",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--stats-json",
+            str(stats),
+            name="replay",
+        )
         key = wire.control_key(run, "replay")
         state = None
         for _ in range(100):
@@ -312,9 +400,29 @@ def test_replay_keys_in_a_terminal_step_and_quit(recorded, procs):
     master, slave = pty.openpty()
     stats = procs.tmp / "tty.json"
     err = open(procs.tmp / "tty.err", "wb")
-    p = subprocess.Popen([sys.executable, "-m", "phalanx", "replay", str(out), "--run", "replay-tty", "--paused",
-                          "--rate", "max", "--listen", f"tcp/127.0.0.1:{free_port()}", "--stats-json", str(stats)],
-                         env=ENV, cwd=ROOT, stdin=slave, stdout=subprocess.DEVNULL, stderr=err)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "replay",
+            str(out),
+            "--run",
+            "replay-tty",
+            "--paused",
+            "--rate",
+            "max",
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--stats-json",
+            str(stats),
+        ],
+        env=ENV,
+        cwd=ROOT,
+        stdin=slave,
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+    )
     procs.all.append(p)
     os.close(slave)
     try:

@@ -46,8 +46,17 @@ def nominal(tmp_path_factory):
 def test_replay_attack_substitutes_the_recorded_stream(nominal):
     d, path, res = nominal
     book = AttackBook(d.scenario, 2)
-    reply = book.command(wire.AdversaryCommand(op="start", attack=wire.AttackSpec(
-        agents=[1], signal={"kind": "replay", "file": str(path), "source_agent": 2, "offset_s": 0.5}, start_s=1.0)), 0.0)
+    reply = book.command(
+        wire.AdversaryCommand(
+            op="start",
+            attack=wire.AttackSpec(
+                agents=[1],
+                signal={"kind": "replay", "file": str(path), "source_agent": 2, "offset_s": 0.5},
+                start_s=1.0,
+            ),
+        ),
+        0.0,
+    )
     assert reply.ok, reply.error
     y_now = np.array([0.3, -0.7])
     for t in (1.0, 1.25, 2.9):
@@ -67,7 +76,9 @@ def test_replay_attack_bad_inputs_name_the_problem(nominal, tmp_path):
     book = AttackBook(d.scenario, 2)
 
     def start(signal, agents=(1,)):
-        return book.command(wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=list(agents), signal=signal)), 0.0)
+        return book.command(
+            wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=list(agents), signal=signal)), 0.0
+        )
 
     r = start({"kind": "replay", "file": str(tmp_path / "none.mcap")})
     assert not r.ok and "none.mcap: cannot open" in r.error
@@ -140,8 +151,15 @@ def test_what_the_controllers_do_against_a_replay_attack(nominal):
     runs = {}
     for method in ("resilient", "standard"):
         book = AttackBook(sc, 2)
-        r = book.command(wire.AdversaryCommand(op="start", attack=wire.AttackSpec(
-            agents=[1], signal={"kind": "replay", "file": str(path), "offset_s": 1.5}, start_s=1.0)), 0.0)
+        r = book.command(
+            wire.AdversaryCommand(
+                op="start",
+                attack=wire.AttackSpec(
+                    agents=[1], signal={"kind": "replay", "file": str(path), "offset_s": 1.5}, start_s=1.0
+                ),
+            ),
+            0.0,
+        )
         assert r.ok, r.error
         runs[method] = (closed_loop(d, method, book, T), closed_loop(d, method, None, T))
     k1 = int(round(1.0 / dt))
@@ -153,8 +171,10 @@ def test_what_the_controllers_do_against_a_replay_attack(nominal):
         assert e1[-1] > 10 * e1_nom[-1]  # agent 1 is lost
         # the other agents track exactly as without the attack
         np.testing.assert_allclose(att["err"][:, 1:], base["err"][:, 1:], rtol=1e-9, atol=1e-9)
-        lines.append(f"{method}: ‖e_1‖(T) = {e1[-1]:.3g} (nominal {e1_nom[-1]:.3g}), "
-                     f"max ‖e_j‖(T) of the others = {att['err'][-1, 1:].max():.3g}")
+        lines.append(
+            f"{method}: ‖e_1‖(T) = {e1[-1]:.3g} (nominal {e1_nom[-1]:.3g}), "
+            f"max ‖e_j‖(T) of the others = {att['err'][-1, 1:].max():.3g}"
+        )
     res, std = runs["resilient"][0], runs["standard"][0]
     assert res["err"][-1, 0] > 10 * std["err"][-1, 0]  # the attack estimator makes it worse
     assert np.abs(res["yah1"][-1] - res["ya1"][-1]).max() > 0.5 * np.abs(res["ya1"][-1]).max()
@@ -165,7 +185,9 @@ def _with_replay(sc, file: str, method: str = "standard"):
     from phalanx.core.scenario import Attack, ReplaySignal
 
     attack = Attack(agent=1, signal=ReplaySignal(kind="replay", file=file, offset_s=1.5), start_s=1.0)
-    return sc.model_copy(update={"attacks": [attack], "controller": sc.controller.model_copy(update={"method": method})})
+    return sc.model_copy(
+        update={"attacks": [attack], "controller": sc.controller.model_copy(update={"method": method})}
+    )
 
 
 def test_a_replay_attack_in_the_scenario_simulates_as_the_adversary_injects_it(nominal):
@@ -175,7 +197,9 @@ def test_a_replay_attack_in_the_scenario_simulates_as_the_adversary_injects_it(n
     sc = _with_replay(d.scenario, str(path))
     d2 = design(sc)
     for method in ("standard", "resilient"):
-        res = simulate(d2, method, duration_s=DURATION, sample_s=sc.timing.dt, replay_loader=mcapio.recorded_sensor_series)
+        res = simulate(
+            d2, method, duration_s=DURATION, sample_s=sc.timing.dt, replay_loader=mcapio.recorded_sensor_series
+        )
         book = AttackBook(sc, 2)  # loads the scenario's replay attack itself
         assert [a["signal"]["kind"] for a in book.listing(0.0)["attacks"]] == ["replay"]
         ref = closed_loop(d2, method, book, DURATION)
@@ -201,19 +225,48 @@ def test_phalanx_simulate_reads_a_replay_scenario_relative_to_its_file(nominal, 
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
     out = tmp_path / "r.json"
-    r = subprocess.run([sys.executable, "-m", "phalanx", "simulate", str(tmp_path / "replay.json"), "--duration", "2",
-                        "--method", "standard", "--json", str(out), "--quiet"], cwd=root, env=env,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "simulate",
+            str(tmp_path / "replay.json"),
+            "--duration",
+            "2",
+            "--method",
+            "standard",
+            "--json",
+            str(out),
+            "--quiet",
+        ],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
-    ref = simulate(design(_with_replay(d.scenario, str(path))), "standard", duration_s=2.0, sample_s=0.01,
-                   replay_loader=mcapio.recorded_sensor_series)
+    ref = simulate(
+        design(_with_replay(d.scenario, str(path))),
+        "standard",
+        duration_s=2.0,
+        sample_s=0.01,
+        replay_loader=mcapio.recorded_sensor_series,
+    )
     got = json.loads(out.read_text())
     np.testing.assert_allclose(np.array(got["E"], float), ref.E, rtol=1e-12, atol=1e-12)
     # a recording that is not there: one line naming the field and the file, exit 2
     spec["attacks"][0]["signal"]["file"] = "missing.mcap"
     (tmp_path / "bad.json").write_text(json.dumps(spec))
-    r = subprocess.run([sys.executable, "-m", "phalanx", "simulate", str(tmp_path / "bad.json"), "--duration", "1"],
-                       cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "phalanx", "simulate", str(tmp_path / "bad.json"), "--duration", "1"],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 2, r.stderr
     assert "attacks[0].signal" in r.stderr and "missing.mcap" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
@@ -240,14 +293,37 @@ def test_a_lockstep_swarm_under_a_scenario_replay_attack_equals_simulate(nominal
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root), "PHALANX_ZENOH_CONNECT": "", "PHALANX_ZENOH_LISTEN": ""}
     out = tmp_path / "up.json"
-    r = subprocess.run([sys.executable, "-m", "phalanx", "up", str(tmp_path / "replay.json"), "--mode", "lockstep",
-                        "--duration", "0.5", "--json", str(out), "--no-dashboard", "--quiet", "--run", f"rpl{os.getpid()}"],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=500)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "up",
+            str(tmp_path / "replay.json"),
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.5",
+            "--json",
+            str(out),
+            "--no-dashboard",
+            "--quiet",
+            "--run",
+            f"rpl{os.getpid()}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=500,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     live = json.loads(out.read_text())
     ref_sc = _with_replay(d.scenario, str(path), method="resilient")
     ref_sc = ref_sc.model_copy(update={"attacks": [ref_sc.attacks[0].model_copy(update={"start_s": 0.2})]})
-    ref = simulate(design(ref_sc), "resilient", duration_s=0.5, sample_s=0.01, replay_loader=mcapio.recorded_sensor_series)
+    ref = simulate(
+        design(ref_sc), "resilient", duration_s=0.5, sample_s=0.01, replay_loader=mcapio.recorded_sensor_series
+    )
     E = np.array([np.nan if v is None else v for v in live["E"]], float)
     assert np.isfinite(E).all()
     np.testing.assert_allclose(E, ref.E, rtol=0, atol=1e-9)

@@ -102,18 +102,34 @@ class Procs:
     def __init__(self, logdir: Path, secure: Path | None = None) -> None:
         self.logdir = logdir
         self.procs: dict[str, subprocess.Popen] = {}
-        self.env = dict(os.environ, PYTHONUNBUFFERED="1", PHALANX_TOKEN="netns-test",
-                        PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-        for k in ("PHALANX_ZENOH_CONNECT", "PHALANX_ZENOH_LISTEN", "PHALANX_ZENOH_MODE", "PHALANX_EPOCH",
-                  "PHALANX_RATE", "PHALANX_SECURE"):
+        self.env = dict(
+            os.environ,
+            PYTHONUNBUFFERED="1",
+            PHALANX_TOKEN="netns-test",
+            PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+        )
+        for k in (
+            "PHALANX_ZENOH_CONNECT",
+            "PHALANX_ZENOH_LISTEN",
+            "PHALANX_ZENOH_MODE",
+            "PHALANX_EPOCH",
+            "PHALANX_RATE",
+            "PHALANX_SECURE",
+        ):
             self.env.pop(k, None)
         if secure is not None:  # every process by its environment, as on real hosts
             self.env["PHALANX_SECURE"] = str(secure)
 
     def start(self, name: str, ns: str, argv: list[str]) -> subprocess.Popen:
         log = open(self.logdir / f"{name}.log", "w")
-        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", *argv], stdout=log,
-                             stderr=subprocess.STDOUT, env=self.env, cwd=ROOT, start_new_session=True)
+        p = subprocess.Popen(
+            ["ip", "netns", "exec", ns, sys.executable, "-m", *argv],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=self.env,
+            cwd=ROOT,
+            start_new_session=True,
+        )
         self.procs[name] = p
         return p
 
@@ -154,8 +170,13 @@ def _wait_file(path: Path, procs: Procs, name: str, timeout: float) -> None:
 
 
 def _in_ns(ns: str, code: str, timeout: float = 20) -> str:
-    p = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=timeout, cwd=ROOT)
+    p = subprocess.run(
+        ["ip", "netns", "exec", ns, sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
     if p.returncode != 0:
         raise AssertionError(p.stderr[-2000:])
     return p.stdout
@@ -168,12 +189,19 @@ def test_namespaces_are_isolated_hosts(hosts: Hosts) -> None:
         assert "default" not in routes, routes
         links = ip("-n", ns, "-o", "link", "show").stdout
         assert len(links.strip().splitlines()) == 2, links  # lo + its veth end
-    code = ("import socket,sys; s=socket.socket(); s.settimeout(3); "
-            f"s.bind(('{hosts.ctl_ip}', 0)); s.listen(1); print(s.getsockname()[1], flush=True); c,_=s.accept(); c.sendall(b'ok')")
-    srv = subprocess.Popen(["ip", "netns", "exec", hosts.ctl, sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    code = (
+        "import socket,sys; s=socket.socket(); s.settimeout(3); "
+        f"s.bind(('{hosts.ctl_ip}', 0)); s.listen(1); print(s.getsockname()[1], flush=True); c,_=s.accept(); c.sendall(b'ok')"
+    )
+    srv = subprocess.Popen(
+        ["ip", "netns", "exec", hosts.ctl, sys.executable, "-c", code], stdout=subprocess.PIPE, text=True
+    )
     try:
         port = int(srv.stdout.readline())
-        got = _in_ns(hosts.swarm, f"import socket; c=socket.create_connection(('{hosts.ctl_ip}', {port}), 3); print(c.recv(2).decode())")
+        got = _in_ns(
+            hosts.swarm,
+            f"import socket; c=socket.create_connection(('{hosts.ctl_ip}', {port}), 3); print(c.recv(2).decode())",
+        )
         assert got.strip() == "ok"
     finally:
         srv.kill()
@@ -189,8 +217,25 @@ def test_secure_swarm_across_two_hosts_converges(hosts: Hosts) -> None:
     TLS, per-identity access control, the dashboard on HTTPS with the swarm CA's certificate for the
     control host's address; nothing any process sent is denied."""
     certs = Path(tempfile.mkdtemp(prefix="phalanx-netns-certs-")) / "certs"
-    p = subprocess.run([sys.executable, "-m", "phalanx", "certs", str(certs), "--scenario", SCENARIO, "--days", "1",
-                        "--host", hosts.ctl_ip], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "phalanx",
+            "certs",
+            str(certs),
+            "--scenario",
+            SCENARIO,
+            "--days",
+            "1",
+            "--host",
+            hosts.ctl_ip,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert p.returncode == 0, p.stderr
     try:
         logs = _swarm_across_two_hosts(hosts, secure=certs)
@@ -205,7 +250,18 @@ def _swarm_across_two_hosts(hosts: Hosts, secure: Path | None) -> str:
     proto = "tls" if secure is not None else "tcp"
     seed = f"{proto}/{hosts.ctl_ip}:7447"
     run = f"netns{os.getpid()}"
-    common = ["--run", run, "--mode", "lockstep", "--duration", repr(DURATION), "--zenoh-mode", "peer", "--connect", seed]
+    common = [
+        "--run",
+        run,
+        "--mode",
+        "lockstep",
+        "--duration",
+        repr(DURATION),
+        "--zenoh-mode",
+        "peer",
+        "--connect",
+        seed,
+    ]
     ctl_listen = ["--listen", f"{proto}/{hosts.ctl_ip}:0"]
     swarm_listen = ["--listen", f"{proto}/{hosts.swarm_ip}:0"]
     https = ["--https"] if secure is not None else []  # under --secure a non-loopback dashboard needs HTTPS
@@ -213,26 +269,90 @@ def _swarm_across_two_hosts(hosts: Hosts, secure: Path | None) -> str:
     try:
         # control host: the leader is the seed peer, everything else connects to it
         hb = {n: tmp / f"{n}.hb" for n in ["leader", "recorder", "netem", "adversary", "dashboard", *map(str, AGENTS)]}
-        procs.start("leader", hosts.ctl, ["leader", SCENARIO, "--id", "0", "--run", run, "--mode", "lockstep",
-                                          "--duration", repr(DURATION), "--zenoh-mode", "peer", "--listen", seed,
-                                          "--heartbeat", str(hb["leader"])])
+        procs.start(
+            "leader",
+            hosts.ctl,
+            [
+                "leader",
+                SCENARIO,
+                "--id",
+                "0",
+                "--run",
+                run,
+                "--mode",
+                "lockstep",
+                "--duration",
+                repr(DURATION),
+                "--zenoh-mode",
+                "peer",
+                "--listen",
+                seed,
+                "--heartbeat",
+                str(hb["leader"]),
+            ],
+        )
         _wait_file(hb["leader"], procs, "leader", 60)
-        procs.start("recorder", hosts.ctl, ["recorder", str(rec), "--scenario", SCENARIO, "--run", run,
-                                            "--duration", repr(DURATION), "--zenoh-mode", "peer", "--connect", seed,
-                                            *ctl_listen, "--heartbeat", str(hb["recorder"])])
-        procs.start("netem", hosts.ctl, ["netem", SCENARIO, *common, *ctl_listen, "--await", "recorder/0",
-                                         "--heartbeat", str(hb["netem"])])
-        procs.start("adversary", hosts.ctl, ["adversary", SCENARIO, *common, *ctl_listen, "--heartbeat", str(hb["adversary"])])
-        procs.start("dashboard", hosts.ctl, ["dashboard", SCENARIO, "--run", run, "--host", hosts.ctl_ip, "--port", "8000",
-                                             "--mode", "lockstep", "--connect", seed, *ctl_listen, *https,
-                                             "--heartbeat", str(hb["dashboard"])])
+        procs.start(
+            "recorder",
+            hosts.ctl,
+            [
+                "recorder",
+                str(rec),
+                "--scenario",
+                SCENARIO,
+                "--run",
+                run,
+                "--duration",
+                repr(DURATION),
+                "--zenoh-mode",
+                "peer",
+                "--connect",
+                seed,
+                *ctl_listen,
+                "--heartbeat",
+                str(hb["recorder"]),
+            ],
+        )
+        procs.start(
+            "netem",
+            hosts.ctl,
+            ["netem", SCENARIO, *common, *ctl_listen, "--await", "recorder/0", "--heartbeat", str(hb["netem"])],
+        )
+        procs.start(
+            "adversary", hosts.ctl, ["adversary", SCENARIO, *common, *ctl_listen, "--heartbeat", str(hb["adversary"])]
+        )
+        procs.start(
+            "dashboard",
+            hosts.ctl,
+            [
+                "dashboard",
+                SCENARIO,
+                "--run",
+                run,
+                "--host",
+                hosts.ctl_ip,
+                "--port",
+                "8000",
+                "--mode",
+                "lockstep",
+                "--connect",
+                seed,
+                *ctl_listen,
+                *https,
+                "--heartbeat",
+                str(hb["dashboard"]),
+            ],
+        )
         for n in ("recorder", "netem", "adversary", "dashboard"):
             _wait_file(hb[n], procs, n, 90)
         say("control host up: leader (seed), recorder, netem, adversary, dashboard")
         # swarm host: the six agents
         for i in AGENTS:
-            procs.start(f"agent-{i}", hosts.swarm, ["agents", SCENARIO, "--id", str(i), *common, *swarm_listen,
-                                                    "--heartbeat", str(hb[str(i)])])
+            procs.start(
+                f"agent-{i}",
+                hosts.swarm,
+                ["agents", SCENARIO, "--id", str(i), *common, *swarm_listen, "--heartbeat", str(hb[str(i)])],
+            )
         # the dashboard on the control host sees the agents of the other host (liveliness over the veth)
         verify = f"ssl.create_default_context(cafile={str(secure / 'ca.pem')!r})" if secure is not None else "True"
         health_code = (
@@ -265,17 +385,27 @@ def _swarm_across_two_hosts(hosts: Hosts, secure: Path | None) -> str:
 
     # what was recorded on the control host equals the reference simulation: the run converges
     rep, ref = tmp / "report.json", tmp / "sim.json"
-    for cmd in (["report", str(rec), "--json", str(rep)],
-                ["simulate", SCENARIO, "--duration", repr(DURATION), "--quiet", "--json", str(ref)]):
-        p = subprocess.run([sys.executable, "-m", "phalanx", *cmd], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    for cmd in (
+        ["report", str(rec), "--json", str(rep)],
+        ["simulate", SCENARIO, "--duration", repr(DURATION), "--quiet", "--json", str(ref)],
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "phalanx", *cmd], capture_output=True, text=True, timeout=300, cwd=ROOT
+        )
         assert p.returncode == 0, p.stderr[-3000:]
     got, want = json.loads(rep.read_text()), json.loads(ref.read_text())
     sim = {round(t, 6): e for t, e in zip(want["times"], want["E"], strict=True)}
-    pairs = [(t, e, sim[round(t, 6)]) for t, e in zip(got["times"], got["E"], strict=True) if round(t, 6) in sim and e is not None]
+    pairs = [
+        (t, e, sim[round(t, 6)])
+        for t, e in zip(got["times"], got["E"], strict=True)
+        if round(t, 6) in sim and e is not None
+    ]
     assert len(pairs) >= 0.9 * len(want["times"]), (len(pairs), len(want["times"]))
     worst = max(abs(e - r) for _, e, r in pairs)
     e0, e_end = pairs[0][1], pairs[-1][1]
-    say(f"recorded E(0) = {e0:.4g}, E({pairs[-1][0]:g}) = {e_end:.4g}; max |E - E_simulate| = {worst:.2e} over {len(pairs)} samples")
+    say(
+        f"recorded E(0) = {e0:.4g}, E({pairs[-1][0]:g}) = {e_end:.4g}; max |E - E_simulate| = {worst:.2e} over {len(pairs)} samples"
+    )
     assert all(math.isfinite(e) for _, e, _ in pairs)
     assert worst < 1e-6, worst
     assert e_end < 0.5 * e0, (e0, e_end)

@@ -52,7 +52,9 @@ def test_the_innovation_is_held_for_stale_ticks_then_prediction_only():
     p = policy(stale_ticks=2)
     p.measured(0, v(1.0), 0.0)
     p.inputs(0, 0.008, y_pred=v(0.0), y_raw=v(9), adversary_alive=True)
-    sources = [p.inputs(k, k * DT + 0.008, y_pred=v(0.0), y_raw=v(9), adversary_alive=True).source for k in (1, 2, 3, 4)]
+    sources = [
+        p.inputs(k, k * DT + 0.008, y_pred=v(0.0), y_raw=v(9), adversary_alive=True).source for k in (1, 2, 3, 4)
+    ]
     assert sources == ["held", "held", "predict", "predict"]
     assert p.counters["stale_measurement_ticks"] == 2
 
@@ -120,7 +122,9 @@ def test_holding_the_innovation_survives_heavy_loss_where_prediction_only_diverg
     ref = simulate(case1_design, duration_s=8.0)
     lossy = Arrivals(lost=0.8, seed=3)
     held = simulate_arrivals(case1_design, arrivals=lossy, duration_s=8.0)
-    pred = simulate_arrivals(case1_design, arrivals=lossy, duration_s=8.0, policy=PolicyConfig(0.001, hold_innovation=False))
+    pred = simulate_arrivals(
+        case1_design, arrivals=lossy, duration_s=8.0, policy=PolicyConfig(0.001, hold_innovation=False)
+    )
     assert held.extra["counters"]["held_innovation_ticks"] > 0.7 * 6 * 8000
     assert abs(held.E_at(8.0) / ref.E_at(8.0) - 1) < 0.05, (held.E_at(8.0), ref.E_at(8.0))
     assert pred.E_at(8.0) > 100 * ref.E_at(8.0), (pred.E_at(8.0), ref.E_at(8.0))
@@ -130,8 +134,26 @@ def test_phalanx_simulate_models_a_lossy_network_and_says_what_the_policy_did(tm
     from phalanx.shell.cli import main
 
     out = tmp_path / "lossy.json"
-    assert main(["simulate", "paper-case1", "--duration", "2", "--lost", "0.5", "--net-late", "0.3", "--seed", "1",
-                 "--json", str(out), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "paper-case1",
+                "--duration",
+                "2",
+                "--lost",
+                "0.5",
+                "--net-late",
+                "0.3",
+                "--seed",
+                "1",
+                "--json",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "innovation held" in err and "predict-only" in err
     import json

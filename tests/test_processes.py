@@ -27,7 +27,9 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT))
 
 
 def _phalanx(*args: str, timeout: float) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=timeout, env=ENV, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=timeout, env=ENV, cwd=ROOT
+    )
 
 
 def _arr(v):
@@ -60,8 +62,21 @@ def test_lockstep_up_equals_simulate(tmp_path):
     from phalanx.core.simulate import simulate
 
     out = tmp_path / "a.json"
-    r = _phalanx("up", "paper-case1", "--mode", "lockstep", "--duration", "2", "--json", str(out), "--no-dashboard",
-                 "--quiet", "--run", "eq" + str(os.getpid()), timeout=380)
+    r = _phalanx(
+        "up",
+        "paper-case1",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "2",
+        "--json",
+        str(out),
+        "--no-dashboard",
+        "--quiet",
+        "--run",
+        "eq" + str(os.getpid()),
+        timeout=380,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
     b = simulate(design(load_scenario("paper-case1")), duration_s=2.0, sample_s=0.01).to_json()
@@ -85,8 +100,23 @@ def test_lockstep_equals_simulate_for_the_other_methods(tmp_path, method):
     from phalanx.core.simulate import simulate
 
     out = tmp_path / "a.json"
-    r = _phalanx("up", "paper-case1", "--mode", "lockstep", "--duration", "0.3", "--method", method, "--json", str(out),
-                 "--no-dashboard", "--quiet", "--run", f"eq{method}{os.getpid()}", timeout=380)
+    r = _phalanx(
+        "up",
+        "paper-case1",
+        "--mode",
+        "lockstep",
+        "--duration",
+        "0.3",
+        "--method",
+        method,
+        "--json",
+        str(out),
+        "--no-dashboard",
+        "--quiet",
+        "--run",
+        f"eq{method}{os.getpid()}",
+        timeout=380,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
     b = simulate(design(load_scenario("paper-case1")), method, duration_s=0.3, sample_s=0.01).to_json()
@@ -115,8 +145,23 @@ def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_
     from phalanx.core.simulate import simulate
 
     out = tmp_path / "c.json"
-    r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", "auto", "--duration", "20", "--json", str(out),
-                 "--no-dashboard", "--quiet", "--run", "rt" + str(os.getpid()), timeout=380)
+    r = _phalanx(
+        "up",
+        "paper-case1",
+        "--mode",
+        "realtime",
+        "--rate",
+        "auto",
+        "--duration",
+        "20",
+        "--json",
+        str(out),
+        "--no-dashboard",
+        "--quiet",
+        "--run",
+        "rt" + str(os.getpid()),
+        timeout=380,
+    )
     a = json.loads(out.read_text())
     health = a["realtime"]
     rate = health["rate_hz"]
@@ -125,7 +170,9 @@ def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_
     assert r.returncode == 0, r.stderr[-3000:]
     assert "sensor_to_controller p50" in r.stderr
     assert health["auto"]["rate_hz"] == rate and not health["overrun"]
-    b = simulate(design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / rate, sample_s=a["times"][1] - a["times"][0])
+    b = simulate(
+        design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / rate, sample_s=a["times"][1] - a["times"][0]
+    )
     times = np.array(a["times"], float)
     E_rt = np.array([np.nan if v is None else v for v in a["E"]], float)
     for t in (5.0, 10.0, 20.0):
@@ -134,7 +181,9 @@ def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_
         assert have.size, f"no realtime sample near t = {t} s"
         i = have[-1]
         ref = float(b.E[int(np.argmin(np.abs(b.times - times[i])))])
-        print(f"realtime {rate:g} Hz: E({times[i]:.2f}) = {E_rt[i]:.4g}, simulate {ref:.4g} (ratio {E_rt[i] / ref:.3f})")
+        print(
+            f"realtime {rate:g} Hz: E({times[i]:.2f}) = {E_rt[i]:.4g}, simulate {ref:.4g} (ratio {E_rt[i] / ref:.3f})"
+        )
         assert abs(E_rt[i] / ref - 1) < 0.10, (t, E_rt[i], ref)
 
 
@@ -146,12 +195,30 @@ def test_overload_is_flagged_and_bounded_with_a_cpu_hog(tmp_path, cpu_hog):
     machine sustains), and newest wins: the inputs the agents use stay fresh and E(t) stays bounded
     (with FIFO inputs a backlog grew to seconds and E(t) diverged)."""
     out = tmp_path / "o.json"
-    r = _phalanx("up", "paper-case1", "--mode", "realtime", "--rate", "1000", "--duration", "8", "--json", str(out),
-                 "--no-dashboard", "--quiet", "--run", "ov" + str(os.getpid()), timeout=380)
+    r = _phalanx(
+        "up",
+        "paper-case1",
+        "--mode",
+        "realtime",
+        "--rate",
+        "1000",
+        "--duration",
+        "8",
+        "--json",
+        str(out),
+        "--no-dashboard",
+        "--quiet",
+        "--run",
+        "ov" + str(os.getpid()),
+        timeout=380,
+    )
     print("\n".join(line for line in r.stderr.splitlines() if "misses" in line or "overrun" in line))
     assert r.returncode == 3, r.stderr[-3000:]
-    assert re.search(r"overrun: \S+ missed \d+ % of its deadlines in the last 0.5 s: this machine kept about \d+ of its "
-                     r"1000 ticks/s on time", r.stderr)
+    assert re.search(
+        r"overrun: \S+ missed \d+ % of its deadlines in the last 0.5 s: this machine kept about \d+ of its "
+        r"1000 ticks/s on time",
+        r.stderr,
+    )
     a = json.loads(out.read_text())
     health = a["realtime"]
     assert health["overrun"] and health["invalid"]
@@ -177,7 +244,9 @@ def test_realtime_faults_kill_and_restart_each_role(harness_factory):
     names = [f"agent/{i}" for i in range(1, 7)] + ["leader/0", "netem/0", "adversary/0"]
     h.wait_alive(names)
     h.begin_realtime()
-    h.wait_until(lambda: all((m := h.latest(i)) is not None and m.topology for i in range(1, 7)), 60, "telemetry with deliveries")
+    h.wait_until(
+        lambda: all((m := h.latest(i)) is not None and m.topology for i in range(1, 7)), 60, "telemetry with deliveries"
+    )
 
     # --- an agent dies: the others keep running, its links are down; restarted it rejoins
     h.kill("agent/3")
@@ -215,9 +284,11 @@ def test_realtime_faults_kill_and_restart_each_role(harness_factory):
     now = h.latest(3)
     while not others_at(now.tick):
         now = next(m for m in reversed(h.telemetry[3]) if m.tick < now.tick)
-    print(f"agent 3 restarted: ζ error {zerr(first):.3g} -> {zerr(now):.3g} "
-          f"(others' median {np.median([zerr(o) for o in others_at(first.tick)]):.3g} -> "
-          f"{np.median([zerr(o) for o in others_at(now.tick)]):.3g}); gap to the others {gap(first):.3g} -> {gap(now):.3g}")
+    print(
+        f"agent 3 restarted: ζ error {zerr(first):.3g} -> {zerr(now):.3g} "
+        f"(others' median {np.median([zerr(o) for o in others_at(first.tick)]):.3g} -> "
+        f"{np.median([zerr(o) for o in others_at(now.tick)]):.3g}); gap to the others {gap(first):.3g} -> {gap(now):.3g}"
+    )
     # it rejoined: 5 s on, its estimate is as good as the swarm's that never stopped (the swarm's
     # own error is not monotone over a few seconds — the printed K0 gives ~0.1 /s — so "it
     # shrank by half" is no test of the rejoin; being with the others is)
@@ -311,7 +382,12 @@ def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
     run = h.run
     keys = []
     for i in range(1, 7):
-        keys += [wire.sensor_key(run, i), wire.measured_key(run, i), wire.estimate_key(run, i), wire.delivery_key(run, i)]
+        keys += [
+            wire.sensor_key(run, i),
+            wire.measured_key(run, i),
+            wire.estimate_key(run, i),
+            wire.delivery_key(run, i),
+        ]
     keys += [wire.leader_key(run, 0), wire.topology_key(run), wire.key(run, "sensor", 99)]
     for _ in range(20):
         for key in keys:
@@ -320,24 +396,36 @@ def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
         time.sleep(0.05)
     # wrong ids on the right keys, valid otherwise
     s.put(wire.measured_key(run, 2), wire.encode(wire.MeasuredMsg(agent=5, tick=1, t=0.0, yc=[0.0, 0.0])))
-    s.put(wire.delivery_key(run, 2), wire.encode(wire.DeliveryMsg(agent=2, tick=1, t=0.0, topology="G1",
-                                                               inputs=[wire.LinkInput(src=77, weight=1.0, state=[0.0, 0.0])])))
+    s.put(
+        wire.delivery_key(run, 2),
+        wire.encode(
+            wire.DeliveryMsg(
+                agent=2, tick=1, t=0.0, topology="G1", inputs=[wire.LinkInput(src=77, weight=1.0, state=[0.0, 0.0])]
+            )
+        ),
+    )
     # a valid state stamped far in the future: netem holds states for the slot of their stamp, so
     # kept, it would shadow every later state of agent 3 (its links would die after the hold)
-    s.put(wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=10**7, t=10**7 * 0.01, zeta=[0.0, 0.0])))
+    s.put(
+        wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=10**7, t=10**7 * 0.01, zeta=[0.0, 0.0]))
+    )
     s.put(wire.estimate_key(run, 3), wire.encode(wire.EstimateMsg(agent=3, tick=5, t=1e6, zeta=[0.0, 0.0])))
     # and for the adversary's clock (it starts attacks "now" = the newest sensor time)
     s.put(wire.sensor_key(run, 4), wire.encode(wire.SensorMsg(agent=4, tick=10**7, t=10**5, y=[0.0, 0.0])))
     # the same for an agent's own inputs: a y^c and a delivery from the far future
     s.put(wire.measured_key(run, 2), wire.encode(wire.MeasuredMsg(agent=2, tick=10**7, t=10**5, yc=[0.0, 0.0])))
-    s.put(wire.delivery_key(run, 2), wire.encode(wire.DeliveryMsg(agent=2, tick=10**7, t=10**5, topology="G1", inputs=[])))
+    s.put(
+        wire.delivery_key(run, 2), wire.encode(wire.DeliveryMsg(agent=2, tick=10**7, t=10**5, topology="G1", inputs=[]))
+    )
     stale0 = h.latest(2).counters.get("stale_measurement_ticks", 0)
     t0 = {i: h.latest(i).tick for i in range(1, 7)}
     h.wait_until(lambda: all(h.latest(i).tick > t0[i] + 200 for i in range(1, 7)), 60, "the swarm goes on")
     # agent 2 still uses its measurements (not "stale" on every tick since)
     assert h.latest(2).counters.get("stale_measurement_ticks", 0) - stale0 < 50
     # an attack started now takes effect now, not at the far-future time
-    cmd = wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[1], signal={"kind": "bias", "value": [0.5, 0.5]}))
+    cmd = wire.AdversaryCommand(
+        op="start", attack=wire.AttackSpec(agents=[1], signal={"kind": "bias", "value": [0.5, 0.5]})
+    )
     replies = list(s.get(wire.control_key(run, "adversary"), payload=wire.encode(cmd), timeout=10.0))
     reply = wire.CommandReply.model_validate_json(replies[0].ok.payload.to_bytes())
     assert reply.ok, reply.error
@@ -349,10 +437,17 @@ def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
     assert h.topology[-1].delivered.get("3->4", 0) > d34 + 50, "a future-stamped state shadowed agent 3's"
     for n, p in h.procs.items():
         assert p.poll() is None, (n, h.log(n)[-2000:])
-    h.wait_until(lambda: all(h.latest(i).counters.get("dropped_bad", 0) > 0 for i in range(1, 7)), 30, "agents count drops")
-    h.wait_until(lambda: h.status.get("netem/0") and h.status["netem/0"].counters.get("dropped_bad", 0) > 0, 30, "netem counts")
-    h.wait_until(lambda: h.status.get("adversary/0") and h.status["adversary/0"].counters.get("dropped_bad", 0) > 0, 30,
-                 "adversary counts")
+    h.wait_until(
+        lambda: all(h.latest(i).counters.get("dropped_bad", 0) > 0 for i in range(1, 7)), 30, "agents count drops"
+    )
+    h.wait_until(
+        lambda: h.status.get("netem/0") and h.status["netem/0"].counters.get("dropped_bad", 0) > 0, 30, "netem counts"
+    )
+    h.wait_until(
+        lambda: h.status.get("adversary/0") and h.status["adversary/0"].counters.get("dropped_bad", 0) > 0,
+        30,
+        "adversary counts",
+    )
     h.wait_until(lambda: h.status.get("leader/0") and h.status["leader/0"].counters is not None, 30, "leader status")
     # logged at most once per second per key: ~20 bursts over ~1 s → a handful of lines per key
     log2 = h.log("agent/2")
@@ -387,9 +482,17 @@ def test_control_commands_over_zenoh(harness_factory):
     r = ask("netem", wire.NetemCommand(op="loss", edges="all", p=0.2, model="gilbert", p_good_bad=0.1, p_bad_good=0.5))
     assert r.ok and r.data["default_link"]["model"] == "gilbert"
     assert ask("netem", wire.NetemCommand(op="heal")).ok
-    r = ask("adversary", wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[2], signal={"kind": "bias", "value": [1, 2]}, duration_s=1.0)))
+    r = ask(
+        "adversary",
+        wire.AdversaryCommand(
+            op="start", attack=wire.AttackSpec(agents=[2], signal={"kind": "bias", "value": [1, 2]}, duration_s=1.0)
+        ),
+    )
     assert r.ok and r.data["ids"] == ["a1"]
-    r = ask("adversary", wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[2], signal={"kind": "ramp", "slope": [1]})))
+    r = ask(
+        "adversary",
+        wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[2], signal={"kind": "ramp", "slope": [1]})),
+    )
     assert not r.ok and "slope: expected length 2" in r.error
     r = ask("adversary", wire.AdversaryCommand(op="list"))
     assert r.ok and {a["id"] for a in r.data["attacks"]} >= {"a1", "scenario-0"}
@@ -401,16 +504,26 @@ def test_control_commands_over_zenoh(harness_factory):
 
 @pytest.mark.timeout(120)
 def test_unknown_agent_id_is_one_line_exit_2():
-    r = subprocess.run([sys.executable, "-m", "agents", "paper-case1", "--id", "9", "--connect", "tcp/127.0.0.1:9"],
-                       capture_output=True, text=True, timeout=110, env=ENV, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-m", "agents", "paper-case1", "--id", "9", "--connect", "tcp/127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=110,
+        env=ENV,
+        cwd=ROOT,
+    )
     assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == ["phalanx: error: agent 9: not a follower of scenario 'paper-case1' (followers: 1, 2, 3, 4, 5, 6)"]
+    assert r.stderr.strip().splitlines() == [
+        "phalanx: error: agent 9: not a follower of scenario 'paper-case1' (followers: 1, 2, 3, 4, 5, 6)"
+    ]
 
 
 @pytest.mark.timeout(120)
 def test_up_bad_input_is_one_line_exit_2():
     r = _phalanx("up", "no-such-preset", "--no-dashboard", timeout=110)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "phalanx: error: no-such-preset: unknown preset" in r.stderr
+    assert (
+        r.returncode == 2 and r.stderr.count("\n") == 1 and "phalanx: error: no-such-preset: unknown preset" in r.stderr
+    )
     r = _phalanx("up", "paper-case1", "--rate", "-5", "--no-dashboard", timeout=110)
     assert r.returncode == 2 and "--rate must be a positive number" in r.stderr
     r = _phalanx("leader", "paper-case1", "--id", "3", timeout=110)
@@ -419,8 +532,13 @@ def test_up_bad_input_is_one_line_exit_2():
 
 @pytest.mark.timeout(120)
 def test_sigterm_during_startup_exits_0_fast():
-    p = subprocess.Popen([sys.executable, "-m", "agents", "paper-case1", "--id", "1", "--connect", "tcp/127.0.0.1:9"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, cwd=ROOT)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "agents", "paper-case1", "--id", "1", "--connect", "tcp/127.0.0.1:9"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=ENV,
+        cwd=ROOT,
+    )
     time.sleep(1.0)
     t0 = time.monotonic()
     p.send_signal(signal.SIGTERM)

@@ -43,13 +43,17 @@ def test_generated_schedule_respects_tau_a_and_pi(case1, seed):
 
 
 def _sched(signal: dict, start=1.0, stop=None) -> AttackSchedule:
-    return AttackSchedule.from_attacks([Attack.model_validate({"agent": 1, "signal": signal, "start_s": start, "stop_s": stop})], 2)
+    return AttackSchedule.from_attacks(
+        [Attack.model_validate({"agent": 1, "signal": signal, "start_s": start, "stop_s": stop})], 2
+    )
 
 
 def test_attack_kinds():
     t = np.array([0.5, 1.0, 2.0, 3.0])
     np.testing.assert_allclose(_sched({"kind": "ramp", "slope": [1, 2]}).value(t), [[0, 0], [0, 0], [1, 2], [2, 4]])
-    np.testing.assert_allclose(_sched({"kind": "bias", "value": [3, -1]}, stop=2.5).value(t), [[0, 0], [3, -1], [3, -1], [0, 0]])
+    np.testing.assert_allclose(
+        _sched({"kind": "bias", "value": [3, -1]}, stop=2.5).value(t), [[0, 0], [3, -1], [3, -1], [0, 0]]
+    )
     sine = _sched({"kind": "sine", "amplitude": [1, 2], "frequency_hz": 0.25}, start=0.0).value(np.array([1.0]))
     np.testing.assert_allclose(sine, [[1.0, 2.0]], atol=1e-12)
     poly = _sched({"kind": "polynomial", "coefficients": [[1, 0], [0, 1], [1, 0]]}, start=0.0).value(np.array([2.0]))
@@ -66,7 +70,9 @@ def test_random_walk_has_a_bounded_derivative_and_is_seeded():
     assert np.abs(y).max() > 1.0  # it wanders: unbounded over time, bounded rate
     np.testing.assert_array_equal(y, _sched(sig, start=0.0).value(t))
     # evaluation at scattered instants agrees with the dense evaluation
-    np.testing.assert_allclose(_sched(sig, start=0.0).value(np.array([12.345])), _sched(sig, start=0.0).value(t)[[12345]], atol=1e-9)
+    np.testing.assert_allclose(
+        _sched(sig, start=0.0).value(np.array([12.345])), _sched(sig, start=0.0).value(t)[[12345]], atol=1e-9
+    )
 
 
 def test_presets_ramp_is_the_papers():

@@ -42,13 +42,20 @@ DURATION = 45.0
 TOKEN = "secure-test-token"
 say, _skip = narrator("secure", "tests/test_secure.py")
 ENV = {k: v for k, v in os.environ.items() if not k.startswith("PHALANX_")}
-ENV.update(PYTHONUNBUFFERED="1",
-           PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+ENV.update(
+    PYTHONUNBUFFERED="1", PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+)
 
 
 def _phalanx(*args: str, timeout: float = 120, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "phalanx", *args], capture_output=True, text=True, timeout=timeout,
-                          env=env or ENV, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "phalanx", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or ENV,
+        cwd=ROOT,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -62,8 +69,9 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return good, evil
 
 
-def zenoh_cfg(directory: Path | None, identity: str | None, endpoint: str, *, mode: str = "peer",
-              ca: Path | None = None) -> object:
+def zenoh_cfg(
+    directory: Path | None, identity: str | None, endpoint: str, *, mode: str = "peer", ca: Path | None = None
+) -> object:
     """A session config as an outsider builds it: the swarm's endpoint, and this identity's TLS
     pieces and policy (``directory``), or only a CA to trust (``ca``: no certificate of its own)."""
     import zenoh
@@ -103,8 +111,23 @@ def _close(*sessions: object) -> None:
 def test_lockstep_secure_equals_simulate(certs: tuple[Path, Path], tmp_path: Path) -> None:
     good, _ = certs
     got, want = tmp_path / "up.json", tmp_path / "sim.json"
-    p = _phalanx("up", SCENARIO, "--secure", str(good), "--mode", "lockstep", "--duration", "2", "--no-dashboard",
-                 "--quiet", "--run", f"seclock{os.getpid()}", "--json", str(got), timeout=400)
+    p = _phalanx(
+        "up",
+        SCENARIO,
+        "--secure",
+        str(good),
+        "--mode",
+        "lockstep",
+        "--duration",
+        "2",
+        "--no-dashboard",
+        "--quiet",
+        "--run",
+        f"seclock{os.getpid()}",
+        "--json",
+        str(got),
+        timeout=400,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert re.search(r"^zenoh: tls/127\.0\.0\.1:\d+$", p.stdout, re.M), p.stdout
     # a healthy swarm: nothing any process sent was denied (the key table covers what the code uses)
@@ -137,11 +160,37 @@ class Swarm:
         self.lines: list[str] = []
         env = dict(ENV, PHALANX_TOKEN=TOKEN)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "phalanx", "up", SCENARIO, "--secure", str(good), "--run", self.run,
-             "--mode", "realtime", "--rate", repr(RATE), "--sample", "0.02", "--duration", repr(DURATION),
-             "--port", "0", "--quiet", "--json", str(self.json)],
-            stdout=subprocess.PIPE, stderr=open(self.stderr_path, "w"), stdin=subprocess.DEVNULL, text=True, env=env,
-            cwd=ROOT)
+            [
+                sys.executable,
+                "-m",
+                "phalanx",
+                "up",
+                SCENARIO,
+                "--secure",
+                str(good),
+                "--run",
+                self.run,
+                "--mode",
+                "realtime",
+                "--rate",
+                repr(RATE),
+                "--sample",
+                "0.02",
+                "--duration",
+                repr(DURATION),
+                "--port",
+                "0",
+                "--quiet",
+                "--json",
+                str(self.json),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=open(self.stderr_path, "w"),
+            stdin=subprocess.DEVNULL,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
         threading.Thread(target=self._read, daemon=True).start()
         self.endpoint = self._line("zenoh: ", 120)
         self.url = self._line("dashboard: ", 240).split()[0].rstrip("/")
@@ -160,7 +209,7 @@ class Swarm:
         while time.monotonic() < end:
             for line in self.lines:
                 if line.startswith(prefix):
-                    return line[len(prefix):].strip()
+                    return line[len(prefix) :].strip()
             if self.proc.poll() is not None:
                 raise AssertionError(f"phalanx up exited ({self.proc.returncode}):\n{self.stderr()[-3000:]}")
             time.sleep(0.1)
@@ -297,8 +346,11 @@ def test_intruder_puts_never_reach_agents_or_netem(swarm: Swarm) -> None:
         _close(intruder)
     say(f"intruder's {n} x 3 garbage puts: counters {after} unchanged; netem denied {n}")
     log = swarm.stderr()
-    lines = [ln for ln in log.splitlines()
-             if ln.startswith(f"[netem] access control: denied Put on {wire.estimate_key(swarm.run, 2)} from agent-1")]
+    lines = [
+        ln
+        for ln in log.splitlines()
+        if ln.startswith(f"[netem] access control: denied Put on {wire.estimate_key(swarm.run, 2)} from agent-1")
+    ]
     assert 1 <= len(lines) <= 5, lines  # ~2 s of puts: at most once per second (plus the first)
     # the same garbage from the adversary's identity (which owns measured/*) is delivered and counted
     # (not every one: a realtime agent reads the newest message per key of a backlog, so garbage
@@ -309,10 +361,15 @@ def test_intruder_puts_never_reach_agents_or_netem(swarm: Swarm) -> None:
         for _ in range(n // 2):
             adv.put(wire.measured_key(swarm.run, 2), b"adversary garbage")
             time.sleep(0.05)
-        swarm.wait(lambda: swarm.counter("agent/2", "dropped_bad") > before[("agent/2", "dropped_bad")], 10,
-                   "agent 2 counting the adversary identity's garbage")
-        say(f"the adversary identity's {n // 2} garbage puts: agent 2 counted "
-            f"{swarm.counter('agent/2', 'dropped_bad') - before[('agent/2', 'dropped_bad')]} as dropped_bad")
+        swarm.wait(
+            lambda: swarm.counter("agent/2", "dropped_bad") > before[("agent/2", "dropped_bad")],
+            10,
+            "agent 2 counting the adversary identity's garbage",
+        )
+        say(
+            f"the adversary identity's {n // 2} garbage puts: agent 2 counted "
+            f"{swarm.counter('agent/2', 'dropped_bad') - before[('agent/2', 'dropped_bad')]} as dropped_bad"
+        )
     finally:
         _close(adv)
 
@@ -326,11 +383,14 @@ def test_intruder_subscription_receives_nothing(swarm: Swarm) -> None:
     def count(name: str):  # noqa: ANN202
         def cb(_sample: object) -> None:
             got[name] += 1
+
         return cb
 
-    subs = [intruder.declare_subscriber(wire.measured_key(swarm.run, 2), count("measured/2")),
-            intruder.declare_subscriber(wire.measured_key(swarm.run, 1), count("measured/1")),
-            swarm.observer.declare_subscriber(wire.measured_key(swarm.run, 2), count("client measured/2"))]
+    subs = [
+        intruder.declare_subscriber(wire.measured_key(swarm.run, 2), count("measured/2")),
+        intruder.declare_subscriber(wire.measured_key(swarm.run, 1), count("measured/1")),
+        swarm.observer.declare_subscriber(wire.measured_key(swarm.run, 2), count("client measured/2")),
+    ]
     token = intruder.liveliness().declare_token(wire.alive_key(swarm.run, "agent", 9))
     try:
         time.sleep(4.0)

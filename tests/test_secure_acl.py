@@ -28,8 +28,13 @@ def test_each_role_puts_only_what_it_owns():
     """The issue's rules: agent i its own sensor, estimate, telemetry, status, published; the
     adversary measured/* and attack/*; netem net/* and netem/topology; nobody else those."""
     g = {n: acl.grant(n) for n in IDS}
-    assert set(g["agent-2"].put) == {_k("sensor", "2"), _k("estimate", "2"), _k("telemetry", "2"),
-                                     _k("status", "agent", "2"), _k("published", "agent", "2")}
+    assert set(g["agent-2"].put) == {
+        _k("sensor", "2"),
+        _k("estimate", "2"),
+        _k("telemetry", "2"),
+        _k("status", "agent", "2"),
+        _k("published", "agent", "2"),
+    }
     assert g["agent-2"].token == (_k("alive", "agent", "2"),)
     assert set(g["agent-2"].subscribe) == {_k("measured", "2"), _k("net", "2"), _k("status", "up", "0")}
     assert {_k("measured", "*"), _k("attack", "*")} <= set(g["adversary"].put)
@@ -56,10 +61,23 @@ def test_only_dashboard_up_and_client_query_ctl():
 
 def test_intersects_agrees_with_zenoh():
     zenoh = pytest.importorskip("zenoh")
-    pats = sorted({k for n in IDS for g in [acl.grant(n)] for k in g.put + g.subscribe + g.queryable + g.query
-                   + g.token + g.liveliness_subscribe + g.liveliness_query})
-    pats += ["phalanx/default/measured/2", "phalanx/replay-1/sensor/1", "phalanx/replay-1/**",
-             "phalanx/x/alive/replay/0", "phalanx/replay-$*/status/**", "phalanx/re$*/ctl/replay", "phalanx/**"]
+    pats = sorted(
+        {
+            k
+            for n in IDS
+            for g in [acl.grant(n)]
+            for k in g.put + g.subscribe + g.queryable + g.query + g.token + g.liveliness_subscribe + g.liveliness_query
+        }
+    )
+    pats += [
+        "phalanx/default/measured/2",
+        "phalanx/replay-1/sensor/1",
+        "phalanx/replay-1/**",
+        "phalanx/x/alive/replay/0",
+        "phalanx/replay-$*/status/**",
+        "phalanx/re$*/ctl/replay",
+        "phalanx/**",
+    ]
     n = 0
     for a, b in itertools.product(pats, pats):
         want = zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b))
@@ -125,8 +143,10 @@ def test_keys_come_from_wire():
 # The denial log, on lines in eclipse-zenoh 1.10's format
 
 ACL = "zenoh::net::routing::interceptor::access_control"
-Z = (f"\x1b[2m2026-12-16T05:38:49.941238Z\x1b[0m \x1b[35mTRACE\x1b[0m rx-1 ThreadId(10) \x1b[2m{ACL}\x1b[0m"
-     "\x1b[2m:\x1b[0m ")
+Z = (
+    f"\x1b[2m2026-12-16T05:38:49.941238Z\x1b[0m \x1b[35mTRACE\x1b[0m rx-1 ThreadId(10) \x1b[2m{ACL}\x1b[0m"
+    "\x1b[2m:\x1b[0m "
+)
 ZID = "96db63d42b77091fee053b20c6e14d9"
 SUBJ = f"Interface(lo)+CertCommonName(agent-1)+Transport(Tls)+{ZID}"
 
@@ -145,8 +165,9 @@ def test_denial_parser():
     assert p.feed(_line(f"{ZID} on {SUBJ} is unauthorized to Query (ingress) on {k}")) is None
     assert p.feed(_line(f"{ZID} on {SUBJ} is unauthorized to Put (ingress) on {k}")) is None
     # a message on the cached key: a denial, named by the common name seen before
-    assert p.feed(_line(f"Using cached result: {ZID} is unauthorized to Put (ingress) on {k}")) == \
-        Denial("Put", "ingress", k, "agent-1")
+    assert p.feed(_line(f"Using cached result: {ZID} is unauthorized to Put (ingress) on {k}")) == Denial(
+        "Put", "ingress", k, "agent-1"
+    )
     assert p.feed(_line(f"Using cached result: {ZID} is authorized to Put (ingress) on {k}")) is None
     # an uncached decision (a put without a declared publisher), with ANSI colours
     got = p.feed(Z + f"{ZID} on {SUBJ} is unauthorized to Put (ingress) on phalanx/r/measured/2")
@@ -157,8 +178,10 @@ def test_denial_parser():
     assert isinstance(p.feed(_line(f"{ZID} on {SUBJ} is unauthorized to Put (ingress) on x/y", thread=12)), Denial)
     # TLS: a refused handshake, and the note that names are not verified (swallowed)
     tls = "zenoh_link_tls::unicast"
-    assert p.feed(_line("peer sent no certificates. Hint: increase the system open file limit.", level="WARN",
-                        target=tls)) == "peer sent no certificates"
+    assert (
+        p.feed(_line("peer sent no certificates. Hint: increase the system open file limit.", level="WARN", target=tls))
+        == "peer sent no certificates"
+    )
     assert p.feed(_line("Skipping name verification of TLS server", level="WARN", target=tls)) is True
     assert p.feed("some other line") is None
     assert p.feed(_line("Access control is enabled", level="DEBUG")) is None

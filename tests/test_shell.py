@@ -59,14 +59,20 @@ def test_flags_beat_environment_beat_config_file_beat_defaults(tmp_path, monkeyp
 
 def test_every_setting_of_every_role_is_in_its_help_with_its_environment_variable():
     for role in ("agent", "leader", "netem", "adversary", "up", "dashboard", "record", "replay", "router"):
-        r = subprocess.run([sys.executable, "-m", "phalanx", role, "--help"], capture_output=True, text=True, cwd=ROOT,
-                           timeout=60)
+        r = subprocess.run(
+            [sys.executable, "-m", "phalanx", role, "--help"], capture_output=True, text=True, cwd=ROOT, timeout=60
+        )
         assert r.returncode == 0, r.stderr
         text = " ".join(r.stdout.split())
         from phalanx.shell import settings as S
 
-        cls = {"up": S.UpSettings, "dashboard": S.DashboardSettings, "record": S.RecorderSettings,
-               "replay": S.ReplaySettings, "router": S.RouterSettings}.get(role) or ROLE_SETTINGS[role]
+        cls = {
+            "up": S.UpSettings,
+            "dashboard": S.DashboardSettings,
+            "record": S.RecorderSettings,
+            "replay": S.ReplaySettings,
+            "router": S.RouterSettings,
+        }.get(role) or ROLE_SETTINGS[role]
         for name, f in cls.model_fields.items():
             extra = f.json_schema_extra or {}
             if not extra.get("cli", True) or extra.get("positional"):
@@ -86,10 +92,16 @@ def test_bad_values_are_one_line_naming_flag_and_variable(tmp_path):
         parse(AgentSettings, ["x", "--id", "1", "--config", str(bad)])
     with pytest.raises(SettingsError, match="no such file"):
         parse(AgentSettings, ["x", "--id", "1", "--zenoh-config", str(tmp_path / "none.json5")])
-    r = subprocess.run([sys.executable, "-m", "agents", "paper-case1", "--id", "1", "--tick-timeout", "0"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "agents", "paper-case1", "--id", "1", "--tick-timeout", "0"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        "phalanx: error: --tick-timeout must be a positive number, got 0.0 (or env PHALANX_TICK_TIMEOUT)"]
+        "phalanx: error: --tick-timeout must be a positive number, got 0.0 (or env PHALANX_TICK_TIMEOUT)"
+    ]
 
 
 def test_zenoh_config_file_sits_between_phalanx_defaults_and_the_flags(tmp_path):
@@ -101,8 +113,10 @@ def test_zenoh_config_file_sits_between_phalanx_defaults_and_the_flags(tmp_path)
     assert plain.get_json("transport/link/tx/lease") == "1000"
     assert plain.get_json("listen/endpoints") == '["tcp/127.0.0.1:0"]'
     f = tmp_path / "z.json5"
-    f.write_text("{ // a user's Zenoh config\n transport: {link: {tx: {lease: 3000}}},\n"
-                 " listen: {endpoints: ['tcp/127.0.0.1:0']}, mode: 'client' }\n")
+    f.write_text(
+        "{ // a user's Zenoh config\n transport: {link: {tx: {lease: 3000}}},\n"
+        " listen: {endpoints: ['tcp/127.0.0.1:0']}, mode: 'client' }\n"
+    )
     cfg = zenoh_config(RunSettings.build(zenoh_config=f))
     assert cfg.get_json("transport/link/tx/lease") == "3000"  # the file beats Phalanx's default
     assert cfg.get_json("scouting/multicast/enabled") == "false"  # what it leaves alone keeps Phalanx's
@@ -121,8 +135,17 @@ def test_up_builds_every_childs_flags_from_its_settings_model(tmp_path, monkeypa
     for k in list(__import__("os").environ):
         if k.startswith("PHALANX_"):
             monkeypatch.delenv(k)
-    s = UpSettings.build(scenario="paper-case2", mode="realtime", rate=150.0, duration=3.0, run="r1", seed=4,
-                         record=tmp_path / "x.mcap", host="127.0.0.1", port=0)
+    s = UpSettings.build(
+        scenario="paper-case2",
+        mode="realtime",
+        rate=150.0,
+        duration=3.0,
+        run="r1",
+        seed=4,
+        record=tmp_path / "x.mcap",
+        host="127.0.0.1",
+        port=0,
+    )
     plan = up.plan(s, tmp_path)
     up.write_design(plan)  # up writes it while the other processes start, before the agents
     roles = [c.role for c in plan.children]
@@ -167,8 +190,13 @@ def test_the_design_round_trips_exactly_and_a_stale_one_is_refused(case1_design)
 def test_an_agent_refuses_a_stale_design_file_in_one_line(tmp_path, case1_design):
     f = tmp_path / "design.json"
     f.write_bytes(design_payload(case1_design))
-    r = subprocess.run([sys.executable, "-m", "agents", "paper-case2", "--id", "1", "--design", str(f)],
-                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "agents", "paper-case2", "--id", "1", "--design", str(f)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert f"--design {f}: computed for another scenario ('paper-case1'" in r.stderr
 
@@ -183,16 +211,46 @@ def test_every_message_kind_round_trips_through_its_encoders():
         wire.MeasuredMsg(agent=1, tick=3, t=0.003, yc=[0.1, 0.2], attacked=True),
         wire.EstimateMsg(agent=2, tick=4, t=0.004, zeta=[1.0, 2.0]),
         wire.LeaderMsg(leader=0, tick=5, t=0.005, x=[1.0, -1.0], y=[1.0, 3.0]),
-        wire.DeliveryMsg(agent=3, tick=5, t=0.005, topology="G1",
-                         inputs=[wire.LinkInput(src=1, weight=1.0, state=[0.5, 0.5]),
-                                 wire.LinkInput(src=0, weight=2.0, state=[1.0, 0.0], leader=True)]),
-        wire.TopologyMsg(tick=5, t=0.005, topology="G2", mode="forced", edges=[[0, 1, 1.0]], delivered={"0->1": 4},
-                         dropped={"1->2": 1}, loss={"0->1": 0.1}),
+        wire.DeliveryMsg(
+            agent=3,
+            tick=5,
+            t=0.005,
+            topology="G1",
+            inputs=[
+                wire.LinkInput(src=1, weight=1.0, state=[0.5, 0.5]),
+                wire.LinkInput(src=0, weight=2.0, state=[1.0, 0.0], leader=True),
+            ],
+        ),
+        wire.TopologyMsg(
+            tick=5,
+            t=0.005,
+            topology="G2",
+            mode="forced",
+            edges=[[0, 1, 1.0]],
+            delivered={"0->1": 4},
+            dropped={"1->2": 1},
+            loss={"0->1": 0.1},
+        ),
         wire.AttackMsg(agent=4, tick=6, t=0.006, ya=[0.1, 0.2], active=["a1"]),
-        wire.TelemetryMsg(agent=5, tick=7, t=0.007, method="resilient", y=[1.0, 2.0], yh=[0.0, 1.0], zeta=[0.1, 0.2],
-                          xhat=[1.0, 2.0, 3.0], ya_hat=[0.0, 0.1], eps_hat=[], u=[0.3], topology="G1", fallback=True,
-                          counters={"stale": 2}),
-        wire.StatusMsg(role="agent", ident=3, tick=9, t=0.009, counters={"dropped_bad": 1}, stats={"cpu_per_tick_ms": 0.4}),
+        wire.TelemetryMsg(
+            agent=5,
+            tick=7,
+            t=0.007,
+            method="resilient",
+            y=[1.0, 2.0],
+            yh=[0.0, 1.0],
+            zeta=[0.1, 0.2],
+            xhat=[1.0, 2.0, 3.0],
+            ya_hat=[0.0, 0.1],
+            eps_hat=[],
+            u=[0.3],
+            topology="G1",
+            fallback=True,
+            counters={"stale": 2},
+        ),
+        wire.StatusMsg(
+            role="agent", ident=3, tick=9, t=0.009, counters={"dropped_bad": 1}, stats={"cpu_per_tick_ms": 0.4}
+        ),
         wire.PublishedMsg(role="netem", counts={"phalanx/r/net/1": 5}),
         wire.AdversaryCommand(op="start", attack=wire.AttackSpec(agents=[1], signal={"kind": "bias", "value": [1, 2]})),
         wire.NetemCommand(op="loss", edges="all", p=0.2),
@@ -215,9 +273,11 @@ def test_every_message_kind_round_trips_through_its_encoders():
 
 
 def test_importing_the_step_code_loads_no_solver_and_no_plotting():
-    code = ("import sys, phalanx.core.dynamics, phalanx.core.simulate, phalanx.core.netsim, phalanx.core.handoff, "
-            "agents.logic, leader.logic; bad = [m for m in ('cvxpy', 'matplotlib', 'zenoh', 'phalanx.core.design') "
-            "if m in sys.modules]; print(bad); sys.exit(bool(bad))")
+    code = (
+        "import sys, phalanx.core.dynamics, phalanx.core.simulate, phalanx.core.netsim, phalanx.core.handoff, "
+        "agents.logic, leader.logic; bad = [m for m in ('cvxpy', 'matplotlib', 'zenoh', 'phalanx.core.design') "
+        "if m in sys.modules]; print(bad); sys.exit(bool(bad))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
 
@@ -238,8 +298,14 @@ def test_lint_imports_keeps_the_layers_and_fails_on_a_deliberate_violation(tmp_p
     core.write_text(core.read_text() + "\nimport zenoh  # deliberate violation\n")
     shell = tmp_path / "phalanx" / "shell" / "context.py"
     shell.write_text(shell.read_text() + "\nimport agents.logic  # deliberate violation\n")
-    bad = subprocess.run([str(exe)], capture_output=True, text=True, cwd=tmp_path, timeout=240,
-                         env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)})
+    bad = subprocess.run(
+        [str(exe)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=240,
+        env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)},
+    )
     assert bad.returncode != 0, bad.stdout[-3000:]
     out = " ".join(bad.stdout.split())
     assert "the core is pure" in out and "BROKEN" in out

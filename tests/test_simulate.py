@@ -76,7 +76,9 @@ def continuous_closed_loop(d, T: float):
     s0[-2:] = sc.leaders[0].x0
     sol = solve_ivp(f, (0, T), s0, method="DOP853", rtol=1e-11, atol=1e-12)
     sT = sol.y[:, -1]
-    return np.stack([agents[i].C @ unpack(sT, i)[0] for i in range(len(agents))]), np.stack([unpack(sT, i)[4] for i in range(len(agents))])
+    return np.stack([agents[i].C @ unpack(sT, i)[0] for i in range(len(agents))]), np.stack(
+        [unpack(sT, i)[4] for i in range(len(agents))]
+    )
 
 
 def test_converges_to_the_continuous_time_model(case1):
@@ -222,18 +224,42 @@ def test_containment_converges_to_the_convex_combination(case2_design):
 def test_cli_simulate_json_and_plots(tmp_path, capsys):
     out = tmp_path / "out.json"
     figs = tmp_path / "figs"
-    rc = main(["simulate", "paper-case1", "--method", "all", "--duration", "1", "--json", str(out), "--plots", str(figs), "--quiet"])
+    rc = main(
+        [
+            "simulate",
+            "paper-case1",
+            "--method",
+            "all",
+            "--duration",
+            "1",
+            "--json",
+            str(out),
+            "--plots",
+            str(figs),
+            "--quiet",
+        ]
+    )
     assert rc == 0
     j = json.loads(out.read_text())
     assert set(j) == set(METHODS)
     one = j["resilient"]
-    assert {"scenario", "method", "dt", "times", "E", "estimator_error", "tracking_error", "attack", "topology"} <= set(one)
+    assert {"scenario", "method", "dt", "times", "E", "estimator_error", "tracking_error", "attack", "topology"} <= set(
+        one
+    )
     assert len(one["times"]) == 101 and one["times"][-1] == pytest.approx(1.0)
     assert set(one["tracking_error"]) == {str(i) for i in range(1, 7)}
     assert len(one["attack"]["3"]["true"][-1]) == 2
     assert one["attack"]["3"]["true"][-1] == pytest.approx([0.3, 0.6])
     names = {p.name for p in figs.iterdir()}
-    assert {"attacks.png", "estimator_error.png", "formation.png", "tracking_error.png", "performance_index.png", "topology.png", "attack_estimates.png"} <= names
+    assert {
+        "attacks.png",
+        "estimator_error.png",
+        "formation.png",
+        "tracking_error.png",
+        "performance_index.png",
+        "topology.png",
+        "attack_estimates.png",
+    } <= names
     for p in figs.iterdir():
         assert p.stat().st_size > 10_000
 

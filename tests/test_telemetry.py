@@ -45,10 +45,18 @@ def _messages(d, duration, drop_leader_every=0):
             atk.append(AttackMsg(agent=i, tick=k, t=t, ya=ya.tolist()))
             tel.append(
                 TelemetryMsg(
-                    agent=i, tick=k, t=t, method=method, y=y.tolist(), yh=sw.formation_output(z[i])[0].tolist(),
-                    zeta=zetas[i].tolist(), xhat=sw.block(z[i], "xhat").tolist(),
-                    ya_hat=sw.attack_estimate(z[i])[0].tolist(), eps_hat=sw.block(z[i], "eps_hat").tolist(),
-                    u=sw.control(z[i])[0].tolist(), topology=g.name,
+                    agent=i,
+                    tick=k,
+                    t=t,
+                    method=method,
+                    y=y.tolist(),
+                    yh=sw.formation_output(z[i])[0].tolist(),
+                    zeta=zetas[i].tolist(),
+                    xhat=sw.block(z[i], "xhat").tolist(),
+                    ya_hat=sw.attack_estimate(z[i])[0].tolist(),
+                    eps_hat=sw.block(z[i], "eps_hat").tolist(),
+                    u=sw.control(z[i])[0].tolist(),
+                    topology=g.name,
                 )
             )
             s = sum(g.adjacency[n, m] * zetas[j] for m, j in enumerate(ids)) + g.leader_adjacency[n] @ xl

@@ -84,7 +84,11 @@ def followers(stable: bool, printed: bool) -> list[str]:
 def attacks() -> list[str]:
     out = ["attacks:"]
     for i in range(1, 7):
-        out += [f"  - agent: {i}", f"    signal: {{kind: ramp, slope: [{fmt(0.1 * i)}, {fmt(0.2 * i)}]}}", "    start_s: 0.0"]
+        out += [
+            f"  - agent: {i}",
+            f"    signal: {{kind: ramp, slope: [{fmt(0.1 * i)}, {fmt(0.2 * i)}]}}",
+            "    start_s: 0.0",
+        ]
     return out
 
 
@@ -109,11 +113,13 @@ def case1(stable: bool = False) -> str:
     head = [
         f"name: {name}",
         "description: >-",
-        ("  Case 1 of Feng & Hu with Hurwitz agents: A_i = [[1, 1], [s_i, q_i]], otherwise as Case 1. "
-         "The certificate certifies the paper's compensation here, and 'paper' converges."
-         if stable else
-         "  Case 1 of Feng & Hu (Section V): six heterogeneous followers, one leader, ramp FDI attacks "
-         "on every sensor from t = 0, switching digraphs G1/G2/G3."),
+        (
+            "  Case 1 of Feng & Hu with Hurwitz agents: A_i = [[1, 1], [s_i, q_i]], otherwise as Case 1. "
+            "The certificate certifies the paper's compensation here, and 'paper' converges."
+            if stable
+            else "  Case 1 of Feng & Hu (Section V): six heterogeneous followers, one leader, ramp FDI attacks "
+            "on every sensor from t = 0, switching digraphs G1/G2/G3."
+        ),
         "notes:",
         "  - The paper's Fig. 1 is missing; G1 (MATH.md §2) reproduces its μ = 1, λ_m = 0.7262 and, with G2, σ_m = 2.7071.",
         "  - G3 is the paralysed graph (every link down); its eigenvalue 0 leaves σ_m unchanged.",

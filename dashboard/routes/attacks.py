@@ -39,12 +39,18 @@ async def list_attacks(dash: DashDep) -> AttacksResponse:
     return AttacksResponse(attacks=attacks, source="adversary", active=dash.active_map())
 
 
-@router.post("/api/attacks", status_code=201, response_model=CreatedResponse, dependencies=AUTH, responses=ERR_RESPONSES)
+@router.post(
+    "/api/attacks", status_code=201, response_model=CreatedResponse, dependencies=AUTH, responses=ERR_RESPONSES
+)
 async def start_attack(req: AttackRequest, dash: DashDep) -> CreatedResponse:
     """Start an attack now (start_s null) or at run time start_s; it ends after duration_s."""
     check_attack(req, dash.sc)
-    spec = AttackSpec(agents=req.agents, signal=req.signal.model_dump(exclude_none=True), start_s=req.start_s,
-                      duration_s=req.duration_s)
+    spec = AttackSpec(
+        agents=req.agents,
+        signal=req.signal.model_dump(exclude_none=True),
+        start_s=req.start_s,
+        duration_s=req.duration_s,
+    )
     reply = await dash.command("adversary", encode(AdversaryCommand(op="start", attack=spec)))
     if not reply.get("ok"):
         raise HTTPException(409, f"adversary refused: {reply.get('error')}")
@@ -55,8 +61,12 @@ async def start_attack(req: AttackRequest, dash: DashDep) -> CreatedResponse:
     return CreatedResponse(id=",".join(ids), ids=ids, agents=req.agents)
 
 
-@router.delete("/api/attacks/{attack_id}", response_model=CommandResponse, dependencies=AUTH,
-               responses={**ERR_RESPONSES, 404: {"model": ErrorResponse}})
+@router.delete(
+    "/api/attacks/{attack_id}",
+    response_model=CommandResponse,
+    dependencies=AUTH,
+    responses={**ERR_RESPONSES, 404: {"model": ErrorResponse}},
+)
 async def stop_attack(attack_id: str, dash: DashDep) -> CommandResponse:
     """Stop an attack: an id of POST /api/attacks (comma-separated ids stop each)."""
     if len(attack_id) > 1024:

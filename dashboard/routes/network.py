@@ -27,8 +27,12 @@ async def network(dash: DashDep) -> NetworkResponse:
     store = dash.store
     with store.lock:
         hist = [{"t": t, "topology": n, "mode": m} for t, n, m in store.topology_history]
-    return NetworkResponse(topology=dash.topology_state(), topologies={k: v.edges for k, v in dash.sc.topologies.items()},
-                           history=hist, netem=netem)
+    return NetworkResponse(
+        topology=dash.topology_state(),
+        topologies={k: v.edges for k, v in dash.sc.topologies.items()},
+        history=hist,
+        netem=netem,
+    )
 
 
 @router.post("/api/network", response_model=CommandResponse, dependencies=AUTH, responses=ERR_RESPONSES)

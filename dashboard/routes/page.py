@@ -31,7 +31,9 @@ async def index() -> FileResponse:
 
 @router.get("/static/plotly.min.js")
 async def plotly_js() -> FileResponse:
-    return FileResponse(plotly_js_path(), media_type="application/javascript", headers={"Cache-Control": "max-age=86400"})
+    return FileResponse(
+        plotly_js_path(), media_type="application/javascript", headers={"Cache-Control": "max-age=86400"}
+    )
 
 
 @router.get("/api/config")

@@ -16,8 +16,15 @@ router = APIRouter(tags=["read"])
 async def health(dash: DashDep) -> HealthResponse:
     """Liveness of the dashboard and of every process of the run (liveliness tokens): who is
     connected, whether the links are mutual TLS with access control, and the denials counted."""
-    return HealthResponse(run=dash.run, mode=dash.mode(), processes=dash.processes(), zenoh=dash.source.connected,
-                          secure=dash.secure, connected=dash.connected(), denials=dash.denials())
+    return HealthResponse(
+        run=dash.run,
+        mode=dash.mode(),
+        processes=dash.processes(),
+        zenoh=dash.source.connected,
+        secure=dash.secure,
+        connected=dash.connected(),
+        denials=dash.denials(),
+    )
 
 
 @router.get("/api/state", response_model=StateResponse)
@@ -32,17 +39,34 @@ async def state(dash: DashDep) -> StateResponse:
         t, tick, method = store.last_t, store.last_tick, store.method
     agents = [
         AgentState(
-            id=a, tick=v["tick"][k], e=v["e"][k], e_norm=v["e_norm"][k], y=v["y"][k], desired=v["desired"][k],
-            ya=v["ya"][k], ya_hat=v["ya_hat"][k], attacked=v["attacked"][k], fallback=v["fallback"][k],
+            id=a,
+            tick=v["tick"][k],
+            e=v["e"][k],
+            e_norm=v["e_norm"][k],
+            y=v["y"][k],
+            desired=v["desired"][k],
+            ya=v["ya"][k],
+            ya_hat=v["ya_hat"][k],
+            attacked=v["attacked"][k],
+            fallback=v["fallback"][k],
         )
         for k, a in enumerate(v["ids"])
     ]
     return StateResponse(
-        run=dash.run, scenario=sc.name, mode=dash.mode(), method=method or None,
-        t=t if tick >= 0 else None, tick=tick if tick >= 0 else None,
-        topology=dash.topology_state(), E=last.get("E"), estimator_error=last.get("estimator_error"),
-        agents=agents, leaders={str(a): v["leader_y"][k] for k, a in enumerate(v["leader_ids"])},
-        attacks=attacks, processes=dash.processes(), counters=counters,
+        run=dash.run,
+        scenario=sc.name,
+        mode=dash.mode(),
+        method=method or None,
+        t=t if tick >= 0 else None,
+        tick=tick if tick >= 0 else None,
+        topology=dash.topology_state(),
+        E=last.get("E"),
+        estimator_error=last.get("estimator_error"),
+        agents=agents,
+        leaders={str(a): v["leader_y"][k] for k, a in enumerate(v["leader_ids"])},
+        attacks=attacks,
+        processes=dash.processes(),
+        counters=counters,
     )
 
 
@@ -53,7 +77,9 @@ async def series(
     max_points: int = Query(1000, ge=2, le=20000, description="decimated on the server to at most this many"),
     agents: str | None = Query(None, pattern=r"^\d+(,\d+)*$", description="comma-separated agent ids (default all)"),
     attack: bool = Query(False, description="include y^a and ŷ^a per agent"),
-    min_dt: float | None = Query(None, ge=0, le=3600, allow_inf_nan=False, description="at most one sample per min_dt of run time"),
+    min_dt: float | None = Query(
+        None, ge=0, le=3600, allow_inf_nan=False, description="at most one sample per min_dt of run time"
+    ),
 ) -> dict[str, Any]:
     """Time series of E, the leader-estimate error and per-agent errors since T."""
     ids = [int(a) for a in agents.split(",")] if agents else None

@@ -53,7 +53,9 @@ async def stream(
     dash: DashDep,
     since: float | None = Query(None, allow_inf_nan=False),
     max_points: int = Query(50, ge=2, le=1000, description="per frame"),
-    min_dt: float = Query(0.1, ge=0, le=60, allow_inf_nan=False, description="at most one sample per min_dt of run time"),
+    min_dt: float = Query(
+        0.1, ge=0, le=60, allow_inf_nan=False, description="at most one sample per min_dt of run time"
+    ),
 ) -> StreamingResponse:
     """Server-Sent Events: a JSON frame (new samples + latest state) whenever data changed,
     at most every 50 ms, and a keep-alive comment every second otherwise."""
@@ -79,4 +81,6 @@ async def stream(
                 yield b": keep-alive\n\n"
             await asyncio.sleep(0.01)
 
-    return StreamingResponse(gen(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        gen(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"}
+    )

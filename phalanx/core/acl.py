@@ -40,8 +40,16 @@ _SHOWN_RUN = "<run>"
 
 # Zenoh 1.x ACL message types (zenoh/src/net/routing/interceptor/access_control.rs): "delete" is
 # never granted (no Phalanx process deletes).
-MESSAGES = ("put", "declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token",
-            "declare_liveliness_subscriber", "liveliness_query")
+MESSAGES = (
+    "put",
+    "declare_subscriber",
+    "declare_queryable",
+    "query",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
 
 KeyFn = Callable[[str, str, str], str]  # (run, role, ident) -> key expression
 
@@ -51,7 +59,7 @@ def _any_run(key: str, run_pattern: str = "*") -> str:
     prefix = f"{wire.ROOT}/{_RUN}"
     if not (key == prefix or key.startswith(prefix + "/")):
         raise ValueError(f"not a key of the placeholder run: {key}")
-    return f"{wire.ROOT}/{run_pattern}" + key[len(prefix):]
+    return f"{wire.ROOT}/{run_pattern}" + key[len(prefix) :]
 
 
 @dataclass(frozen=True)
@@ -109,86 +117,189 @@ def _published_every(run: str) -> str:
     return wire.key(run, "published", "**")
 
 
-ROLES: dict[str, Role] = {r.name: r for r in (
-    Role("agent", "agent i", "agents", indexed=True, note="one follower (`python -m agents --id i`)"),
-    Role("leader", "leader k", "leaders", indexed=True, note="one leader (`python -m leader --id k`)"),
-    Role("netem", "netem", note="the network emulator"),
-    Role("adversary", "adversary", note="the FDI adversary"),
-    Role("dashboard", "dashboard", note="the dashboard and REST API"),
-    Role("recorder", "recorder", reads_all=True, note="the MCAP recorder: subscribes to every key of its run"),
-    Role("up", "`phalanx up`", note="the supervisor and seed peer of `phalanx up`"),
-    Role("replay", "replay", writes_all_in="replay-$*", run_pattern="replay-$*",
-         liveliness_queries=(lambda run: wire.key(run, "alive", "replay", "**"),),
-         note="`phalanx replay`: republishes a recording under a `replay-<n>` run of its own"),
-    Role("foxglove", "Foxglove bridge", note="`phalanx foxglove`: the run as Foxglove channels (it may not query "
-                                             "ctl/adversary under --secure: command-started attacks show without "
-                                             "their parameters)"),
-    Role("client", "`client` (tools, tests)", reads_all=True,
-         liveliness_queries=(lambda run: wire.key(run, "alive", "**"),),
-         note="tools and tests: read everything, send commands"),
-    Role("router", "`phalanx-zenoh-router`", relay=True,
-         note="a Zenoh router: relays every message, publishes the realtime epoch"),
-)}
+ROLES: dict[str, Role] = {
+    r.name: r
+    for r in (
+        Role("agent", "agent i", "agents", indexed=True, note="one follower (`python -m agents --id i`)"),
+        Role("leader", "leader k", "leaders", indexed=True, note="one leader (`python -m leader --id k`)"),
+        Role("netem", "netem", note="the network emulator"),
+        Role("adversary", "adversary", note="the FDI adversary"),
+        Role("dashboard", "dashboard", note="the dashboard and REST API"),
+        Role("recorder", "recorder", reads_all=True, note="the MCAP recorder: subscribes to every key of its run"),
+        Role("up", "`phalanx up`", note="the supervisor and seed peer of `phalanx up`"),
+        Role(
+            "replay",
+            "replay",
+            writes_all_in="replay-$*",
+            run_pattern="replay-$*",
+            liveliness_queries=(lambda run: wire.key(run, "alive", "replay", "**"),),
+            note="`phalanx replay`: republishes a recording under a `replay-<n>` run of its own",
+        ),
+        Role(
+            "foxglove",
+            "Foxglove bridge",
+            note="`phalanx foxglove`: the run as Foxglove channels (it may not query "
+            "ctl/adversary under --secure: command-started attacks show without "
+            "their parameters)",
+        ),
+        Role(
+            "client",
+            "`client` (tools, tests)",
+            reads_all=True,
+            liveliness_queries=(lambda run: wire.key(run, "alive", "**"),),
+            note="tools and tests: read everything, send commands",
+        ),
+        Role(
+            "router",
+            "`phalanx-zenoh-router`",
+            relay=True,
+            note="a Zenoh router: relays every message, publishes the realtime epoch",
+        ),
+    )
+}
 
 _EVERY_PROCESS = (("agent", OWN), ("leader", OWN), ("netem", OWN), ("adversary", OWN))
 
 
 CHANNELS: tuple[Channel, ...] = (
-    Channel("sensor/<i>", "data", lambda r, role, i: wire.sensor_key(r, i),
-            writers=(("agent", OWN),), readers=(("adversary", ALL),),
-            message="`SensorMsg` true y_i(t_k)", writer_note=' (its plant: the "hardware")'),
-    Channel("measured/<i>", "data", lambda r, role, i: wire.measured_key(r, i),
-            writers=(("adversary", ALL),), readers=(("agent", OWN),),
-            message="`MeasuredMsg` y^c_i = y_i + φ_i y^a_i"),
-    Channel("attack/<i>", "data", lambda r, role, i: wire.attack_key(r, i),
-            writers=(("adversary", ALL),), readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
-            message="`AttackMsg` the true injected y^a_i (evaluation only), on the `--sample` grid and at every "
-                    "change"),
-    Channel("estimate/<i>", "data", lambda r, role, i: wire.estimate_key(r, i),
-            writers=(("agent", OWN),), readers=(("netem", ALL),),
-            message="`EstimateMsg` ζ_i", writer_note=" (realtime: tick k + 1's as soon as tick k is computed)"),
-    Channel("leader/<k>", "data", lambda r, role, k: wire.leader_key(r, k),
-            writers=(("leader", OWN),), readers=(("netem", ALL), ("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
-            message="`LeaderMsg` x_k, y_k"),
-    Channel("net/<i>", "data", lambda r, role, i: wire.delivery_key(r, i),
-            writers=(("netem", ALL),), readers=(("agent", OWN),),
-            message="`DeliveryMsg` the ζ_j and x_k agent i may hear under σ(t_k), after loss/delay"),
-    Channel("netem/topology", "data", lambda r, role, i: wire.topology_key(r),
-            writers=(("netem", ALL),), readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL), ("leader", ALL)),
-            message="`TopologyMsg` active graph, per-edge delivered/dropped counters",
-            reader_note=' (leaders in lockstep: "tick k done")'),
-    Channel("telemetry/<i>", "data", lambda r, role, i: wire.telemetry_key(r, i),
-            writers=(("agent", OWN),), readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
-            message="`TelemetryMsg` y, y_h, e, ζ error, x̂, ŷ^a, ε̂, u, counters, fallback",
-            writer_note=", on the `--sample` grid", reader_note=" (`--json`)"),
-    Channel("status/<role>/<id>", "data", lambda r, role, i: wire.status_key(r, role, i),
-            writers=(*_EVERY_PROCESS, ("replay", OWN)), readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
-            message="`StatusMsg` tick, counters, deadline misses, latencies, access-control denials",
-            every=_status_every),
-    Channel("status/up/0", "data", lambda r, role, i: wire.status_key(r, "up", 0),
-            writers=(("up", ALL), ("router", ALL)),
-            readers=(("agent", ALL), ("leader", ALL), ("netem", ALL), ("adversary", ALL)),
-            message="`StatusMsg` whose `stats.epoch` is the realtime epoch", reader_note=" (realtime)"),
-    Channel("published/<role>/<id>", "data", lambda r, role, i: wire.published_key(r, role, i),
-            writers=_EVERY_PROCESS, readers=(("foxglove", ALL),), every=_published_every,
-            message="`PublishedMsg` its per-key put counts, once, as it stops (a recording's counts are checked "
-                    "against them)"),
-    Channel("ctl/adversary", "queryable", lambda r, role, i: wire.control_key(r, "adversary"),
-            writers=(("adversary", ALL),), readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
-            message="queryable: `AdversaryCommand` → `CommandReply`", reader_note=""),
-    Channel("ctl/netem", "queryable", lambda r, role, i: wire.control_key(r, "netem"),
-            writers=(("netem", ALL),), readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
-            message="queryable: `NetemCommand` → `CommandReply`"),
-    Channel("ctl/replay", "queryable", lambda r, role, i: wire.control_key(r, "replay"),
-            writers=(("replay", ALL),), readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
-            message="queryable: replay ops (pause, resume, step, seek, rate) → `CommandReply`"),
-    Channel("alive/<role>/<id>", "liveliness", lambda r, role, i: wire.alive_key(r, role, i),
-            writers=(*_EVERY_PROCESS, ("up", OWN), ("recorder", OWN), ("replay", OWN), ("foxglove", OWN),
-                     ("router", OWN)),
-            readers=(*((n, ALL) for n, _ in _EVERY_PROCESS), ("up", ALL), ("dashboard", ALL), ("recorder", ALL),
-                     ("foxglove", ALL), ("client", ALL)),
-            message="liveliness token: who is connected (only the holder of that identity's certificate can "
-                    "declare it)", every=_alive_every),
+    Channel(
+        "sensor/<i>",
+        "data",
+        lambda r, role, i: wire.sensor_key(r, i),
+        writers=(("agent", OWN),),
+        readers=(("adversary", ALL),),
+        message="`SensorMsg` true y_i(t_k)",
+        writer_note=' (its plant: the "hardware")',
+    ),
+    Channel(
+        "measured/<i>",
+        "data",
+        lambda r, role, i: wire.measured_key(r, i),
+        writers=(("adversary", ALL),),
+        readers=(("agent", OWN),),
+        message="`MeasuredMsg` y^c_i = y_i + φ_i y^a_i",
+    ),
+    Channel(
+        "attack/<i>",
+        "data",
+        lambda r, role, i: wire.attack_key(r, i),
+        writers=(("adversary", ALL),),
+        readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
+        message="`AttackMsg` the true injected y^a_i (evaluation only), on the `--sample` grid and at every change",
+    ),
+    Channel(
+        "estimate/<i>",
+        "data",
+        lambda r, role, i: wire.estimate_key(r, i),
+        writers=(("agent", OWN),),
+        readers=(("netem", ALL),),
+        message="`EstimateMsg` ζ_i",
+        writer_note=" (realtime: tick k + 1's as soon as tick k is computed)",
+    ),
+    Channel(
+        "leader/<k>",
+        "data",
+        lambda r, role, k: wire.leader_key(r, k),
+        writers=(("leader", OWN),),
+        readers=(("netem", ALL), ("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
+        message="`LeaderMsg` x_k, y_k",
+    ),
+    Channel(
+        "net/<i>",
+        "data",
+        lambda r, role, i: wire.delivery_key(r, i),
+        writers=(("netem", ALL),),
+        readers=(("agent", OWN),),
+        message="`DeliveryMsg` the ζ_j and x_k agent i may hear under σ(t_k), after loss/delay",
+    ),
+    Channel(
+        "netem/topology",
+        "data",
+        lambda r, role, i: wire.topology_key(r),
+        writers=(("netem", ALL),),
+        readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL), ("leader", ALL)),
+        message="`TopologyMsg` active graph, per-edge delivered/dropped counters",
+        reader_note=' (leaders in lockstep: "tick k done")',
+    ),
+    Channel(
+        "telemetry/<i>",
+        "data",
+        lambda r, role, i: wire.telemetry_key(r, i),
+        writers=(("agent", OWN),),
+        readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
+        message="`TelemetryMsg` y, y_h, e, ζ error, x̂, ŷ^a, ε̂, u, counters, fallback",
+        writer_note=", on the `--sample` grid",
+        reader_note=" (`--json`)",
+    ),
+    Channel(
+        "status/<role>/<id>",
+        "data",
+        lambda r, role, i: wire.status_key(r, role, i),
+        writers=(*_EVERY_PROCESS, ("replay", OWN)),
+        readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
+        message="`StatusMsg` tick, counters, deadline misses, latencies, access-control denials",
+        every=_status_every,
+    ),
+    Channel(
+        "status/up/0",
+        "data",
+        lambda r, role, i: wire.status_key(r, "up", 0),
+        writers=(("up", ALL), ("router", ALL)),
+        readers=(("agent", ALL), ("leader", ALL), ("netem", ALL), ("adversary", ALL)),
+        message="`StatusMsg` whose `stats.epoch` is the realtime epoch",
+        reader_note=" (realtime)",
+    ),
+    Channel(
+        "published/<role>/<id>",
+        "data",
+        lambda r, role, i: wire.published_key(r, role, i),
+        writers=_EVERY_PROCESS,
+        readers=(("foxglove", ALL),),
+        every=_published_every,
+        message="`PublishedMsg` its per-key put counts, once, as it stops (a recording's counts are checked "
+        "against them)",
+    ),
+    Channel(
+        "ctl/adversary",
+        "queryable",
+        lambda r, role, i: wire.control_key(r, "adversary"),
+        writers=(("adversary", ALL),),
+        readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
+        message="queryable: `AdversaryCommand` → `CommandReply`",
+        reader_note="",
+    ),
+    Channel(
+        "ctl/netem",
+        "queryable",
+        lambda r, role, i: wire.control_key(r, "netem"),
+        writers=(("netem", ALL),),
+        readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
+        message="queryable: `NetemCommand` → `CommandReply`",
+    ),
+    Channel(
+        "ctl/replay",
+        "queryable",
+        lambda r, role, i: wire.control_key(r, "replay"),
+        writers=(("replay", ALL),),
+        readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
+        message="queryable: replay ops (pause, resume, step, seek, rate) → `CommandReply`",
+    ),
+    Channel(
+        "alive/<role>/<id>",
+        "liveliness",
+        lambda r, role, i: wire.alive_key(r, role, i),
+        writers=(*_EVERY_PROCESS, ("up", OWN), ("recorder", OWN), ("replay", OWN), ("foxglove", OWN), ("router", OWN)),
+        readers=(
+            *((n, ALL) for n, _ in _EVERY_PROCESS),
+            ("up", ALL),
+            ("dashboard", ALL),
+            ("recorder", ALL),
+            ("foxglove", ALL),
+            ("client", ALL),
+        ),
+        message="liveliness token: who is connected (only the holder of that identity's certificate can declare it)",
+        every=_alive_every,
+    ),
 )
 
 
@@ -252,8 +363,9 @@ def grant(name: str) -> Grant:
     if r.relay:
         every = (f"{wire.ROOT}/**",)
         return Grant(name, every, every, every, every, every, every, every, relay=True)
-    out: dict[str, list[str]] = {m: [] for m in ("put", "subscribe", "queryable", "query", "token",
-                                                 "liveliness_subscribe", "liveliness_query")}
+    out: dict[str, list[str]] = {
+        m: [] for m in ("put", "subscribe", "queryable", "query", "token", "liveliness_subscribe", "liveliness_query")
+    }
     write_slot = {"data": "put", "queryable": "queryable", "liveliness": "token"}
     read_slot = {"data": "subscribe", "queryable": "query", "liveliness": "liveliness_subscribe"}
     for ch in CHANNELS:
@@ -339,8 +451,14 @@ class AclRule:
 class _Acc:
     rules: list[AclRule] = field(default_factory=list)
 
-    def add(self, who: str, flow: Literal["ingress", "egress"], message: str, keys: Iterable[str],
-            permission: Literal["allow", "deny"] = "allow") -> None:
+    def add(
+        self,
+        who: str,
+        flow: Literal["ingress", "egress"],
+        message: str,
+        keys: Iterable[str],
+        permission: Literal["allow", "deny"] = "allow",
+    ) -> None:
         keys = _unique(keys)
         if keys:
             tag = "" if permission == "allow" else ":deny"
@@ -407,8 +525,17 @@ def zenoh_acl(names: Iterable[str]) -> dict[str, Any]:
     rules. A link whose certificate names no identity matches no subject: everything is denied."""
     names = list(dict.fromkeys(names))
     per = acl_rules(names)
-    rules = [{"id": r.id, "messages": [r.message], "flows": [r.flow], "permission": r.permission,
-              "key_exprs": list(r.key_exprs)} for n in names for r in per[n]]
+    rules = [
+        {
+            "id": r.id,
+            "messages": [r.message],
+            "flows": [r.flow],
+            "permission": r.permission,
+            "key_exprs": list(r.key_exprs),
+        }
+        for n in names
+        for r in per[n]
+    ]
     subjects = [{"id": n, "cert_common_names": [n]} for n in names]
     policies = [{"id": n, "rules": [r.id for r in per[n]], "subjects": [n]} for n in names if per[n]]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}

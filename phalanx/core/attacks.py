@@ -94,8 +94,9 @@ class AttackSchedule:
     replays: list[tuple[float, float, Any]] = field(default_factory=list)
 
     @classmethod
-    def from_attacks(cls, attacks: list[Attack], p: int, loader: ReplayLoader | None = None,
-                     where: list[str] | None = None) -> AttackSchedule:
+    def from_attacks(
+        cls, attacks: list[Attack], p: int, loader: ReplayLoader | None = None, where: list[str] | None = None
+    ) -> AttackSchedule:
         out = cls(p)
         for n, a in enumerate(attacks):
             if isinstance(a.signal, ReplaySignal):

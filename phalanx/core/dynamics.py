@@ -59,8 +59,6 @@ from phalanx.core.scenario import METHODS, Follower
 INTEGRATORS: tuple[str, ...] = ("exact", "rk4")
 
 
-
-
 @dataclass(frozen=True)
 class Layout:
     """Block sizes of the local state, common to a batch (padded to the largest agent)."""

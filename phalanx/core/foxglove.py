@@ -143,17 +143,25 @@ class Shape:
         for topo in sc.topologies.values():
             union |= _edge_set(topo.edges)
         attacks = {
-            f"scenario-{n}": {"id": f"scenario-{n}", "agent": a.agent, "signal": a.signal.model_dump(mode="json"),
-                              "start_s": a.start_s, "stop_s": a.stop_s, "source": "scenario"}
+            f"scenario-{n}": {
+                "id": f"scenario-{n}",
+                "agent": a.agent,
+                "signal": a.signal.model_dump(mode="json"),
+                "start_s": a.start_s,
+                "stop_s": a.stop_s,
+                "source": "scenario",
+            }
             for n, a in enumerate(sc.attacks)
         }
         return cls(
-            followers=tuple(sc.follower_ids), leaders=tuple(sc.leader_ids),
+            followers=tuple(sc.follower_ids),
+            leaders=tuple(sc.leader_ids),
             gammas={k: float(g[n]) for n, k in enumerate(sc.leader_ids)},
             C0=np.array(sc.leader_dynamics.C0, float),
             dt=float(dt if dt is not None else sc.timing.dt),
             sample_s=float(sample_s if sample_s is not None else sc.timing.sample_s),
-            graph_union=frozenset(union), attacks=attacks,
+            graph_union=frozenset(union),
+            attacks=attacks,
         )
 
 
@@ -244,25 +252,56 @@ def cube(at: dict[str, float], size: float, c: dict[str, float]) -> dict[str, An
 
 
 def text(at: dict[str, float], label: str, c: dict[str, float] | None = None, font_px: float = 14.0) -> dict[str, Any]:
-    return {"pose": pose(at), "billboard": True, "font_size": font_px, "scale_invariant": True,
-            "color": c or color(1.0, 1.0, 1.0), "text": label}
+    return {
+        "pose": pose(at),
+        "billboard": True,
+        "font_size": font_px,
+        "scale_invariant": True,
+        "color": c or color(1.0, 1.0, 1.0),
+        "text": label,
+    }
 
 
 def line(points: list[dict[str, float]], c: dict[str, float], *, kind: int = 2, px: float = 2.0) -> dict[str, Any]:
     """A ``foxglove.LinePrimitive`` (kind 0 strip, 1 loop, 2 list), thickness in screen pixels."""
-    return {"type": kind, "pose": pose({"x": 0.0, "y": 0.0, "z": 0.0}), "thickness": px, "scale_invariant": True,
-            "points": points, "color": c, "colors": [], "indices": []}
+    return {
+        "type": kind,
+        "pose": pose({"x": 0.0, "y": 0.0, "z": 0.0}),
+        "thickness": px,
+        "scale_invariant": True,
+        "points": points,
+        "color": c,
+        "colors": [],
+        "indices": [],
+    }
 
 
-def entity(eid: str, log_ns: int, *, spheres: list[Any] | None = None, cubes: list[Any] | None = None,
-           lines: list[Any] | None = None, texts: list[Any] | None = None,
-           metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+def entity(
+    eid: str,
+    log_ns: int,
+    *,
+    spheres: list[Any] | None = None,
+    cubes: list[Any] | None = None,
+    lines: list[Any] | None = None,
+    texts: list[Any] | None = None,
+    metadata: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """A ``foxglove.SceneEntity`` in the ``world`` frame that stays until replaced (same id)."""
     return {
-        "timestamp": stamp(log_ns), "frame_id": FRAME, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False, "metadata": [{"key": k, "value": str(v)} for k, v in (metadata or {}).items()],
-        "arrows": [], "cubes": cubes or [], "spheres": spheres or [], "cylinders": [], "lines": lines or [],
-        "triangles": [], "texts": texts or [], "models": [],
+        "timestamp": stamp(log_ns),
+        "frame_id": FRAME,
+        "id": eid,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [{"key": k, "value": str(v)} for k, v in (metadata or {}).items()],
+        "arrows": [],
+        "cubes": cubes or [],
+        "spheres": spheres or [],
+        "cylinders": [],
+        "lines": lines or [],
+        "triangles": [],
+        "texts": texts or [],
+        "models": [],
     }
 
 
@@ -362,29 +401,65 @@ def scene_update(s: Sample, log_ns: int) -> dict[str, Any]:
         if attacked:
             spheres.append(sphere(at, 1.2, ATTACK_RED))
         label = f"{i}  |e|={en:.3g}" + ("  ATTACKED" if attacked else "")
-        ents.append(entity(f"agent/{i}", log_ns, spheres=spheres,
-                           texts=[text({**at, "y": at["y"] + 0.7}, label,
-                                       color(1.0, 0.3, 0.3) if attacked else color(1.0, 1.0, 1.0))],
-                           metadata={"tick": s.tick, "t": repr(s.t), "e_norm": repr(en), "attacked": attacked,
-                                     "attacks": ",".join(s.attacked.get(i, []))}))
+        ents.append(
+            entity(
+                f"agent/{i}",
+                log_ns,
+                spheres=spheres,
+                texts=[
+                    text({**at, "y": at["y"] + 0.7}, label, color(1.0, 0.3, 0.3) if attacked else color(1.0, 1.0, 1.0))
+                ],
+                metadata={
+                    "tick": s.tick,
+                    "t": repr(s.t),
+                    "e_norm": repr(en),
+                    "attacked": attacked,
+                    "attacks": ",".join(s.attacked.get(i, [])),
+                },
+            )
+        )
         want = vec3(s.yh[n] + y_ref)
-        ents.append(entity(f"desired/{i}", log_ns, spheres=[sphere(want, 0.35, color(0.6, 0.8, 1.0, 0.45))],
-                           lines=[line([at, want], color(0.6, 0.8, 1.0, 0.5), kind=0, px=1.0)],
-                           metadata={"tick": s.tick}))
+        ents.append(
+            entity(
+                f"desired/{i}",
+                log_ns,
+                spheres=[sphere(want, 0.35, color(0.6, 0.8, 1.0, 0.45))],
+                lines=[line([at, want], color(0.6, 0.8, 1.0, 0.5), kind=0, px=1.0)],
+                metadata={"tick": s.tick},
+            )
+        )
     for m, k in enumerate(s.leader_ids):
         at = vec3(s.leader_y[m])
         pos[k] = at
-        ents.append(entity(f"leader/{k}", log_ns, cubes=[cube(at, 0.7, color(0.25, 0.55, 1.0))],
-                           texts=[text({**at, "y": at["y"] + 0.7}, f"leader {k}", color(0.6, 0.8, 1.0))],
-                           metadata={"tick": s.tick}))
+        ents.append(
+            entity(
+                f"leader/{k}",
+                log_ns,
+                cubes=[cube(at, 0.7, color(0.25, 0.55, 1.0))],
+                texts=[text({**at, "y": at["y"] + 0.7}, f"leader {k}", color(0.6, 0.8, 1.0))],
+                metadata={"tick": s.tick},
+            )
+        )
     hull_lines = []
     if len(s.leader_ids) >= 2:
         hull = convex_hull([(p["x"], p["y"]) for p in (vec3(v) for v in s.leader_y)])
         if len(hull) >= 2:
-            hull_lines.append(line([{"x": x, "y": y, "z": 0.0} for x, y in hull], color(0.25, 0.55, 1.0, 0.8),
-                                   kind=1 if len(hull) > 2 else 0))
-    ents.append(entity("hull", log_ns, lines=hull_lines, cubes=[cube(vec3(y_ref), 0.25, color(0.6, 0.8, 1.0, 0.8))],
-                       metadata={"tick": s.tick, "leaders": len(s.leader_ids)}))
+            hull_lines.append(
+                line(
+                    [{"x": x, "y": y, "z": 0.0} for x, y in hull],
+                    color(0.25, 0.55, 1.0, 0.8),
+                    kind=1 if len(hull) > 2 else 0,
+                )
+            )
+    ents.append(
+        entity(
+            "hull",
+            log_ns,
+            lines=hull_lines,
+            cubes=[cube(vec3(y_ref), 0.25, color(0.6, 0.8, 1.0, 0.8))],
+            metadata={"tick": s.tick, "leaders": len(s.leader_ids)},
+        )
+    )
     solid, dashed = [], []
     dropped = set(s.dropped)
     for j, i in s.active:
@@ -398,9 +473,20 @@ def scene_update(s: Sample, log_ns: int) -> dict[str, Any]:
         links.append(line(solid, color(0.85, 0.85, 0.85, 0.9)))
     if dashed:
         links.append(line(dashed, color(0.85, 0.85, 0.85, 0.25), px=1.5))
-    ents.append(entity("links", log_ns, lines=links,
-                       metadata={"tick": s.tick, "topology": s.topology, "active": len(s.active),
-                                 "dropped": len(s.dropped), "E": repr(E)}))
+    ents.append(
+        entity(
+            "links",
+            log_ns,
+            lines=links,
+            metadata={
+                "tick": s.tick,
+                "topology": s.topology,
+                "active": len(s.active),
+                "dropped": len(s.dropped),
+                "E": repr(E),
+            },
+        )
+    )
     return {"deletions": [], "entities": ents}
 
 
@@ -715,8 +801,12 @@ class FoxgloveTap:
             return self._bad(topic, "no tick/t", log_ns)
         self._learn_dt(*ts)
         last = self._topo_last
-        changed = (last is None or obj.get("topology") != last.get("topology") or obj.get("mode") != last.get("mode")
-                   or obj.get("loss") != last.get("loss"))
+        changed = (
+            last is None
+            or obj.get("topology") != last.get("topology")
+            or obj.get("mode") != last.get("mode")
+            or obj.get("loss") != last.get("loss")
+        )
         if not (changed or self._on_grid(ts[0])):
             self._topo_raw = (ts[0], payload)  # the newest, decoded only if a sample needs it
             return []
@@ -775,14 +865,21 @@ class FoxgloveTap:
             miss = m.stats.get("window_miss_ratio")
             cpu = m.stats.get("cpu_per_tick_ms")
             detail = (f": {100 * miss:.0f} % of deadlines missed in the last window" if miss is not None else "") + (
-                f", {cpu:.2f} ms CPU per tick" if cpu is not None else "")
+                f", {cpu:.2f} ms CPU per tick" if cpu is not None else ""
+            )
             out += self._event(log_ns, WARNING, name, f"{name} overrun at t = {m.t:.3f} s{detail}", m.tick, m.t)
         elif now["overrun"] < 1.0 <= prev["overrun"]:
             out += self._event(log_ns, INFO, name, f"{name} keeps its rate again at t = {m.t:.3f} s", m.tick, m.t)
         if now["dropped_bad"] > prev["dropped_bad"]:
             d = int(now["dropped_bad"] - prev["dropped_bad"])
-            out += self._event(log_ns, WARNING, name, f"{name} dropped {d} bad message{'s' if d != 1 else ''} "
-                                                      f"({int(now['dropped_bad'])} in all)", m.tick, m.t)
+            out += self._event(
+                log_ns,
+                WARNING,
+                name,
+                f"{name} dropped {d} bad message{'s' if d != 1 else ''} ({int(now['dropped_bad'])} in all)",
+                m.tick,
+                m.t,
+            )
         return out
 
     def _published(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
@@ -791,12 +888,19 @@ class FoxgloveTap:
             self._graceful.add(f"{parts[3]}/{parts[4]}")
         return []
 
-    _HANDLERS = {"telemetry": _telemetry, "leader": _leader_msg, "attack": _attack_msg, "netem": _topology,
-                 "status": _status_msg, "published": _published}
+    _HANDLERS = {
+        "telemetry": _telemetry,
+        "leader": _leader_msg,
+        "attack": _attack_msg,
+        "netem": _topology,
+        "status": _status_msg,
+        "published": _published,
+    }
 
     # ---- output --------------------------------------------------------------------------------
-    def _event(self, stamp_ns: int, level: int, name: str, message: str, tick: int, t: float,
-               *, log_ns: int | None = None) -> list[Out]:
+    def _event(
+        self, stamp_ns: int, level: int, name: str, message: str, tick: int, t: float, *, log_ns: int | None = None
+    ) -> list[Out]:
         self.events += 1
         data = orjson.dumps(log_entry(stamp_ns, level, name, message))
         pub = int(round(t * NS)) if math.isfinite(t) and 0 <= t < 1e9 else 0
@@ -836,12 +940,17 @@ class FoxgloveTap:
             g = np.full(len(lids), 1.0 / max(1, len(lids)))
         r = len(rows[0].zeta)
         s = Sample(
-            tick=k, t=self._pending_t[k], ids=ids,
-            y=np.array([m.y for m in rows], float), yh=np.array([m.yh for m in rows], float),
+            tick=k,
+            t=self._pending_t[k],
+            ids=ids,
+            y=np.array([m.y for m in rows], float),
+            yh=np.array([m.yh for m in rows], float),
             zeta=np.array([m.zeta if len(m.zeta) == r else [math.nan] * r for m in rows], float),
             ya_hat=np.array([(m.ya_hat + [math.nan] * p)[:p] for m in rows], float),
-            leader_ids=lids, leader_x=np.array(xs, float).reshape(len(lids), -1) if lids else np.zeros((0, r)),
-            leader_y=np.array(ys, float).reshape(len(lids), -1) if lids else np.zeros((0, p)), gammas=g,
+            leader_ids=lids,
+            leader_x=np.array(xs, float).reshape(len(lids), -1) if lids else np.zeros((0, r)),
+            leader_y=np.array(ys, float).reshape(len(lids), -1) if lids else np.zeros((0, p)),
+            gammas=g,
             C0=self.shape.C0 if self.shape.C0 is not None and self.shape.C0.shape == (p, r) else None,
         )
         if s.leader_y.shape[1] != p or s.leader_x.shape[1] != r:
@@ -916,8 +1025,16 @@ def layout(run: str, followers: list[int], p: int = 2) -> dict[str, Any]:
         return {"value": f"{mt}.{field_name}", "enabled": True, "timestampMethod": "receiveTime", "label": label}
 
     def plot(title: str, paths: list[dict[str, Any]]) -> dict[str, Any]:
-        return {"foxglovePanelTitle": title, "paths": paths, "showXAxisLabels": True, "showYAxisLabels": True,
-                "showLegend": True, "legendDisplay": "floating", "isSynced": True, "xAxisVal": "timestamp"}
+        return {
+            "foxglovePanelTitle": title,
+            "paths": paths,
+            "showXAxisLabels": True,
+            "showYAxisLabels": True,
+            "showLegend": True,
+            "legendDisplay": "floating",
+            "isSynced": True,
+            "xAxisVal": "timestamp",
+        }
 
     attack_paths = []
     for i in followers:
@@ -926,22 +1043,47 @@ def layout(run: str, followers: list[int], p: int = 2) -> dict[str, Any]:
     config = {
         "3D!phalanx": {
             "foxglovePanelTitle": f"Formation ({run})",
-            "followMode": "follow-none", "followTf": FRAME,
-            "cameraState": {"perspective": False, "distance": 60.0, "phi": 0.0, "thetaOffset": 0.0,
-                            "target": [0, 0, 0], "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
-                            "fovy": 45, "near": 0.5, "far": 5000},
+            "followMode": "follow-none",
+            "followTf": FRAME,
+            "cameraState": {
+                "perspective": False,
+                "distance": 60.0,
+                "phi": 0.0,
+                "thetaOffset": 0.0,
+                "target": [0, 0, 0],
+                "targetOffset": [0, 0, 0],
+                "targetOrientation": [0, 0, 0, 1],
+                "fovy": 45,
+                "near": 0.5,
+                "far": 5000,
+            },
             "scene": {"enableStats": False, "backgroundColor": "#15181d", "labelScaleFactor": 1},
-            "layers": {"grid": {"layerId": "foxglove.Grid", "visible": True, "frameId": FRAME, "size": 60,
-                                "divisions": 30, "lineWidth": 1, "color": "#ffffff20", "position": [0, 0, 0],
-                                "rotation": [0, 0, 0], "order": 1}},
+            "layers": {
+                "grid": {
+                    "layerId": "foxglove.Grid",
+                    "visible": True,
+                    "frameId": FRAME,
+                    "size": 60,
+                    "divisions": 30,
+                    "lineWidth": 1,
+                    "color": "#ffffff20",
+                    "position": [0, 0, 0],
+                    "rotation": [0, 0, 0],
+                    "order": 1,
+                }
+            },
             "topics": {scene_topic(run): {"visible": True}},
             "transforms": {},
         },
         "Plot!E": plot("E(t) and estimator error", [path("E", "E"), path("estimator_error", "estimator error")]),
         "Plot!errors": plot("per-agent tracking error ‖e_i‖", [path(f"e_{i}", f"‖e_{i}‖") for i in followers]),
         "Plot!attacks": plot("attack y^a vs estimate ŷ^a (first component)", attack_paths),
-        "RosOut!events": {"foxglovePanelTitle": "Events", "topicToRender": events_topic(run), "searchTerms": [],
-                          "minLogLevel": 1},
+        "RosOut!events": {
+            "foxglovePanelTitle": "Events",
+            "topicToRender": events_topic(run),
+            "searchTerms": [],
+            "minLogLevel": 1,
+        },
     }
     return {
         "configById": config,
@@ -951,10 +1093,17 @@ def layout(run: str, followers: list[int], p: int = 2) -> dict[str, Any]:
         "layout": {
             "direction": "row",
             "first": {"direction": "column", "first": "3D!phalanx", "second": "RosOut!events", "splitPercentage": 70},
-            "second": {"direction": "column", "first": "Plot!E",
-                       "second": {"direction": "column", "first": "Plot!errors", "second": "Plot!attacks",
-                                  "splitPercentage": 50},
-                       "splitPercentage": 34},
+            "second": {
+                "direction": "column",
+                "first": "Plot!E",
+                "second": {
+                    "direction": "column",
+                    "first": "Plot!errors",
+                    "second": "Plot!attacks",
+                    "splitPercentage": 50,
+                },
+                "splitPercentage": 34,
+            },
             "splitPercentage": 55,
         },
     }

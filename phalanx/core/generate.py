@@ -18,7 +18,9 @@ import numpy as np
 from phalanx.core.scenario import Scenario, scenario_from_dict
 
 
-def random_scenario(n_agents: int, *, seed: int = 0, extra_edges: float = 0.5, duration_s: float = 20.0, dt: float = 0.001) -> Scenario:
+def random_scenario(
+    n_agents: int, *, seed: int = 0, extra_edges: float = 0.5, duration_s: float = 20.0, dt: float = 0.001
+) -> Scenario:
     """A scenario of ``n_agents`` random heterogeneous followers tracking one leader under ramp attacks."""
     if n_agents < 1:
         raise ValueError("n_agents must be >= 1")

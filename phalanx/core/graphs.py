@@ -173,6 +173,7 @@ def containment_target_report(g: Graph) -> list[int]:
             bad.append(i)
     return bad
 
+
 def classify_topologies(sc: Scenario) -> dict[str, bool]:
     """Membership of Ξ_c for every topology: declared (and checked) or classified."""
     out: dict[str, bool] = {}

@@ -65,10 +65,18 @@ def design_payload(d: Design) -> bytes:
     """The JSON bytes of a design for ``--design FILE``."""
     agents = [{f.name: _enc(getattr(a, f.name)) for f in dataclasses.fields(a)} for a in d.agents]
     cert = d.to_json()["certificate"]
-    return orjson.dumps({
-        "format": FORMAT, "scenario": d.scenario.name, "scenario_hash": scenario_hash(d.scenario),
-        "method": d.method, "K0": _enc(np.asarray(d.K0, float)), "agents": agents, "certificate": cert,
-    }, option=orjson.OPT_SERIALIZE_NUMPY)
+    return orjson.dumps(
+        {
+            "format": FORMAT,
+            "scenario": d.scenario.name,
+            "scenario_hash": scenario_hash(d.scenario),
+            "method": d.method,
+            "K0": _enc(np.asarray(d.K0, float)),
+            "agents": agents,
+            "certificate": cert,
+        },
+        option=orjson.OPT_SERIALIZE_NUMPY,
+    )
 
 
 def design_from_payload(data: bytes, sc: Scenario, *, source: str = "--design") -> Design:
@@ -90,7 +98,9 @@ def design_from_payload(data: bytes, sc: Scenario, *, source: str = "--design") 
     for a in obj["agents"]:
         missing = names - set(a)
         if missing:
-            raise DesignError(f"{source}: agent {a.get('id')}: fields {sorted(missing)} missing (written by another version)")
+            raise DesignError(
+                f"{source}: agent {a.get('id')}: fields {sorted(missing)} missing (written by another version)"
+            )
         agents.append(AgentDesign(**{k: _dec(v) for k, v in a.items() if k in names}))
     connected = classify_topologies(sc)
     graphs = {name: build_graph(sc, name) for name in sc.topologies}

@@ -149,8 +149,15 @@ class RecordingWriter:
         self._last_log_ns = t
         return t
 
-    def write(self, topic: str, payload: bytes, log_time_ns: int, *, publish_time_ns: int | None = None,
-              sequence: int | None = None) -> None:
+    def write(
+        self,
+        topic: str,
+        payload: bytes,
+        log_time_ns: int,
+        *,
+        publish_time_ns: int | None = None,
+        sequence: int | None = None,
+    ) -> None:
         """Write one received payload as is; publish time and sequence from its ``t``/``tick``."""
         if publish_time_ns is None or sequence is None:
             pub, seq = stamps_of(payload)
@@ -164,8 +171,9 @@ class RecordingWriter:
         if topic not in self._channels:
             sid = self._schema_id(schema_name, schema)
             run = topic.split("/")[2] if topic.count("/") >= 2 else ""
-            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid,
-                                                             metadata={"run": run, "derived": "true"})
+            self._channels[topic] = self._w.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid, metadata={"run": run, "derived": "true"}
+            )
 
     def write_derived(self, topic: str, payload: bytes, log_time_ns: int, publish_time_ns: int, sequence: int) -> None:
         """A message of a declared channel (counted apart from the received keys)."""
@@ -174,14 +182,18 @@ class RecordingWriter:
 
     def write_liveliness(self, run: str, token: str, alive: bool, log_time_ns: int) -> None:
         lt = self._log_time(log_time_ns)
-        self._w.add_message(self._channel_id(alive_topic(run)), lt, orjson.dumps({"token": token, "alive": alive}), 0, 0)
+        self._w.add_message(
+            self._channel_id(alive_topic(run)), lt, orjson.dumps({"token": token, "alive": alive}), 0, 0
+        )
 
     def attach(self, name: str, data: bytes, log_time_ns: int, media_type: str = "application/json") -> None:
         lt = self._log_time(log_time_ns)
         self._w.add_attachment(create_time=lt, log_time=lt, name=name, media_type=media_type, data=data)
 
     def metadata(self, name: str, data: dict[str, Any]) -> None:
-        self._w.add_metadata(name, {str(k): v if isinstance(v, str) else orjson.dumps(v).decode() for k, v in data.items()})
+        self._w.add_metadata(
+            name, {str(k): v if isinstance(v, str) else orjson.dumps(v).decode() for k, v in data.items()}
+        )
 
     def flush(self) -> None:
         """Close the open chunk and push everything to the OS (a SIGKILL then loses nothing older)."""
@@ -270,8 +282,9 @@ class Recording:
             reader = make_reader(f)
             # our files are log-time monotonic, so chunk order is log-time order and the reader's
             # merge heap (a third of the read time) can be skipped
-            it = reader.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns,
-                                      log_time_order=not self.monotonic)
+            it = reader.iter_messages(
+                topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=not self.monotonic
+            )
             for _sch, ch, m in it:
                 if skip and ch.topic in skip:
                     continue
@@ -314,8 +327,11 @@ def open_recording(path: str | Path) -> Recording:
     counts = (
         {k: int(v) for k, v in counts_meta.items()}
         if counts_meta is not None
-        else {by_id[cid]: n for cid, n in (st.channel_message_counts.items() if st else [])
-              if not is_derived(by_id[cid]) and not by_id[cid].endswith("/alive")}
+        else {
+            by_id[cid]: n
+            for cid, n in (st.channel_message_counts.items() if st else [])
+            if not is_derived(by_id[cid]) and not by_id[cid].endswith("/alive")
+        }
     )
     return Recording(
         path=path,

@@ -92,7 +92,9 @@ def simulate_arrivals(
     dt = float(dt if dt is not None else sc.timing.dt)
     duration = float(duration_s if duration_s is not None else sc.timing.duration_s)
     sample = float(sample_s if sample_s is not None else sc.timing.sample_s)
-    sc_t = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": dt, "duration_s": duration, "sample_s": sample})})
+    sc_t = sc.model_copy(
+        update={"timing": sc.timing.model_copy(update={"dt": dt, "duration_s": duration, "sample_s": sample})}
+    )
     n_ticks = int(round(duration / dt))
     every = max(1, int(round(sample / dt)))
     sched = build_schedule(sc_t, duration)

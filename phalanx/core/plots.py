@@ -79,7 +79,9 @@ def simulation_figures(design: Connectivity | None, results: dict[str, SimResult
         fig.suptitle(title)
         save(fig, name)
 
-    per_component(r.attack_true, "$y^a_{{i{c}}}$", f"{case}: injected FDI sensor attacks $y^a_i(t)$ (paper Fig. 3)", "attacks.png")
+    per_component(
+        r.attack_true, "$y^a_{{i{c}}}$", f"{case}: injected FDI sensor attacks $y^a_i(t)$ (paper Fig. 3)", "attacks.png"
+    )
     target = r"$\sum_k \gamma_k x_k$" if containment else "$x_0$"
     per_component(
         r.zeta_error,
@@ -139,7 +141,9 @@ def simulation_figures(design: Connectivity | None, results: dict[str, SimResult
         else:
             ax.set_title("full range")
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{case}: performance index E(t) = (1/N)·sqrt(Σ‖e_i‖²) (paper Fig. {'11c' if containment else '7'}, extended)")
+    fig.suptitle(
+        f"{case}: performance index E(t) = (1/N)·sqrt(Σ‖e_i‖²) (paper Fig. {'11c' if containment else '7'}, extended)"
+    )
     save(fig, "performance_index.png")
 
     # Topology over time

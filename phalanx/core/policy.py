@@ -88,8 +88,16 @@ class InputPolicy:
     _used: int = -1
 
     def __post_init__(self) -> None:
-        for c in ("measured", "deliveries", "stale", "late_measurements", "held_innovation_ticks",
-                  "stale_measurement_ticks", "fallback_ticks", "net_timeouts"):
+        for c in (
+            "measured",
+            "deliveries",
+            "stale",
+            "late_measurements",
+            "held_innovation_ticks",
+            "stale_measurement_ticks",
+            "fallback_ticks",
+            "net_timeouts",
+        ):
             self.counters.setdefault(c, 0)
 
     def _count(self, name: str) -> None:

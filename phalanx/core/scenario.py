@@ -41,9 +41,7 @@ class K1Design(_Model):
     """How K1 is designed when not given: pole placement or LQR."""
 
     method: Literal["place", "lqr"] = "place"
-    poles: list[float] | None = Field(
-        None, description="closed-loop poles of A+B K1 (real); default -1-i spread"
-    )
+    poles: list[float] | None = Field(None, description="closed-loop poles of A+B K1 (real); default -1-i spread")
     Q: Matrix | None = Field(None, description="LQR state weight (default I)")
     R: Matrix | None = Field(None, description="LQR input weight (default I)")
 
@@ -54,9 +52,7 @@ class FollowerGains(_Model):
     K1: Matrix | None = None
     L: Matrix | None = Field(None, description="observer gain of (ResilientObserver)")
     M: Matrix | None = Field(None, description="attack-estimator gain of (SensorAdaptive)")
-    N: list[Matrix] | None = Field(
-        None, description="internal-model gains N_1..N_d of the resilient estimator"
-    )
+    N: list[Matrix] | None = Field(None, description="internal-model gains N_1..N_d of the resilient estimator")
     L_im: Matrix | None = Field(None, description="observer gain used with the internal model")
     M_im: Matrix | None = Field(None, description="M used with the internal model")
     L_std: Matrix | None = Field(None, description="observer gain of the standard method")
@@ -94,9 +90,7 @@ class Topology(_Model):
     """A communication graph; edges [from, to] or [from, to, weight]."""
 
     edges: list[list[float]] = Field(default_factory=list)
-    connected: bool | None = Field(
-        None, description="declare membership of Ξ_c; checked. Default: classified."
-    )
+    connected: bool | None = Field(None, description="declare membership of Ξ_c; checked. Default: classified.")
 
 
 class GeneratedSchedule(_Model):
@@ -192,9 +186,7 @@ class K0Design(_Model):
     R0: Matrix | None = None
     Q0: Matrix | None = None
     epsilon: float = Field(6.0, gt=0)
-    P_max: float = Field(
-        10.0, gt=0, description="bound λ_max(P0) <= P_max that makes 'minimise β' well-posed"
-    )
+    P_max: float = Field(10.0, gt=0, description="bound λ_max(P0) <= P_max that makes 'minimise β' well-posed")
 
 
 class InternalModel(_Model):
@@ -418,7 +410,14 @@ def check_scenario(sc: Scenario) -> None:
             if v is not None:
                 _vec(f"{base}.{name}", v, size)
         g = f.gains
-        for name, rows, cols in (("K1", m, n), ("L", n, p), ("M", p, p), ("L_im", n, p), ("M_im", p, p), ("L_std", n, p)):
+        for name, rows, cols in (
+            ("K1", m, n),
+            ("L", n, p),
+            ("M", p, p),
+            ("L_im", n, p),
+            ("M_im", p, p),
+            ("L_std", n, p),
+        ):
             v = getattr(g, name)
             if v is not None:
                 _shape(f"{base}.gains.{name}", v, rows, cols)
@@ -471,11 +470,15 @@ def check_scenario(sc: Scenario) -> None:
             raise ScenarioError("schedule.segments", "is empty")
         for k, (name, dur) in enumerate(s.segments):
             if name not in sc.topologies:
-                raise ScenarioError(f"schedule.segments[{k}]", f"unknown topology '{name}' (known: {', '.join(sc.topologies)})")
+                raise ScenarioError(
+                    f"schedule.segments[{k}]", f"unknown topology '{name}' (known: {', '.join(sc.topologies)})"
+                )
             if not math.isfinite(dur) or dur <= 0:
                 raise ScenarioError(f"schedule.segments[{k}]", f"duration must be > 0 s, got {dur}")
             if round(dur / sc.timing.dt) < 1:
-                raise ScenarioError(f"schedule.segments[{k}]", f"duration {dur} s is shorter than dt = {sc.timing.dt} s")
+                raise ScenarioError(
+                    f"schedule.segments[{k}]", f"duration {dur} s is shorter than dt = {sc.timing.dt} s"
+                )
     if s.generate is not None:
         if not s.generate.topologies:
             raise ScenarioError("schedule.generate.topologies", "is empty")
@@ -602,7 +605,9 @@ def load_scenario(ref: str | Path) -> Scenario:
         else:
             data = yaml.safe_load(text)
     except json.JSONDecodeError as err:
-        raise ScenarioError("", f"JSON syntax error at line {err.lineno}, column {err.colno}: {err.msg}", source) from None
+        raise ScenarioError(
+            "", f"JSON syntax error at line {err.lineno}, column {err.colno}: {err.msg}", source
+        ) from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

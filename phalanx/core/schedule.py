@@ -74,7 +74,9 @@ class TickSchedule:
         return tau, share, switches
 
 
-def build_schedule(sc: Scenario, horizon_s: float | None = None, *, connected: dict[str, bool] | None = None) -> TickSchedule:
+def build_schedule(
+    sc: Scenario, horizon_s: float | None = None, *, connected: dict[str, bool] | None = None
+) -> TickSchedule:
     """The scenario's σ in ticks. A generated schedule is drawn (seeded) to cover the horizon.
 
     ``connected`` (membership of Ξ_c per topology) is computed when not given.

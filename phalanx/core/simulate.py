@@ -236,8 +236,14 @@ def _empty_outputs(N: int, S: int, p: int, r: int, M: int) -> dict[str, np.ndarr
 
 
 def _result(
-    design: Design, swarm: Swarm, out: dict[str, np.ndarray], S: int, every: int, dt: float,
-    topo_names: list[str], diverged_at: float | None,
+    design: Design,
+    swarm: Swarm,
+    out: dict[str, np.ndarray],
+    S: int,
+    every: int,
+    dt: float,
+    topo_names: list[str],
+    diverged_at: float | None,
 ) -> SimResult:
     sc = design.scenario
     return SimResult(
@@ -276,8 +282,15 @@ def _graph_matrices(
 
 
 def _run_ticks(
-    design: Design, swarm: Swarm, sched: TickSchedule, seg_of_tick: np.ndarray, attacks: list[AttackSchedule],
-    n_ticks: int, every: int, dt: float, progress: Callable[[int, int], None] | None,
+    design: Design,
+    swarm: Swarm,
+    sched: TickSchedule,
+    seg_of_tick: np.ndarray,
+    attacks: list[AttackSchedule],
+    n_ticks: int,
+    every: int,
+    dt: float,
+    progress: Callable[[int, int], None] | None,
 ) -> SimResult:
     """One :meth:`Swarm.step` per tick (the agents' own information pattern, any method)."""
     sc = design.scenario
@@ -450,8 +463,15 @@ def _active_per_tick(a: Attack, n_ticks: int, dt: float) -> np.ndarray:
 
 
 def _run_events(
-    design: Design, swarm: Swarm, sched: TickSchedule, seg_of_tick: np.ndarray, attacks: list[AttackSchedule],
-    n_ticks: int, every: int, dt: float, progress: Callable[[int, int], None] | None,
+    design: Design,
+    swarm: Swarm,
+    sched: TickSchedule,
+    seg_of_tick: np.ndarray,
+    attacks: list[AttackSchedule],
+    n_ticks: int,
+    every: int,
+    dt: float,
+    progress: Callable[[int, int], None] | None,
 ) -> SimResult:
     """The swarm, its leaders and its attack generators as X(t_{k+1}) = G_c X(t_k), G_c constant
     between events; X is advanced from event to event by cached powers G_c^L.

@@ -240,8 +240,18 @@ class PublishedMsg(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     m.model_fields["kind"].default: m
-    for m in (SensorMsg, MeasuredMsg, EstimateMsg, LeaderMsg, DeliveryMsg, TopologyMsg, AttackMsg, TelemetryMsg, StatusMsg,
-              PublishedMsg)
+    for m in (
+        SensorMsg,
+        MeasuredMsg,
+        EstimateMsg,
+        LeaderMsg,
+        DeliveryMsg,
+        TopologyMsg,
+        AttackMsg,
+        TelemetryMsg,
+        StatusMsg,
+        PublishedMsg,
+    )
 }
 
 CHANNEL_KINDS: dict[str, type[Message]] = {

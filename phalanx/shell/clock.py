@@ -191,4 +191,7 @@ class Latency:
         if not self.values:
             return {}
         a = np.fromiter(self.values, float)
-        return {f"{name}_p50_ms": float(np.percentile(a, 50) * 1e3), f"{name}_p99_ms": float(np.percentile(a, 99) * 1e3)}
+        return {
+            f"{name}_p50_ms": float(np.percentile(a, 50) * 1e3),
+            f"{name}_p99_ms": float(np.percentile(a, 99) * 1e3),
+        }

@@ -47,8 +47,11 @@ class Probe:
             except Exception:  # noqa: BLE001 - not a topology message: not a tick
                 pass
 
-        node.keep(node.session.declare_subscriber(wire.topology_key(probe_run(node.run)),
-                                                  zenoh.handlers.Callback(cb, indirect=False)))
+        node.keep(
+            node.session.declare_subscriber(
+                wire.topology_key(probe_run(node.run)), zenoh.handlers.Callback(cb, indirect=False)
+            )
+        )
 
     def ticks(self) -> int:
         return max((k for k, _ in self.arrivals), default=0)
@@ -68,8 +71,16 @@ class Conductor:
     """Fix (and at ``--rate auto`` measure) the rate, then the epoch once every expected process is
     alive; call :meth:`poll` in a loop. ``rate`` is Hz or "auto"; ``epoch`` a given one or None."""
 
-    def __init__(self, node: Node, *, rate: float | str, expected: list[tuple[str, str]],
-                 epoch: float | None = None, delay_s: float = 1.0, start_timeout_s: float = 120.0):
+    def __init__(
+        self,
+        node: Node,
+        *,
+        rate: float | str,
+        expected: list[tuple[str, str]],
+        epoch: float | None = None,
+        delay_s: float = 1.0,
+        start_timeout_s: float = 120.0,
+    ):
         self.node = node
         self.expected = expected
         self.delay_s = delay_s
@@ -92,8 +103,10 @@ class Conductor:
                 self.rate_hz = auto_rate(measured)
                 self.auto = {"probe_ticks_per_s": measured, "probe_ticks": float(PROBE_TICKS), "rate_hz": self.rate_hz}
             elif now - self.t0 > self.start_timeout_s:
-                return (f"--rate auto: the probe did not finish within {self.start_timeout_s:g} s "
-                        f"({self.probe.ticks()} of {PROBE_TICKS} ticks)")
+                return (
+                    f"--rate auto: the probe did not finish within {self.start_timeout_s:g} s "
+                    f"({self.probe.ticks()} of {PROBE_TICKS} ticks)"
+                )
         if self.epoch is None and self.rate_hz is not None:
             snap = self.node.alive.snapshot()
             if all(w in snap for w in self.expected):
@@ -104,5 +117,7 @@ class Conductor:
         if self.epoch is not None and now - self._last_put > 0.5:
             self._last_put = now
             t = max(0.0, time.time() - self.epoch)
-            self._pub.put(wire.encode(wire.StatusMsg(role="up", t=t, stats={"epoch": self.epoch, "rate_hz": self.rate_hz or 0.0})))
+            self._pub.put(
+                wire.encode(wire.StatusMsg(role="up", t=t, stats={"epoch": self.epoch, "rate_hz": self.rate_hz or 0.0}))
+            )
         return None

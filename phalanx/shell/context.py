@@ -28,8 +28,9 @@ def probe_run(run: str) -> str:
 def probe_settings(settings: NodeSettings) -> NodeSettings:
     """The settings of the ``--rate auto`` probe: the same process, lockstep, PROBE_TICKS ticks,
     under a run id of its own (nothing of it reaches the run's recorder or dashboard)."""
-    return settings.model_copy(update={"run": probe_run(settings.run), "mode": "lockstep", "rate": None,
-                                       "await_for": "", "duration": None})
+    return settings.model_copy(
+        update={"run": probe_run(settings.run), "mode": "lockstep", "rate": None, "await_for": "", "duration": None}
+    )
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,17 @@ class SwarmContext:
         sc = load_scenario(settings.scenario)
         rate = settings.rate if isinstance(settings.rate, float) and settings.mode == "realtime" else None
         design = load_design(sc, settings.design) if with_design else None
-        base = cls(sc, settings.method or sc.controller.method, sc.timing.dt, 1, None, design, sc.timing.dt,
-                   settings.sample, settings.duration)
+        base = cls(
+            sc,
+            settings.method or sc.controller.method,
+            sc.timing.dt,
+            1,
+            None,
+            design,
+            sc.timing.dt,
+            settings.sample,
+            settings.duration,
+        )
         return base.at_rate(rate)
 
     def at_rate(self, rate_hz: float | None, *, duration: float | None = None) -> SwarmContext:
@@ -77,7 +87,9 @@ class SwarmContext:
         every = max(1, int(round(sample / dt)))
         dur = duration if duration is not None else self.duration
         last = None if dur is None else int(round(dur / dt))
-        return SwarmContext(sc, self.method, dt, every, last, self.design, self.base_dt, self.sample_given, self.duration)
+        return SwarmContext(
+            sc, self.method, dt, every, last, self.design, self.base_dt, self.sample_given, self.duration
+        )
 
 
 def load_design(sc: Scenario, path: Path | None) -> Design:
@@ -102,14 +114,15 @@ def realtime_start(node: Node, ctx: SwarmContext, settings: NodeSettings) -> tup
     if settings.probing:
         rate = stats.get("rate_hz")
         if rate is None or not rate > 0:
-            raise PhalanxError("--rate auto: no rate came with the epoch; it is picked by `phalanx up` (or the compose "
-                               "router) from the probe: give --rate HZ when running a process alone")
+            raise PhalanxError(
+                "--rate auto: no rate came with the epoch; it is picked by `phalanx up` (or the compose "
+                "router) from the probe: give --rate HZ when running a process alone"
+            )
         ctx = ctx.at_rate(float(rate))
     return epoch, ctx
 
 
-def run_node(settings: NodeSettings, role: str, ident: int, ctx: SwarmContext,
-             serve: Callable[..., None]) -> int:
+def run_node(settings: NodeSettings, role: str, ident: int, ctx: SwarmContext, serve: Callable[..., None]) -> int:
     """A swarm process's life, the same for every role: open the node; at ``--rate auto`` first
     serve the lockstep probe on ``<run>-probe``; serve the run; say what was published, close.
     ``serve(node, ctx, settings, realtime=...)`` subscribes, declares the token and loops."""

@@ -121,7 +121,9 @@ def zenoh_config(settings: ZenohSettings, *, identity: str | None = None) -> Any
     return cfg
 
 
-def _apply_secure(cfg: Any, put: Callable[[str, Any, str], None], settings: ZenohSettings, identity: str | None) -> None:
+def _apply_secure(
+    cfg: Any, put: Callable[[str, Any, str], None], settings: ZenohSettings, identity: str | None
+) -> None:
     """TLS endpoints only, this identity's certificate, the access-control policy, the denial log."""
     from phalanx.shell import secure
 
@@ -288,8 +290,9 @@ class Inbox:
             self.q.put_nowait(it)
 
 
-def drain_thread(session: Any, key: str, on_sample: Callable[[Any], None], *, capacity: int = 200_000,
-                 name: str = "zenoh-drain") -> Any:
+def drain_thread(
+    session: Any, key: str, on_sample: Callable[[Any], None], *, capacity: int = 200_000, name: str = "zenoh-drain"
+) -> Any:
     """A subscriber for a *sink* (recorder, dashboard, ``phalanx up``'s collector): Zenoh's receive
     thread pushes into a Rust FIFO of ``capacity`` samples and never waits for the interpreter;
     one daemon thread takes them out (``recv`` releases the GIL while it waits) and calls
@@ -421,7 +424,11 @@ class Node:
             except Exception as err:  # a bad endpoint string, a port in use
                 raise PhalanxError(f"cannot open the Zenoh session: {_zerr(err)}") from None
             self._heartbeat.start()
-        self.keep(self.session.liveliness().declare_subscriber(wire.key(self.run, "alive", "**"), self.alive.handler(), history=True))
+        self.keep(
+            self.session.liveliness().declare_subscriber(
+                wire.key(self.run, "alive", "**"), self.alive.handler(), history=True
+            )
+        )
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -481,8 +488,11 @@ class Node:
         if isinstance(s, NodeSettings) and s.awaited:
             missing = self.wait_alive(s.awaited, s.start_timeout)
             if missing:
-                log(self.who, f"starting without {', '.join('/'.join(m) for m in missing)} "
-                              f"(not alive after {s.start_timeout:g} s)")
+                log(
+                    self.who,
+                    f"starting without {', '.join('/'.join(m) for m in missing)} "
+                    f"(not alive after {s.start_timeout:g} s)",
+                )
 
     def wait_alive(self, who: list[tuple[str, str]], timeout_s: float) -> list[tuple[str, str]]:
         """Wait until every (role, id) of ``who`` is alive; returns the missing ones at timeout."""
@@ -512,8 +522,15 @@ class Node:
             pass
 
     # ---- status ------------------------------------------------------------------------------
-    def status(self, tick: int, t: float, *, load: Load | None = None,
-               stats: Callable[[], dict[str, float]] | None = None, force: bool = False) -> None:
+    def status(
+        self,
+        tick: int,
+        t: float,
+        *,
+        load: Load | None = None,
+        stats: Callable[[], dict[str, float]] | None = None,
+        force: bool = False,
+    ) -> None:
         """``status/<role>/<id>`` once a second (at once when ``force`` or when the overrun
         state flips): counters, the load over the last window, and ``stats()`` (computed only
         when a status goes out: percentiles are not for every tick)."""
@@ -529,11 +546,16 @@ class Node:
         out["superseded"] = float(self.inbox.superseded)
         if load is not None:
             r = load.report()
-            out.update({
-                "ticks": float(r.ticks), "deadline_misses": float(r.misses),
-                "deadline_miss_ratio": r.misses / max(1, r.ticks), "window_miss_ratio": r.window_miss_ratio,
-                "overrun": float(r.overrun), "rate_hz": 1.0 / load.dt,
-            })
+            out.update(
+                {
+                    "ticks": float(r.ticks),
+                    "deadline_misses": float(r.misses),
+                    "deadline_miss_ratio": r.misses / max(1, r.ticks),
+                    "window_miss_ratio": r.window_miss_ratio,
+                    "overrun": float(r.overrun),
+                    "rate_hz": 1.0 / load.dt,
+                }
+            )
             if math.isfinite(r.cpu_per_tick_ms):
                 out["cpu_per_tick_ms"] = r.cpu_per_tick_ms
 
@@ -564,7 +586,10 @@ class Node:
             stats = box.get(timeout=wait_s)
             return float(stats["epoch"]), stats
         except queue.Empty:
-            log(self.who, f"no epoch from `phalanx up` within {wait_s:g} s: using this process's clock (give --epoch to share one)")
+            log(
+                self.who,
+                f"no epoch from `phalanx up` within {wait_s:g} s: using this process's clock (give --epoch to share one)",
+            )
             return time.time(), {}
         finally:
             sub.undeclare()

@@ -83,15 +83,18 @@ class SecureDir:
     def check_identity(self, identity: str, what: str = "--secure") -> None:
         """The identity's certificate and key exist, and the key is readable by its owner only."""
         if identity not in self.identities:
-            raise SecureError(f"{what} {self.path}: no identity '{identity}' in {IDENTITIES_FILE} "
-                              f"(identities: {', '.join(self.identities)}; `phalanx certs --scenario` makes them)")
+            raise SecureError(
+                f"{what} {self.path}: no identity '{identity}' in {IDENTITIES_FILE} "
+                f"(identities: {', '.join(self.identities)}; `phalanx certs --scenario` makes them)"
+            )
         for p in (self.cert(identity), self.key(identity)):
             if not p.is_file():
                 raise SecureError(f"{what} {self.path}: {p.name} is missing (the certificate and key of '{identity}')")
         mode = self.key(identity).stat().st_mode
         if mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise SecureError(f"{what} {self.path}: {identity}.key is readable by others (mode {stat.S_IMODE(mode):o}; "
-                              f"chmod 600 it)")
+            raise SecureError(
+                f"{what} {self.path}: {identity}.key is readable by others (mode {stat.S_IMODE(mode):o}; chmod 600 it)"
+            )
 
 
 def load_dir(path: str | Path, what: str = "--secure") -> SecureDir:
@@ -121,9 +124,16 @@ def identity_of(settings: Any) -> str:
         return acl.identity("agent", settings.id)
     if isinstance(settings, S.LeaderSettings):
         return acl.identity("leader", settings.id)
-    roles = (("NetemSettings", "netem"), ("AdversarySettings", "adversary"), ("UpSettings", "up"),
-             ("DashboardSettings", "dashboard"), ("RecorderSettings", "recorder"), ("ReplaySettings", "replay"),
-             ("RouterSettings", "router"), ("FoxgloveSettings", "foxglove"))
+    roles = (
+        ("NetemSettings", "netem"),
+        ("AdversarySettings", "adversary"),
+        ("UpSettings", "up"),
+        ("DashboardSettings", "dashboard"),
+        ("RecorderSettings", "recorder"),
+        ("ReplaySettings", "replay"),
+        ("RouterSettings", "router"),
+        ("FoxgloveSettings", "foxglove"),
+    )
     for cls_name, role in roles:
         cls = getattr(S, cls_name, None)
         if cls is not None and isinstance(settings, cls):
@@ -188,8 +198,10 @@ def http_refusal(host: str, *, https: bool, insecure_http: bool) -> str | None:
     """Why a ``--secure`` dashboard must not serve plain HTTP on ``host``, or None."""
     if https or insecure_http or is_loopback(host):
         return None
-    return (f"--secure: the dashboard on --host {host} (not loopback) would take the bearer token over plain HTTP: "
-            f"give --https (the dashboard certificate of --secure DIR), --tls-cert/--tls-key, or --insecure-http")
+    return (
+        f"--secure: the dashboard on --host {host} (not loopback) would take the bearer token over plain HTTP: "
+        f"give --https (the dashboard certificate of --secure DIR), --tls-cert/--tls-key, or --insecure-http"
+    )
 
 
 def https_files(*, https: bool, cert: Path | None, key: Path | None, secure: Path | None) -> tuple[Path, Path] | None:
@@ -217,17 +229,27 @@ def https_files(*, https: bool, cert: Path | None, key: Path | None, secure: Pat
 
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
-_LINE = re.compile(r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:\S+\s+)?ThreadId\((?P<thread>\d+)\)\s+"
-                   r"(?P<target>[\w:]+):\s(?P<msg>.*)$")
+_LINE = re.compile(
+    r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?:\S+\s+)?ThreadId\((?P<thread>\d+)\)\s+"
+    r"(?P<target>[\w:]+):\s(?P<msg>.*)$"
+)
 _CACHING = re.compile(r"^ACL \((?P<flow>ingress|egress)\): caching permissions for `(?P<key>.*)` \.\.\.$")
-_DECISION = re.compile(r"^(?P<cached>Using cached result: )?(?P<zid>[0-9a-f]+)(?: on (?P<subject>\S+))? "
-                       r"is (?P<verdict>authorized|unauthorized) to (?P<what>.+?) \((?P<flow>ingress|egress)\) "
-                       r"on (?P<key>.*)$")
+_DECISION = re.compile(
+    r"^(?P<cached>Using cached result: )?(?P<zid>[0-9a-f]+)(?: on (?P<subject>\S+))? "
+    r"is (?P<verdict>authorized|unauthorized) to (?P<what>.+?) \((?P<flow>ingress|egress)\) "
+    r"on (?P<key>.*)$"
+)
 _CN = re.compile(r"CertCommonName\(([^)]*)\)")
 _LAST_CACHED = "Declare Liveliness Subscriber"  # the last of the nine decisions a cache computation logs
 # the lines worth parsing: every other access-control line is an allowed message (most of them)
-_MARKERS = (b"unauthorized", b"caching permissions", b"Liveliness Subscriber", b"did not match", b"Hint: increase",
-            b"Skipping name verification")
+_MARKERS = (
+    b"unauthorized",
+    b"caching permissions",
+    b"Liveliness Subscriber",
+    b"did not match",
+    b"Hint: increase",
+    b"Skipping name verification",
+)
 _TLS_ACCEPT_ERROR = "Hint: increase the system open file limit."  # zenoh-link-tls appends it to every accept error
 _NO_SUBJECT = re.compile(r"^(?P<zid>[0-9a-f]+) did not match any configured ACL subject")
 
@@ -350,8 +372,11 @@ class DenialLog:
             zid = self.parser.unmatched.pop()
             if zid not in self._told_unmatched:
                 self._told_unmatched.add(zid)
-                self._say(f"unmatched/{zid}", f"access control: Zenoh peer {zid} presents a certificate of no "
-                                              f"identity of the swarm: everything it sends is denied")
+                self._say(
+                    f"unmatched/{zid}",
+                    f"access control: Zenoh peer {zid} presents a certificate of no "
+                    f"identity of the swarm: everything it sends is denied",
+                )
         if got is None:
             return False
         if got is True:
@@ -393,8 +418,9 @@ def start_denial_log(who: str) -> DenialLog:
         _LOG = log
         if real is not None:
             sys.stdout.flush()
-            sys.stdout = io.TextIOWrapper(os.fdopen(real, "wb"), encoding="utf-8", errors="replace",
-                                          line_buffering=True)
+            sys.stdout = io.TextIOWrapper(
+                os.fdopen(real, "wb"), encoding="utf-8", errors="replace", line_buffering=True
+            )
         return log
 
 

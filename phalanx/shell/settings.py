@@ -45,8 +45,16 @@ class SettingsError(PhalanxError):
     """A bad flag, environment variable or config file (one line, exit 2)."""
 
 
-def setting(default: Any = None, help: str = "", *, flag: str | None = None, positional: bool = False,
-            metavar: str | None = None, cli: bool = True, **kw: Any) -> Any:
+def setting(
+    default: Any = None,
+    help: str = "",
+    *,
+    flag: str | None = None,
+    positional: bool = False,
+    metavar: str | None = None,
+    cli: bool = True,
+    **kw: Any,
+) -> Any:
     """A settings field with its command-line form (``flag`` defaults to ``--field-name``)."""
     extra: JsonDict = {"flag": flag, "positional": positional, "metavar": metavar, "cli": cli}
     return Field(default, description=help, json_schema_extra=extra, **kw)
@@ -73,7 +81,9 @@ class _ConfigFile(PydanticBaseSettingsSource):
         try:
             data = json.loads(text) if p.suffix.lower() == ".json" else yaml.safe_load(text)
         except (json.JSONDecodeError, yaml.YAMLError) as err:
-            raise SettingsError(f"--config {p}: not valid {'JSON' if p.suffix.lower() == '.json' else 'YAML'} ({str(err).splitlines()[0]})") from None
+            raise SettingsError(
+                f"--config {p}: not valid {'JSON' if p.suffix.lower() == '.json' else 'YAML'} ({str(err).splitlines()[0]})"
+            ) from None
         if data is None:
             return {}
         if not isinstance(data, dict):
@@ -89,8 +99,12 @@ class _ConfigFile(PydanticBaseSettingsSource):
 
 def _meta(f: FieldInfo) -> dict[str, Any]:
     extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
-    return {"flag": extra.get("flag"), "positional": bool(extra.get("positional")), "metavar": extra.get("metavar"),
-            "cli": extra.get("cli", True)}
+    return {
+        "flag": extra.get("flag"),
+        "positional": bool(extra.get("positional")),
+        "metavar": extra.get("metavar"),
+        "cli": extra.get("cli", True),
+    }
 
 
 def flag_of(name: str, f: FieldInfo) -> str:
@@ -110,9 +124,14 @@ class Settings(BaseSettings):
     _config_path: ClassVar[str | None] = None
 
     @classmethod
-    def settings_customise_sources(cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
-                                   env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
-                                   file_secret_settings: PydanticBaseSettingsSource) -> tuple[PydanticBaseSettingsSource, ...]:
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
         path = Settings._config_path or os.environ.get(ENV_PREFIX + "CONFIG") or None
         return init_settings, env_settings, _ConfigFile(settings_cls, path)
 
@@ -258,15 +277,26 @@ def _parse_epoch(v: str) -> str:
 class ZenohSettings(Settings):
     """How a process reaches the swarm over Zenoh."""
 
-    zenoh_connect: str = setting("", "Zenoh endpoints to connect to, comma-separated (e.g. tcp/10.0.0.1:7447)",
-                                 flag="--connect", metavar="EP[,EP]")
-    zenoh_listen: str = setting("", "Zenoh endpoints to listen on, comma-separated (default: tcp/127.0.0.1:0 when connecting)",
-                                flag="--listen", metavar="EP[,EP]")
+    zenoh_connect: str = setting(
+        "",
+        "Zenoh endpoints to connect to, comma-separated (e.g. tcp/10.0.0.1:7447)",
+        flag="--connect",
+        metavar="EP[,EP]",
+    )
+    zenoh_listen: str = setting(
+        "",
+        "Zenoh endpoints to listen on, comma-separated (default: tcp/127.0.0.1:0 when connecting)",
+        flag="--listen",
+        metavar="EP[,EP]",
+    )
     zenoh_mode: Literal["peer", "client", "router"] = setting("peer", "Zenoh session mode")
     zenoh_config: Path | None = setting(None, "a Zenoh JSON5 config file, applied before the flags", metavar="FILE")
-    secure: Path | None = setting(None, "a directory from `phalanx certs`: TLS endpoints only (tls/...), mutual "
-                                        "authentication by this process's certificate, per-identity access control",
-                                  metavar="DIR")
+    secure: Path | None = setting(
+        None,
+        "a directory from `phalanx certs`: TLS endpoints only (tls/...), mutual "
+        "authentication by this process's certificate, per-identity access control",
+        metavar="DIR",
+    )
 
     @property
     def connect(self) -> list[str]:
@@ -295,7 +325,9 @@ class RunSettings(ZenohSettings):
     """Which run a process belongs to: every key lives under ``phalanx/<run>/``."""
 
     run: str = setting(wire.DEFAULT_RUN, "run id: every key lives under phalanx/<run>/")
-    config: Path | None = setting(None, "Phalanx settings file (YAML or JSON; keys are these settings' names)", metavar="FILE")
+    config: Path | None = setting(
+        None, "Phalanx settings file (YAML or JSON; keys are these settings' names)", metavar="FILE"
+    )
     heartbeat: Path | None = setting(None, "touch FILE every second (container healthchecks)", metavar="FILE")
 
     @field_validator("run")
@@ -309,26 +341,47 @@ class NodeSettings(RunSettings):
     """A process of the swarm: its scenario, clock and timeouts (shared by every role and by up)."""
 
     scenario: str = setting(..., "preset name or .yaml/.json scenario file", positional=True)
-    mode: Literal["lockstep", "realtime"] = setting("lockstep", "lockstep: deterministic virtual time; realtime: the wall clock")
+    mode: Literal["lockstep", "realtime"] = setting(
+        "lockstep", "lockstep: deterministic virtual time; realtime: the wall clock"
+    )
     rate: float | Literal["auto"] | None = setting(
-        None, "realtime tick rate, Hz (default 1/dt), or 'auto': a short lockstep probe of the swarm's own message "
-              "path decides, at half the tick rate it sustains (2x headroom)")
+        None,
+        "realtime tick rate, Hz (default 1/dt), or 'auto': a short lockstep probe of the swarm's own message "
+        "path decides, at half the tick rate it sustains (2x headroom)",
+    )
     duration: float | None = setting(None, "stop after this much run time, s (default: run on)")
     method: Method | None = setting(None, "controller method (default: the scenario's)")
-    sample: float | None = setting(None, "telemetry and attack-truth period, s (default: the scenario's sample_s); "
-                                         "the --json, the recording and the dashboard sample on it", metavar="S")
-    design: Path | None = setting(None, "the design JSON `phalanx up` computed for this scenario (computed here when not given)",
-                                  metavar="FILE")
-    epoch: str = setting("auto", "realtime: shared time origin, unix seconds; 'auto' takes it from `phalanx up`, 'now' this clock")
-    await_for: str = setting("", "wait for these liveliness tokens (role/id, comma-separated) before the first message, "
-                                 "at most --start-timeout", flag="--await", metavar="ROLE/ID[,..]")
-    tick_timeout: float = setting(5.0, "lockstep: a missing input counts as dropped after this long, s (a dead process is noticed at once)")
-    sensor_timeout: float | None = setting(None, "fall back to the raw sensor after this long without y^c, s "
-                                                 "(default: 1 in realtime, 5 in lockstep)")
+    sample: float | None = setting(
+        None,
+        "telemetry and attack-truth period, s (default: the scenario's sample_s); "
+        "the --json, the recording and the dashboard sample on it",
+        metavar="S",
+    )
+    design: Path | None = setting(
+        None, "the design JSON `phalanx up` computed for this scenario (computed here when not given)", metavar="FILE"
+    )
+    epoch: str = setting(
+        "auto", "realtime: shared time origin, unix seconds; 'auto' takes it from `phalanx up`, 'now' this clock"
+    )
+    await_for: str = setting(
+        "",
+        "wait for these liveliness tokens (role/id, comma-separated) before the first message, at most --start-timeout",
+        flag="--await",
+        metavar="ROLE/ID[,..]",
+    )
+    tick_timeout: float = setting(
+        5.0, "lockstep: a missing input counts as dropped after this long, s (a dead process is noticed at once)"
+    )
+    sensor_timeout: float | None = setting(
+        None, "fall back to the raw sensor after this long without y^c, s (default: 1 in realtime, 5 in lockstep)"
+    )
     start_timeout: float = setting(120.0, "wait this long for the other processes at start, s")
     seed: int | None = setting(None, "seed of netem's loss/jitter draws (default: the scenario's)")
-    switch_interval_s: float = setting(0.0002, "Python's thread switch interval, s: how long a busy main thread may hold "
-                                                "the interpreter from Zenoh's receive thread")
+    switch_interval_s: float = setting(
+        0.0002,
+        "Python's thread switch interval, s: how long a busy main thread may hold "
+        "the interpreter from Zenoh's receive thread",
+    )
 
     @field_validator("duration", "sample", "tick_timeout", "sensor_timeout", "start_timeout", "switch_interval_s")
     @classmethod
@@ -365,8 +418,11 @@ class AgentSettings(NodeSettings):
     """One follower process (``python -m agents``)."""
 
     id: int = setting(..., "which follower of the scenario")
-    hold_innovation: bool = setting(True, "realtime: on a tick without a fresh y^c, hold the newest innovation "
-                                          "(y^c(j) − ŷ(j)) for up to 20 ms instead of predicting only")
+    hold_innovation: bool = setting(
+        True,
+        "realtime: on a tick without a fresh y^c, hold the newest innovation "
+        "(y^c(j) − ŷ(j)) for up to 20 ms instead of predicting only",
+    )
 
 
 class LeaderSettings(NodeSettings):
@@ -386,18 +442,23 @@ class AdversarySettings(NodeSettings):
 class UpSettings(NodeSettings):
     """``phalanx up``: the whole swarm, supervised. Its NodeSettings are handed to every child."""
 
-    json_out: Path | None = setting(None, "write the `phalanx simulate --json` object of the run (and its realtime health)",
-                                    flag="--json", metavar="FILE")
+    json_out: Path | None = setting(
+        None,
+        "write the `phalanx simulate --json` object of the run (and its realtime health)",
+        flag="--json",
+        metavar="FILE",
+    )
     record: Path | None = setting(None, "also record the run to this MCAP file", metavar="OUT.mcap")
     dashboard: bool | None = setting(None, "start the dashboard (default: when available)")
     host: str = setting("127.0.0.1", "dashboard bind address")
     port: int = setting(8000, "dashboard port (0: any free one)")
     https: bool = setting(False, "the dashboard serves HTTPS with the dashboard certificate of --secure DIR")
-    insecure_http: bool = setting(False, "with --secure, the dashboard serves plain HTTP on a non-loopback --host anyway")
+    insecure_http: bool = setting(
+        False, "with --secure, the dashboard serves plain HTTP on a non-loopback --host anyway"
+    )
     quiet: bool = setting(False, "no progress line")
     foxglove: bool = setting(False, "also start the Foxglove WebSocket bridge (phalanx foxglove) on 127.0.0.1")
     foxglove_port: int = setting(8765, "the Foxglove bridge's port (0: any free one)")
-
 
 
 class DashboardSettings(RunSettings):
@@ -412,8 +473,11 @@ class DashboardSettings(RunSettings):
     https: bool = setting(False, "serve HTTPS with the dashboard certificate of --secure DIR (or --tls-cert/--tls-key)")
     tls_cert: Path | None = setting(None, "HTTPS certificate (PEM); implies --https", metavar="FILE")
     tls_key: Path | None = setting(None, "HTTPS private key (PEM) of --tls-cert", metavar="FILE")
-    insecure_http: bool = setting(False, "with --secure, serve plain HTTP on a non-loopback --host anyway (the bearer "
-                                         "token then crosses the network in clear)")
+    insecure_http: bool = setting(
+        False,
+        "with --secure, serve plain HTTP on a non-loopback --host anyway (the bearer "
+        "token then crosses the network in clear)",
+    )
 
     @field_validator("sample")
     @classmethod
@@ -426,8 +490,9 @@ class RecorderSettings(RunSettings):
     """The recorder (``python -m recorder``)."""
 
     out: Path = setting(..., "the MCAP file to write", positional=True)
-    scenario: str | None = setting(None, "store this scenario and its design certificate in the file (needed by report)",
-                                   metavar="NAME_OR_FILE")
+    scenario: str | None = setting(
+        None, "store this scenario and its design certificate in the file (needed by report)", metavar="NAME_OR_FILE"
+    )
     dt: float | None = setting(None, "the run's dt if it overrides the scenario's")
     duration: float | None = setting(None, "the run's duration if it overrides the scenario's")
     sample: float | None = setting(None, "the run's sample period if it overrides the scenario's")
@@ -452,16 +517,26 @@ class RecorderSettings(RunSettings):
 class FoxgloveSettings(RunSettings):
     """The Foxglove WebSocket bridge (``python -m bridge``, ``phalanx foxglove``)."""
 
-    scenario: str | None = setting(None, "the running swarm's preset or scenario file, or a recording (.mcap) that holds "
-                                         "it (default: learn the swarm from its messages)", metavar="NAME_OR_FILE")
-    foxglove_host: str = setting("127.0.0.1", "bind address (127.0.0.1: this machine only)", flag="--host",
-                                 metavar="HOST")
-    foxglove_port: int = setting(8765, "WebSocket port (0: any free one; the address is printed)",
-                                 flag="--port", metavar="PORT")
-    sample: float | None = setting(None, "draw the scene on this sample period, s (default: the scenario's, else 0.01)",
-                                   metavar="S")
-    layout: Path | None = setting(None, "write the Foxglove/Lichtblick layout of --run (the followers of --scenario) "
-                                        "to FILE and exit", metavar="FILE")
+    scenario: str | None = setting(
+        None,
+        "the running swarm's preset or scenario file, or a recording (.mcap) that holds "
+        "it (default: learn the swarm from its messages)",
+        metavar="NAME_OR_FILE",
+    )
+    foxglove_host: str = setting(
+        "127.0.0.1", "bind address (127.0.0.1: this machine only)", flag="--host", metavar="HOST"
+    )
+    foxglove_port: int = setting(
+        8765, "WebSocket port (0: any free one; the address is printed)", flag="--port", metavar="PORT"
+    )
+    sample: float | None = setting(
+        None, "draw the scene on this sample period, s (default: the scenario's, else 0.01)", metavar="S"
+    )
+    layout: Path | None = setting(
+        None,
+        "write the Foxglove/Lichtblick layout of --run (the followers of --scenario) to FILE and exit",
+        metavar="FILE",
+    )
     quiet: bool = setting(False, "no messages on stderr")
 
     @field_validator("foxglove_port")
@@ -481,16 +556,24 @@ class ReplaySettings(ZenohSettings):
     """``phalanx replay``: a recording back onto Zenoh, under a run id of its own."""
 
     file: Path = setting(..., "an MCAP recording", positional=True)
-    replay_run: str = setting("", "run id to publish under (default: the first free replay-<n>; never the live run's "
-                                  "PHALANX_RUN)", flag="--run")
-    config: Path | None = setting(None, "Phalanx settings file (YAML or JSON; keys are these settings' names)", metavar="FILE")
+    replay_run: str = setting(
+        "",
+        "run id to publish under (default: the first free replay-<n>; never the live run's PHALANX_RUN)",
+        flag="--run",
+    )
+    config: Path | None = setting(
+        None, "Phalanx settings file (YAML or JSON; keys are these settings' names)", metavar="FILE"
+    )
     heartbeat: Path | None = setting(None, "rewrite FILE with a JSON status line every second", metavar="FILE")
     rate: str = setting("1", "speed factor > 0, or 'max'")
     loop: bool = setting(False, "start over at the end")
     start: float | None = setting(None, "begin S seconds into the recording", metavar="S")
     end: float | None = setting(None, "stop S seconds into the recording", metavar="S")
-    topics: list[str] | None = setting(None, "replay only keys matching GLOB (full key or after phalanx/<run>/; "
-                                             "repeat or comma-separate)", metavar="GLOB")
+    topics: list[str] | None = setting(
+        None,
+        "replay only keys matching GLOB (full key or after phalanx/<run>/; repeat or comma-separate)",
+        metavar="GLOB",
+    )
     paused: bool = setting(False, "start paused (resume by key or REST)")
     progress: bool = setting(True, "a progress bar on a terminal")
     stats_json: Path | None = setting(None, "write counts and lateness here at the end", metavar="FILE")
@@ -526,13 +609,20 @@ class RouterSettings(RunSettings):
     without ``phalanx up`` that also starts realtime runs (epoch, and the ``--rate auto`` probe)."""
 
     zenoh_mode: Literal["peer", "client", "router"] = setting("router", "Zenoh session mode")
-    zenoh_listen: str = setting("tcp/0.0.0.0:7447", "Zenoh endpoints to listen on, comma-separated",
-                                flag="--listen", metavar="EP[,EP]")
-    scenario: str | None = setting(None, "the run's scenario: the epoch is fixed once every process of it is alive "
-                                         "(else --epoch-delay after start)", metavar="NAME_OR_FILE")
+    zenoh_listen: str = setting(
+        "tcp/0.0.0.0:7447", "Zenoh endpoints to listen on, comma-separated", flag="--listen", metavar="EP[,EP]"
+    )
+    scenario: str | None = setting(
+        None,
+        "the run's scenario: the epoch is fixed once every process of it is alive (else --epoch-delay after start)",
+        metavar="NAME_OR_FILE",
+    )
     mode: Literal["lockstep", "realtime"] = setting("realtime", "lockstep runs need no epoch: only route")
-    rate: float | Literal["auto"] | None = setting(None, "the run's realtime rate, Hz, or 'auto' (needs --scenario): "
-                                                         "time the processes' lockstep probe and pick half its rate")
+    rate: float | Literal["auto"] | None = setting(
+        None,
+        "the run's realtime rate, Hz, or 'auto' (needs --scenario): "
+        "time the processes' lockstep probe and pick half its rate",
+    )
     epoch: str = setting("auto", "a fixed epoch, unix seconds ('auto': when the run's processes are alive)")
     epoch_delay: float = setting(90.0, "without --scenario: the epoch is this long after start, s")
     no_epoch: bool = setting(False, "route only; publish no epoch")
@@ -550,5 +640,8 @@ class RouterSettings(RunSettings):
 
 
 ROLE_SETTINGS: dict[str, type[NodeSettings]] = {
-    "agent": AgentSettings, "leader": LeaderSettings, "netem": NetemSettings, "adversary": AdversarySettings,
+    "agent": AgentSettings,
+    "leader": LeaderSettings,
+    "netem": NetemSettings,
+    "adversary": AdversarySettings,
 }

@@ -177,7 +177,9 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
         raise PhalanxError("--record: the recorder is not available in this build (recorder/__main__.py is missing)")
     want_dash = s.dashboard
     if want_dash and not _has_module("dashboard"):
-        raise PhalanxError("--dashboard: the dashboard is not available in this build (dashboard/__main__.py is missing)")
+        raise PhalanxError(
+            "--dashboard: the dashboard is not available in this build (dashboard/__main__.py is missing)"
+        )
     if want_dash is None:
         want_dash = _has_module("dashboard")
     if s.record is not None and not Path(s.record).parent.exists():
@@ -197,7 +199,9 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
         own = s.model_copy(update={"zenoh_listen": seed_ep})
     zenoh_flags: dict[str, Any] = {
         "zenoh_connect": ",".join([e for e in [seed_ep, *s.connect] if e]),
-        "zenoh_listen": ",".join(s.listen) if s.listen else (f"{proto}/127.0.0.1:0" if s.zenoh_mode != "client" else ""),
+        "zenoh_listen": ",".join(s.listen)
+        if s.listen
+        else (f"{proto}/127.0.0.1:0" if s.zenoh_mode != "client" else ""),
         "zenoh_mode": s.zenoh_mode,
         **({"secure": s.secure} if s.secure is not None else {}),
     }
@@ -226,23 +230,33 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     add("adversary", None, "adversary", AdversarySettings, await_for=rec_wait)
     run_common = {"run": s.run, **zenoh_flags, **({"zenoh_config": s.zenoh_config} if s.zenoh_config else {})}
     if s.record:
-        rec = RecorderSettings.build(out=s.record, scenario=s.scenario, duration=s.duration,
-                                     dt=ctx.dt if ctx.dt != ctx.base_dt else None,
-                                     sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
-                                     **run_common)
+        rec = RecorderSettings.build(
+            out=s.record,
+            scenario=s.scenario,
+            duration=s.duration,
+            dt=ctx.dt if ctx.dt != ctx.base_dt else None,
+            sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
+            **run_common,
+        )
         children.append(Child("recorder", None, py + ["recorder", *rec.argv()]))
     if want_dash:
         https = {k: True for k in ("https", "insecure_http") if getattr(s, k)}
-        dash = DashboardSettings.build(scenario=s.scenario, host=s.host, port=s.port, mode=s.mode, **https, **run_common)
+        dash = DashboardSettings.build(
+            scenario=s.scenario, host=s.host, port=s.port, mode=s.mode, **https, **run_common
+        )
         children.append(Child("dashboard", None, py + ["dashboard", *dash.argv()]))
     if s.foxglove:  # the live Foxglove view (bridge/): observes the run, not essential to it
         from phalanx.shell.settings import FoxgloveSettings
 
         if not _has_module("bridge"):
             raise PhalanxError("--foxglove: the bridge is not available in this build (bridge/__main__.py is missing)")
-        fox = FoxgloveSettings.build(scenario=s.scenario, foxglove_port=s.foxglove_port, quiet=s.quiet,
-                                     sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
-                                     **run_common)
+        fox = FoxgloveSettings.build(
+            scenario=s.scenario,
+            foxglove_port=s.foxglove_port,
+            quiet=s.quiet,
+            sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
+            **run_common,
+        )
         children.append(Child("foxglove", None, py + ["bridge", *fox.argv()]))
     return Plan(s, ctx, children, own, seed_ep, design_file)
 
@@ -266,8 +280,10 @@ def stability_warning(method: str, dt: float, max_dt: float) -> str | None:
         return None
     if max_dt <= 0:
         return f"warning: method '{method}' has no stable sampled loop at any rate (see `phalanx design`)"
-    return (f"warning: at {1 / dt:g} Hz (dt = {dt:g} s) the sampled loop of method '{method}' is not stable: its largest "
-            f"stable dt is {max_dt:.4g} s, i.e. at least {1 / max_dt:.3g} Hz (see `phalanx design`)")
+    return (
+        f"warning: at {1 / dt:g} Hz (dt = {dt:g} s) the sampled loop of method '{method}' is not stable: its largest "
+        f"stable dt is {max_dt:.4g} s, i.e. at least {1 / max_dt:.3g} Hz (see `phalanx design`)"
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -303,11 +319,17 @@ def _run(p: Plan) -> int:
         where = p.seed_ep or ",".join(s.connect) or "(Zenoh defaults)"
         # the endpoint others join on (stdout, one line: tools and tests read it)
         print(f"zenoh: {p.seed_ep or ','.join(s.listen) or ','.join(s.connect) or '(Zenoh defaults)'}", flush=True)
-        print(f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
-              + ((" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {1.0 / dt:g} Hz")
-                 if s.mode == "realtime" else f", dt = {dt:g} s")
-              + (f", duration {s.duration:g} s" if s.duration else "")
-              + f"; Zenoh seed {where}", file=sys.stderr)
+        print(
+            f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
+            + (
+                (" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {1.0 / dt:g} Hz")
+                if s.mode == "realtime"
+                else f", dt = {dt:g} s"
+            )
+            + (f", duration {s.duration:g} s" if s.duration else "")
+            + f"; Zenoh seed {where}",
+            file=sys.stderr,
+        )
         sup = Supervisor(node, p, essential, collector)
         try:
             p.t_start = time.monotonic()
@@ -347,11 +369,16 @@ def _run(p: Plan) -> int:
     if health is not None and sup.auto:
         health["auto"] = sup.auto
     if health is not None and rc == 0 and health["invalid"]:
-        worst = max((kv for kv in health["processes"].items() if kv[0].startswith("agent/")), key=lambda kv: kv[1]["miss_ratio"])
-        print(f"phalanx up: realtime overrun: {worst[0]} missed {100 * worst[1]['miss_ratio']:.1f} % of its ticks "
-              f"(> {100 * OVERRUN_EXIT_RATIO:g} %) at {1.0 / dt:g} Hz: the results are not a valid realtime run"
-              + ("" if stopped_by_signal else f" (exit code {EXIT_OVERRUN})") + "; --rate auto picks a rate this machine sustains",
-              file=sys.stderr)
+        worst = max(
+            (kv for kv in health["processes"].items() if kv[0].startswith("agent/")), key=lambda kv: kv[1]["miss_ratio"]
+        )
+        print(
+            f"phalanx up: realtime overrun: {worst[0]} missed {100 * worst[1]['miss_ratio']:.1f} % of its ticks "
+            f"(> {100 * OVERRUN_EXIT_RATIO:g} %) at {1.0 / dt:g} Hz: the results are not a valid realtime run"
+            + ("" if stopped_by_signal else f" (exit code {EXIT_OVERRUN})")
+            + "; --rate auto picks a rate this machine sustains",
+            file=sys.stderr,
+        )
         if not stopped_by_signal:  # a run stopped by hand ends as the user asked; one that ran its course did not hold
             rc = EXIT_OVERRUN
     if s.json_out:
@@ -372,8 +399,14 @@ class Supervisor:
         if s.mode == "realtime":
             expected = [(c.role, str(c.ident if c.ident is not None else 0)) for c in essential]
             epoch = Epoch.parse(s.epoch)
-            self.conductor = Conductor(node, rate="auto" if s.rate == "auto" else 1.0 / p.ctx.dt, expected=expected,
-                                       epoch=epoch, delay_s=1.0, start_timeout_s=s.start_timeout)
+            self.conductor = Conductor(
+                node,
+                rate="auto" if s.rate == "auto" else 1.0 / p.ctx.dt,
+                expected=expected,
+                epoch=epoch,
+                delay_s=1.0,
+                start_timeout_s=s.start_timeout,
+            )
         self._rate_said = False
 
     @property
@@ -405,9 +438,12 @@ class Supervisor:
                 if self.auto and not self._rate_said:
                     self._rate_said = True
                     self.p.ctx = self.p.ctx.at_rate(self.auto["rate_hz"])
-                    print(f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
-                          f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (2x headroom)",
-                          file=sys.stderr, flush=True)
+                    print(
+                        f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
+                        f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (2x headroom)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     warn = stability_warning(self.p.ctx.method, self.p.ctx.dt, self.p.max_stable_dt)
                     if warn:
                         print(f"phalanx up: {warn}", file=sys.stderr, flush=True)
@@ -434,9 +470,13 @@ class Supervisor:
                 self.overrun_said.add(name)
                 rate = 1.0 / self.p.ctx.dt
                 miss = m.stats.get("window_miss_ratio", 0.0)
-                print(f"\nphalanx up: overrun: {name} missed {100 * miss:.0f} % of its deadlines in the last 0.5 s: "
-                      f"this machine kept about {rate * (1 - miss):.0f} of its {rate:g} ticks/s on time; "
-                      f"--rate auto measures a rate it sustains", file=sys.stderr, flush=True)
+                print(
+                    f"\nphalanx up: overrun: {name} missed {100 * miss:.0f} % of its deadlines in the last 0.5 s: "
+                    f"this machine kept about {rate * (1 - miss):.0f} of its {rate:g} ticks/s on time; "
+                    f"--rate auto measures a rate it sustains",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
     def progress(self) -> str:
         s, dt = self.p.settings, self.p.ctx.dt
@@ -447,7 +487,11 @@ class Supervisor:
         ticks = [m.tick for n, m in self.collector.statuses().items() if n.startswith("agent/")]
         tick = max(ticks, default=0)
         total = f"/{int(round(s.duration / dt))}" if s.duration else ""
-        state = "waiting for the epoch" if s.mode == "realtime" and self.epoch is None else f"tick {tick}{total} t={tick * dt:.2f} s"
+        state = (
+            "waiting for the epoch"
+            if s.mode == "realtime" and self.epoch is None
+            else f"tick {tick}{total} t={tick * dt:.2f} s"
+        )
         over = f"  OVERRUN: {', '.join(sorted(self.overrun_said))}" if self.overrun_said else ""
         return f"[{s.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}{over}"
 
@@ -483,8 +527,9 @@ class ChildCPU:
             self._last[name] = (now, cpu)
 
 
-def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float,
-                    cpu_load: dict[str, float] | None = None) -> dict[str, Any]:
+def realtime_health(
+    statuses: dict[str, wire.StatusMsg], rate_hz: float, cpu_load: dict[str, float] | None = None
+) -> dict[str, Any]:
     """The ``"realtime"`` object of ``--json``: per process ticks, misses, superseded, CPU per tick
     and latencies; whether any agent missed more than 5 % of its ticks; and the rate this machine
     sustains for the swarm: its cores over the swarm's CPU time per tick (per tick computed, for the
@@ -499,11 +544,18 @@ def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float,
         ticks = int(st.get("ticks", 0))
         misses = int(st.get("deadline_misses", 0))
         row: dict[str, Any] = {
-            "ticks": ticks, "misses": misses, "miss_ratio": misses / ticks if ticks else 0.0,
-            "superseded": int(st.get("superseded", 0)), "cpu_per_tick_ms": st.get("cpu_per_tick_ms"),
+            "ticks": ticks,
+            "misses": misses,
+            "miss_ratio": misses / ticks if ticks else 0.0,
+            "superseded": int(st.get("superseded", 0)),
+            "cpu_per_tick_ms": st.get("cpu_per_tick_ms"),
         }
-        for label, key in (("sensor_to_controller_ms", "sensor_to_controller"), ("neighbour_ms", "neighbour"),
-                           ("input_age_ms", "input_age"), ("estimate_lateness_ms", "estimate_lateness")):
+        for label, key in (
+            ("sensor_to_controller_ms", "sensor_to_controller"),
+            ("neighbour_ms", "neighbour"),
+            ("input_age_ms", "input_age"),
+            ("estimate_lateness_ms", "estimate_lateness"),
+        ):
             if f"{key}_p50_ms" in st:
                 row[label] = {"p50": st[f"{key}_p50_ms"], "p99": st[f"{key}_p99_ms"]}
         if name in cpu_load:
@@ -522,10 +574,15 @@ def realtime_health(statuses: dict[str, wire.StatusMsg], rate_hz: float,
     agents = [r for n, r in procs.items() if n.startswith("agent/")]
     overrun = any(r["miss_ratio"] > OVERRUN_EXIT_RATIO for r in agents)
     return {
-        "rate_hz": rate_hz, "overrun": overrun, "invalid": overrun, "cores": cores,
+        "rate_hz": rate_hz,
+        "overrun": overrun,
+        "invalid": overrun,
+        "cores": cores,
         # an upper bound: the cores over the swarm's CPU per tick; the message path's latency
         # (several hops per tick) lowers what is sustained: --rate auto measures that
-        "swarm_cpu_per_tick_ms": cpu_total, "cpu_bound_hz": min(cpu_bound, 1e6), "processes": procs,
+        "swarm_cpu_per_tick_ms": cpu_total,
+        "cpu_bound_hz": min(cpu_bound, 1e6),
+        "processes": procs,
     }
 
 
@@ -543,14 +600,21 @@ def _write_json(p: Plan, collector: Collector, health: dict[str, Any] | None, rc
         tel = [m for m in tel if m.tick <= last_tick]
         if tel and s.mode == "realtime":
             last_tick = min(last_tick, max(m.tick for m in tel))
-    res = results_from_messages(ctx.scenario, tel, lead, att, top, method=ctx.method, dt=ctx.dt, sample_s=ctx.sample_s,
-                                last_tick=last_tick)
+    res = results_from_messages(
+        ctx.scenario, tel, lead, att, top, method=ctx.method, dt=ctx.dt, sample_s=ctx.sample_s, last_tick=last_tick
+    )
     res["run"] = {
-        "mode": s.mode, "rate_hz": 1.0 / ctx.dt, "telemetry_messages": len(tel), "bad_messages": bad_t,
-        "processes": {c.name: c.rc for c in p.children}, "exit_code": rc,
+        "mode": s.mode,
+        "rate_hz": 1.0 / ctx.dt,
+        "telemetry_messages": len(tel),
+        "bad_messages": bad_t,
+        "processes": {c.name: c.rc for c in p.children},
+        "exit_code": rc,
         # from starting the children to the first tick's telemetry (lockstep: the first tick; realtime:
         # includes the epoch's wait and, at --rate auto, the probe)
-        "startup_s": (collector.first["telemetry"] - p.t_start) if "telemetry" in collector.first and p.t_start else None,
+        "startup_s": (collector.first["telemetry"] - p.t_start)
+        if "telemetry" in collector.first and p.t_start
+        else None,
     }
     if health is not None:
         res["realtime"] = health
@@ -558,7 +622,10 @@ def _write_json(p: Plan, collector: Collector, health: dict[str, Any] | None, rc
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res))
     e_last = next((v for v in reversed(res["E"]) if v is not None), None)
-    print(f"wrote {out} ({len(res['times'])} samples, E(end) = {e_last if e_last is None else f'{e_last:.4g}'})", file=sys.stderr)
+    print(
+        f"wrote {out} ({len(res['times'])} samples, E(end) = {e_last if e_last is None else f'{e_last:.4g}'})",
+        file=sys.stderr,
+    )
 
 
 def _stop_all(children: list[Child]) -> None:

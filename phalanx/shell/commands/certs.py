@@ -37,12 +37,26 @@ class CertsError(PhalanxError):
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="where to write ca.pem, <identity>.pem/.key and identities.json")
-    p.add_argument("--scenario", default="paper-case1", metavar="S",
-                   help="preset or scenario file whose followers and leaders get identities (default: paper-case1)")
-    p.add_argument("--days", type=int, default=DEFAULT_DAYS, metavar="N",
-                   help=f"validity of every certificate, days (default: {DEFAULT_DAYS})")
-    p.add_argument("--host", action="append", default=[], metavar="NAME",
-                   help="a DNS name or IP address the dashboard is reached at over HTTPS (repeatable)")
+    p.add_argument(
+        "--scenario",
+        default="paper-case1",
+        metavar="S",
+        help="preset or scenario file whose followers and leaders get identities (default: paper-case1)",
+    )
+    p.add_argument(
+        "--days",
+        type=int,
+        default=DEFAULT_DAYS,
+        metavar="N",
+        help=f"validity of every certificate, days (default: {DEFAULT_DAYS})",
+    )
+    p.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a DNS name or IP address the dashboard is reached at over HTTPS (repeatable)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing set")
 
 
@@ -86,23 +100,42 @@ def make(directory: Path, names: list[str], *, scenario: str, days: int, hosts: 
     start, end = now - dt.timedelta(minutes=5), now + dt.timedelta(days=days)
 
     def name(cn: str) -> x509.Name:
-        return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "Phalanx"),
-                          x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, scenario[:64] or "swarm"),
-                          x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+        return x509.Name(
+            [
+                x509.NameAttribute(NameOID.ORGANIZATION_NAME, "Phalanx"),
+                x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, scenario[:64] or "swarm"),
+                x509.NameAttribute(NameOID.COMMON_NAME, cn),
+            ]
+        )
 
     def usage(*, ca: bool) -> x509.KeyUsage:
-        return x509.KeyUsage(digital_signature=True, content_commitment=False, key_encipherment=False,
-                             data_encipherment=False, key_agreement=False, key_cert_sign=ca, crl_sign=ca,
-                             encipher_only=False, decipher_only=False)
+        return x509.KeyUsage(
+            digital_signature=True,
+            content_commitment=False,
+            key_encipherment=False,
+            data_encipherment=False,
+            key_agreement=False,
+            key_cert_sign=ca,
+            crl_sign=ca,
+            encipher_only=False,
+            decipher_only=False,
+        )
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = name(f"Phalanx CA ({scenario})"[:64])
-    ca_cert = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-               .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
-               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-               .add_extension(usage(ca=True), critical=True)
-               .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
-               .sign(ca_key, hashes.SHA256()))
+    ca_cert = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(start)
+        .not_valid_after(end)
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(usage(ca=True), critical=True)
+        .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
     pem = serialization.Encoding.PEM
     out = {"ca.pem": ca_cert.public_bytes(pem)}
     eku = x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH])
@@ -110,19 +143,31 @@ def make(directory: Path, names: list[str], *, scenario: str, days: int, hosts: 
     for n in names:
         key = ec.generate_private_key(ec.SECP256R1())
         alt = [n, *(["localhost", "127.0.0.1", "::1", *hosts] if n == "dashboard" else [])]
-        cert = (x509.CertificateBuilder().subject_name(name(n)).issuer_name(ca_name).public_key(key.public_key())
-                .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(usage(ca=False), critical=True)
-                .add_extension(eku, critical=False)
-                .add_extension(x509.SubjectAlternativeName(_san(alt)), critical=False)  # type: ignore[arg-type]
-                .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-                .add_extension(aki, critical=False)
-                .sign(ca_key, hashes.SHA256()))
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(name(n))
+            .issuer_name(ca_name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(start)
+            .not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(usage(ca=False), critical=True)
+            .add_extension(eku, critical=False)
+            .add_extension(x509.SubjectAlternativeName(_san(alt)), critical=False)  # type: ignore[arg-type]
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+            .add_extension(aki, critical=False)
+            .sign(ca_key, hashes.SHA256())
+        )
         out[f"{n}.pem"] = cert.public_bytes(pem)
         out[f"{n}.key"] = key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-    meta = {"scenario": scenario, "identities": names, "not_before": start.isoformat(), "not_after": end.isoformat(),
-            "ca_sha256": ca_cert.fingerprint(hashes.SHA256()).hex()}
+    meta = {
+        "scenario": scenario,
+        "identities": names,
+        "not_before": start.isoformat(),
+        "not_after": end.isoformat(),
+        "ca_sha256": ca_cert.fingerprint(hashes.SHA256()).hex(),
+    }
     out["identities.json"] = (json.dumps(meta, indent=1) + "\n").encode()
     return out
 
@@ -146,8 +191,10 @@ def run(args: argparse.Namespace) -> int:
             old = []
         present += [f for f in _files(old) if (directory / f).exists() and f not in present]
         if present and not args.force:
-            raise CertsError(f"{directory}: holds a certificate set already ({present[0]}, {len(present)} files); "
-                             f"--force replaces it")
+            raise CertsError(
+                f"{directory}: holds a certificate set already ({present[0]}, {len(present)} files); "
+                f"--force replaces it"
+            )
     files = make(directory, names, scenario=sc.name, days=args.days, hosts=list(args.host))
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
@@ -157,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
     for f in stale:
         (directory / f).unlink()
     gone = f"; removed {len(stale)} files of identities no longer in the set" if stale else ""
-    print(f"certs: {directory}: CA and {len(names)} identities of {sc.name} ({', '.join(names)}), "
-          f"valid {args.days} days{gone}")
+    print(
+        f"certs: {directory}: CA and {len(names)} identities of {sc.name} ({', '.join(names)}), "
+        f"valid {args.days} days{gone}"
+    )
     return 0

@@ -44,8 +44,11 @@ def run(args: argparse.Namespace) -> int:
         if not s.no_epoch and s.mode == "realtime":
             given = Epoch.parse(s.epoch)
             if sc is not None:
-                expected = ([("agent", str(i)) for i in sc.follower_ids] + [("leader", str(k)) for k in sc.leader_ids]
-                            + [("netem", "0"), ("adversary", "0")])
+                expected = (
+                    [("agent", str(i)) for i in sc.follower_ids]
+                    + [("leader", str(k)) for k in sc.leader_ids]
+                    + [("netem", "0"), ("adversary", "0")]
+                )
                 rate = s.rate if s.rate is not None else 1.0 / sc.timing.dt
             else:
                 expected = []
@@ -62,10 +65,16 @@ def run(args: argparse.Namespace) -> int:
                         return 1
                     if conductor.epoch is not None and not said:
                         said = True
-                        auto = (f" (--rate auto: the probe ran {conductor.auto['probe_ticks_per_s']:.0f} ticks/s)"
-                                if conductor.auto else "")
-                        print(f"realtime epoch {conductor.epoch:.3f} (in {conductor.epoch - time.time():.1f} s) at "
-                              f"{conductor.rate_hz or 0:g} Hz{auto}", flush=True)
+                        auto = (
+                            f" (--rate auto: the probe ran {conductor.auto['probe_ticks_per_s']:.0f} ticks/s)"
+                            if conductor.auto
+                            else ""
+                        )
+                        print(
+                            f"realtime epoch {conductor.epoch:.3f} (in {conductor.epoch - time.time():.1f} s) at "
+                            f"{conductor.rate_hz or 0:g} Hz{auto}",
+                            flush=True,
+                        )
                 time.sleep(0.1)
         except SystemExit:
             pass

@@ -45,14 +45,22 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", default=None, metavar="FILE")
     p.add_argument("--plots", default=None, metavar="DIR")
     g = p.add_argument_group("a realtime network (each agent's inputs decided by the realtime agent's own policy)")
-    g.add_argument("--late", type=float, default=None, metavar="P",
-                   help="probability that a y^c misses its tick's wait (arrives 1..--max-late ticks late)")
+    g.add_argument(
+        "--late",
+        type=float,
+        default=None,
+        metavar="P",
+        help="probability that a y^c misses its tick's wait (arrives 1..--max-late ticks late)",
+    )
     g.add_argument("--lost", type=float, default=None, metavar="P", help="probability that a y^c never arrives")
     g.add_argument("--net-late", type=float, default=0.0, metavar="P", help="the same for netem's deliveries")
     g.add_argument("--net-lost", type=float, default=0.0, metavar="P", help="the same for netem's deliveries")
     g.add_argument("--max-late", type=int, default=1, metavar="TICKS", help="a late message is 1..TICKS ticks late")
-    g.add_argument("--predict-only", action="store_true",
-                   help="on a tick without fresh y^c, predict only instead of holding the innovation (to compare)")
+    g.add_argument(
+        "--predict-only",
+        action="store_true",
+        help="on a tick without fresh y^c, predict only instead of holding the innovation (to compare)",
+    )
     g.add_argument("--seed", type=int, default=0, help="seed of the arrival draws")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -65,8 +73,14 @@ def _arrivals(args: argparse.Namespace):
     from phalanx.core.netsim import Arrivals
 
     try:
-        return Arrivals(late=args.late or 0.0, lost=args.lost or 0.0, net_late=args.net_late, net_lost=args.net_lost,
-                        max_late_ticks=args.max_late, seed=args.seed)
+        return Arrivals(
+            late=args.late or 0.0,
+            lost=args.lost or 0.0,
+            net_late=args.net_late,
+            net_lost=args.net_lost,
+            max_late_ticks=args.max_late,
+            seed=args.seed,
+        )
     except ValueError as err:
         raise PhalanxError(f"--late/--lost/--net-late/--net-lost/--max-late: {err}") from None
 
@@ -104,8 +118,16 @@ def run(args: argparse.Namespace) -> int:
                 from phalanx.core.netsim import simulate_arrivals
                 from phalanx.core.policy import PolicyConfig
 
-                results[m] = simulate_arrivals(d, m, arrivals, duration_s=args.duration, dt=dt, sample_s=sample,
-                                               policy=PolicyConfig(dt, hold_innovation=not args.predict_only), progress=cb)
+                results[m] = simulate_arrivals(
+                    d,
+                    m,
+                    arrivals,
+                    duration_s=args.duration,
+                    dt=dt,
+                    sample_s=sample,
+                    policy=PolicyConfig(dt, hold_innovation=not args.predict_only),
+                    progress=cb,
+                )
         finally:
             close()
         r = results[m]
@@ -114,8 +136,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{sc.name} [{m}] {summary}{tail}", file=sys.stderr)
         if arrivals is not None:
             c = r.extra["counters"]
-            print(f"{sc.name} [{m}]: y^c used {c['measured']}, innovation held {c['held_innovation_ticks']}, "
-                  f"predict-only {c['stale_measurement_ticks']}, no delivery {c['net_timeouts']} agent-ticks", file=sys.stderr)
+            print(
+                f"{sc.name} [{m}]: y^c used {c['measured']}, innovation held {c['held_innovation_ticks']}, "
+                f"predict-only {c['stale_measurement_ticks']}, no delivery {c['net_timeouts']} agent-ticks",
+                file=sys.stderr,
+            )
     if args.json:
         out = (
             {m: r.to_json() for m, r in results.items()}
