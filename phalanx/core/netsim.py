@@ -24,7 +24,14 @@ from phalanx.core.gains import Design
 from phalanx.core.policy import InputPolicy, PolicyConfig
 from phalanx.core.scenario import Attack
 from phalanx.core.schedule import build_schedule
-from phalanx.core.simulate import SimResult, _empty_outputs, _finite_state, _graph_matrices, _result, metrics
+from phalanx.core.simulate import (
+    SimResult,
+    _empty_outputs,
+    _finite_state,
+    _graph_matrices,
+    _record,
+    _result,
+)
 
 WAIT_FRACTION = 0.8  # a realtime agent decides at t_k + 0.8 dt
 
@@ -132,15 +139,7 @@ def simulate_arrivals(
             y = swarm.output(z)
             ya = np.stack([a.value(np.array([t]))[0] for a in attacks])
             if k % every == 0:
-                s_idx = k // every
-                yh = swarm.formation_output(z)
-                e, E, est, zerr = metrics(y, yh, xl, swarm.zeta(z), gammas, C0)
-                out["E"][s_idx], out["est"][s_idx] = E, est
-                out["e"][:, s_idx], out["zerr"][:, s_idx] = e, zerr
-                out["ya"][:, s_idx], out["yah"][:, s_idx] = ya, swarm.attack_estimate(z)
-                out["y"][:, s_idx], out["yh"][:, s_idx] = y, yh
-                out["ly"][:, s_idx] = exo.output(xl)
-                out["ry"][s_idx] = C0 @ (gammas @ xl)
+                _record(out, k // every, swarm, exo, z, y, ya, xl, gammas)
                 topo_names.append(name)
             if k == n_ticks:
                 break

@@ -235,6 +235,29 @@ def _empty_outputs(N: int, S: int, p: int, r: int, M: int) -> dict[str, np.ndarr
     }
 
 
+def _record(
+    out: dict[str, np.ndarray],
+    s_idx: int,
+    swarm: Swarm,
+    exo: LeaderExosystem,
+    z: np.ndarray,
+    y: np.ndarray,
+    ya: np.ndarray,
+    xl: np.ndarray,
+    gammas: np.ndarray,
+) -> None:
+    """Sample ``s_idx`` of every output series (the tick-by-tick steppers share it)."""
+    C0 = swarm.C0
+    yh = swarm.formation_output(z)
+    e, E, est, zerr = metrics(y, yh, xl, swarm.zeta(z), gammas, C0)
+    out["E"][s_idx], out["est"][s_idx] = E, est
+    out["e"][:, s_idx], out["zerr"][:, s_idx] = e, zerr
+    out["ya"][:, s_idx], out["yah"][:, s_idx] = ya, swarm.attack_estimate(z)
+    out["y"][:, s_idx], out["yh"][:, s_idx] = y, yh
+    out["ly"][:, s_idx] = exo.output(xl)
+    out["ry"][s_idx] = C0 @ (gammas @ xl)
+
+
 def _result(
     design: Design,
     swarm: Swarm,
@@ -334,19 +357,7 @@ def _run_ticks(
                 for n in replayed:  # y^a = y_recorded − y: a function of the live output
                     ya[n] += attacks[n].replay_value(t, y[n])
             if k % every == 0:
-                s_idx = k // every
-                yh = swarm.formation_output(z)
-                e, E, est, zerr = metrics(y, yh, xl, swarm.zeta(z), gammas, C0)
-                out["E"][s_idx] = E
-                out["est"][s_idx] = est
-                out["e"][:, s_idx] = e
-                out["zerr"][:, s_idx] = zerr
-                out["ya"][:, s_idx] = ya
-                out["yah"][:, s_idx] = swarm.attack_estimate(z)
-                out["y"][:, s_idx] = y
-                out["yh"][:, s_idx] = yh
-                out["ly"][:, s_idx] = exo.output(xl)
-                out["ry"][s_idx] = C0 @ (gammas @ xl)
+                _record(out, k // every, swarm, exo, z, y, ya, xl, gammas)
                 topo_names.append(name)
             if k == n_ticks:
                 break
