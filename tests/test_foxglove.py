@@ -157,6 +157,29 @@ def test_a_learned_shape_draws_the_same_scene(case1):
         assert rx["followers"] == ry["followers"] == 6
 
 
+def test_a_leader_behind_its_followers_is_waited_for(case1):
+    """Telemetry of tick k before the leader's tick k (a loaded machine): the sample waits for that
+    leader state and E is measured against it, not against an older tick of the leader."""
+    items = list(synthetic(31))
+    tap = fx.FoxgloveTap(RUN, fx.Shape.of(case1, dt=DT))
+    lead = {m.tick: m for _t, _p, _n, m in items if isinstance(m, wire.LeaderMsg)}
+    tel = {(m.agent, m.tick): m for _t, _p, _n, m in items if isinstance(m, wire.TelemetryMsg)}
+    is_leader = [isinstance(it[3], wire.LeaderMsg) for it in items]
+    late = [it for it, ld in zip(items, is_leader, strict=True) if ld]
+    early = [it for it, ld in zip(items, is_leader, strict=True) if not ld]
+    outs = feed_all(tap, early[: len(early) // 2])  # ticks 0..~15 of the followers, leader 0 silent so far
+    assert not [o for o in outs if o.topic == fx.metrics_topic(RUN)]
+    outs = feed_all(tap, late[:1])  # leader tick 0 arrives: sample 0 can be drawn, 10 still waits
+    assert [o.sequence for o in outs if o.topic == fx.metrics_topic(RUN)] == [0]
+    outs = feed_all(tap, late[1:] + early[len(early) // 2 :]) + tap.finish(T0 + 10**9)
+    rows = [orjson.loads(o.data) for o in outs if o.topic == fx.metrics_topic(RUN)]
+    assert [r["tick"] for r in rows] == [10, 20, 30]
+    for r in rows:
+        k = r["tick"]
+        e = np.array([np.array(tel[(i, k)].y) - np.array(tel[(i, k)].yh) - np.array(lead[k].y) for i in IDS])
+        assert r["E"] == pytest.approx(np.sqrt(np.sum(e * e)) / len(IDS), rel=1e-12, abs=1e-15)
+
+
 def test_a_missing_follower_does_not_stall_the_scene(case1):
     """A dead agent's samples are drawn without it once later samples wait (E over the others)."""
     tap = fx.FoxgloveTap(RUN, fx.Shape.of(case1, dt=DT))

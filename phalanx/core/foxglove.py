@@ -709,7 +709,9 @@ class FoxgloveTap:
         out: list[Out] = []
         for k in sorted(self._pending):
             waited = log_ns - self._pending_ns.get(k, log_ns)
-            complete = set(self._pending[k]) >= self.followers
+            # complete: every follower's report and every leader's state of this very tick (a leader
+            # behind its followers would otherwise be drawn, and measured against, an older tick)
+            complete = set(self._pending[k]) >= self.followers and all(self._leader_has(ld, k) for ld in self.leaders)
             if self.shape.followers is None:  # learned: the swarm may have members not heard of yet
                 complete = complete and waited >= LEARN_WAIT_NS
             if complete or waited > LATE_NS or len(self._pending) > PENDING_SAMPLES:
@@ -717,6 +719,11 @@ class FoxgloveTap:
             else:
                 break
         return out
+
+    def _leader_has(self, ld: int, k: int) -> bool:
+        """Leader ``ld``'s tick ``k`` is here, or will never be (it is past the ticks kept)."""
+        got = self._leader.get(ld)
+        return got is not None and (k in got or min(got) > k)
 
     def _leader_msg(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
         ts = _ts(obj)
@@ -733,7 +740,7 @@ class FoxgloveTap:
             return self._bad(topic, f"leader {m.leader} is not a leader of the scenario", log_ns)
         self.leaders.add(m.leader)
         self._leader.setdefault(m.leader, _Bounded()).put(m.tick, (np.asarray(m.x, float), np.asarray(m.y, float)))
-        return []
+        return self._drain(log_ns)  # a sample may have been waiting for this leader's tick
 
     def _attack_msg(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
         ts = _ts(obj)
