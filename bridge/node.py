@@ -43,7 +43,7 @@ import orjson
 from bridge.logic import MAX_HEAD_BYTES, BridgeLogic, rewrite_request, rewrite_response, shape_for, subscriptions
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
-from phalanx.shell.node import Node, log
+from phalanx.shell.node import Node, attack_listing, log
 from phalanx.shell.settings import FoxgloveSettings, add_arguments
 
 LISTING_EVERY_S = 0.5
@@ -197,13 +197,9 @@ def serve(node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bo
 
 
 def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
+    """The adversary's attacks, or None when it does not answer (the log then says "parameters unknown")."""
     try:
-        for reply in session.get(
-            wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}), timeout=timeout_s
-        ):
-            if reply.ok is not None:
-                msg = wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
-                return msg.data if msg.ok else None
-    except Exception as err:  # noqa: BLE001 - the log then says "parameters unknown"
+        return attack_listing(session, run, timeout_s)
+    except Exception as err:  # noqa: BLE001 - NoAnswer, BadMessage or a closed session
         print(f"[foxglove] attack listing: {err}", file=sys.stderr)
-    return None
+        return None

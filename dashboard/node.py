@@ -27,7 +27,6 @@ from phalanx.core.wire import (
     AdversaryCommand,
     AttackMsg,
     BadMessage,
-    CommandReply,
     LeaderMsg,
     Message,
     StatusMsg,
@@ -43,7 +42,7 @@ from phalanx.core.wire import (
     telemetry_key,
     topology_key,
 )
-from phalanx.shell.node import drain_thread
+from phalanx.shell.node import NoAnswer, ask, drain_thread
 
 QUEUE_LEN = 200_000
 COALESCE_ABOVE = 1000  # a batch longer than this is coalesced (see DashboardNode._slot)
@@ -222,13 +221,9 @@ class DashboardNode(Source):
         s = self.session
         if s is None:
             raise SourceUnavailable("the dashboard's Zenoh session is closed")
-        ke = control_key(self.run, role)
-        for reply in s.get(ke, payload=payload, timeout=timeout_s):
-            if reply.ok is not None:
-                try:
-                    return decode(reply.ok.payload.to_bytes(), CommandReply).model_dump()
-                except BadMessage as err:
-                    return {"ok": False, "error": f"malformed reply from {role}: {err}", "data": {}}
-            err_payload = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err is not None else "error"
-            return {"ok": False, "error": err_payload, "data": {}}
-        raise SourceUnavailable(f"{role} did not answer on {ke} within {timeout_s:g} s")
+        try:
+            return ask(s, control_key(self.run, role), payload, timeout_s).model_dump()
+        except BadMessage as err:
+            return {"ok": False, "error": f"malformed reply from {role}: {err}", "data": {}}
+        except NoAnswer as err:
+            raise SourceUnavailable(f"{role}: {err}") from None

@@ -45,7 +45,7 @@ from phalanx import __version__
 from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.foxglove import FoxgloveTap, Out, Shape
-from phalanx.shell.node import drain_thread, zenoh_config
+from phalanx.shell.node import attack_listing, drain_thread, zenoh_config
 from phalanx.shell.settings import RecorderSettings, ZenohSettings, add_arguments
 
 log = logging.getLogger("phalanx.recorder")
@@ -315,17 +315,12 @@ def _listings(rec: Recorder, session: Any, run: str, stop: threading.Event) -> N
 
 
 def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
-    """The adversary's attacks (``ctl/adversary`` ``list``), or None when it does not answer."""
+    """The adversary's attacks, or None when it does not answer (the log then says "parameters unknown")."""
     try:
-        for reply in session.get(
-            wire.control_key(run, "adversary"), payload=orjson.dumps({"op": "list"}), timeout=timeout_s
-        ):
-            if reply.ok is not None:
-                msg = wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
-                return msg.data if msg.ok else None
-    except Exception as err:  # noqa: BLE001 - the log then says "parameters unknown"
+        return attack_listing(session, run, timeout_s)
+    except Exception as err:  # noqa: BLE001 - NoAnswer, BadMessage or a closed session
         log.warning("attack listing: %s", err)
-    return None
+        return None
 
 
 def record(settings: RecorderSettings) -> int:

@@ -595,6 +595,34 @@ class Node:
             sub.undeclare()
 
 
+class NoAnswer(PhalanxError):
+    """Nobody answered a control command within its timeout."""
+
+
+def ask(session: Any, key: str, payload: bytes, timeout_s: float) -> wire.CommandReply:
+    """The first reply to one control command on ``key`` (a ``ctl/<role>`` queryable).
+
+    A refusal (an error reply) comes back as ``ok=False`` with its text; a malformed reply raises
+    :class:`wire.BadMessage`; silence raises :class:`NoAnswer`.
+    """
+    for reply in session.get(key, payload=payload, timeout=timeout_s):
+        if reply.ok is not None:
+            return wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
+        text = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err is not None else "error"
+        return wire.CommandReply(ok=False, error=text)
+    raise NoAnswer(f"nobody answered on {key} within {timeout_s:g} s")
+
+
+def attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
+    """The adversary's attacks (``ctl/adversary`` ``list``), or None when it refuses.
+
+    Raises :class:`NoAnswer` or :class:`wire.BadMessage` like :func:`ask`.
+    """
+    payload = wire.encode(wire.AdversaryCommand(op="list"))
+    reply = ask(session, wire.control_key(run, "adversary"), payload, timeout_s)
+    return reply.data if reply.ok else None
+
+
 def env_for_children() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
