@@ -137,12 +137,13 @@ def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_
     This holds because a state is delivered in the slot it belongs to (agents and the leader send
     the state of tick k + 1 as soon as tick k is computed, netem delivers for slot k the newest
     state stamped <= k, an agent waits up to 0.8 dt for its inputs of tick k), and because the
-    rate is the one the machine sustains now: half the tick rate of a lockstep probe of the same
-    swarm (at a fixed 200 Hz a slow day missed 92 % of the ticks and E(20) reached 1e53).
+    rate is the one the machine sustains now: 0.15 of the tick rate of a lockstep probe of the
+    same swarm (at a fixed 200 Hz a slow day missed 92 % of the ticks and E(20) reached 1e53).
     """
     from phalanx.core.design import design
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
+    from phalanx.shell.conductor import auto_rate
 
     out = tmp_path / "c.json"
     r = _phalanx(
@@ -169,7 +170,8 @@ def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_
     print("\n".join(line for line in r.stderr.splitlines() if "misses" in line or "auto" in line or "overrun" in line))
     assert r.returncode == 0, r.stderr[-3000:]
     assert "sensor_to_controller p50" in r.stderr
-    assert health["auto"]["rate_hz"] == rate and not health["overrun"]
+    assert health["auto"]["rate_hz"] == rate == auto_rate(health["auto"]["probe_ticks_per_s"])
+    assert not health["overrun"]
     b = simulate(
         design(load_scenario("paper-case1")), duration_s=20.0, dt=1 / rate, sample_s=a["times"][1] - a["times"][0]
     )

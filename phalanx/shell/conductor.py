@@ -3,7 +3,7 @@
 Realtime processes tick from one epoch; someone has to fix it once they are all up, and, at
 ``--rate auto``, first time a short lockstep probe of the very processes of the run (each runs
 :data:`~phalanx.shell.context.PROBE_TICKS` lockstep ticks under the run id ``<run>-probe``) and
-pick half the tick rate it sustained. ``phalanx up`` plays that part on one machine; the compose
+pick 0.15 of the tick rate it sustained (:func:`auto_rate`). ``phalanx up`` plays that part on one machine; the compose
 router (``phalanx-zenoh-router --scenario S``) plays it in containers. Both use :class:`Conductor`.
 It broadcasts ``status/up/0`` with ``stats = {"epoch", "rate_hz"}`` every half second.
 """
@@ -20,16 +20,23 @@ from phalanx.core import wire
 from phalanx.shell.context import PROBE_TICKS, probe_run
 from phalanx.shell.node import CountedPublisher, Node
 
-HEADROOM = 2.0  # --rate auto runs at the probe's lockstep tick rate over this
+# Realtime keeps its deadlines (< 1 % misses) up to about this share of the lockstep tick rate of
+# the same processes: lockstep waits for every message, a realtime agent must have them within 0.8
+# of a period and finish its tick before the next, scheduling delays included. Measured with
+# bench/bench_processes.py (its realtime rate table, 2 cores): 0.23-0.29 (70 Hz sustained, 100 Hz
+# missed 7-8 %; probe 300 ticks/s quiet, 241 with a CPU hog), 0.37 on an earlier day.
+REALTIME_SHARE = 0.3
+HEADROOM = 2.0  # and --rate auto stays this far below that: the machine's load changes under a run
 
 
 def auto_rate(probe_ticks_per_s: float) -> float:
-    """The realtime rate for a swarm whose lockstep probe ran at ``probe_ticks_per_s``: half of it,
-    rounded down to a multiple of 10 Hz (of 1 Hz below 20 Hz), between 5 and 1000 Hz."""
+    """The realtime rate for a swarm whose lockstep probe ran at ``probe_ticks_per_s``: 2x below
+    what realtime sustains (REALTIME_SHARE of it), i.e. 0.15 of it, rounded down to a multiple of
+    10 Hz (of 1 Hz below 20 Hz), between 5 and 1000 Hz."""
     if not math.isfinite(probe_ticks_per_s) or probe_ticks_per_s <= 0:
         return 10.0
-    half = probe_ticks_per_s / HEADROOM
-    r = math.floor(half / 10) * 10 if half >= 20 else math.floor(half)
+    target = probe_ticks_per_s * REALTIME_SHARE / HEADROOM
+    r = math.floor(target / 10) * 10 if target >= 20 else math.floor(target)
     return float(min(1000, max(5, r)))
 
 

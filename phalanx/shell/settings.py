@@ -347,7 +347,7 @@ class NodeSettings(RunSettings):
     rate: float | Literal["auto"] | None = setting(
         None,
         "realtime tick rate, Hz (default 1/dt), or 'auto': a short lockstep probe of the swarm's own message "
-        "path decides, at half the tick rate it sustains (2x headroom)",
+        "path decides, at 0.15 of the tick rate it sustains (realtime keeps ~0.3 of it; 2x headroom)",
     )
     duration: float | None = setting(None, "stop after this much run time, s (default: run on)")
     method: Method | None = setting(None, "controller method (default: the scenario's)")
@@ -621,7 +621,7 @@ class RouterSettings(RunSettings):
     rate: float | Literal["auto"] | None = setting(
         None,
         "the run's realtime rate, Hz, or 'auto' (needs --scenario): "
-        "time the processes' lockstep probe and pick half its rate",
+        "time the processes' lockstep probe and pick 0.15 of its rate",
     )
     epoch: str = setting("auto", "a fixed epoch, unix seconds ('auto': when the run's processes are alive)")
     epoch_delay: float = setting(90.0, "without --scenario: the epoch is this long after start, s")

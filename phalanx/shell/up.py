@@ -440,7 +440,7 @@ class Supervisor:
                     self.p.ctx = self.p.ctx.at_rate(self.auto["rate_hz"])
                     print(
                         f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
-                        f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (2x headroom)",
+                        f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (0.15 of it: 2x headroom)",
                         file=sys.stderr,
                         flush=True,
                     )
