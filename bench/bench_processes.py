@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from procs import Harness  # noqa: E402
 
 from phalanx.core import wire  # noqa: E402
+from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE  # noqa: E402
 
 
 def _rate_from(times: list[tuple[int, float]], skip: int) -> float:
@@ -178,6 +179,12 @@ def up_json(tmp: Path, *args: str, timeout: float = 300) -> dict:
     j = json.loads(out.read_text()) if out.exists() else {}
     j["_rc"], j["_stderr"] = r.returncode, r.stderr
     return j
+
+
+def _hog() -> subprocess.Popen:
+    """A busy loop on core 0 (a slow day on demand, as tests/conftest.py's cpu_hog)."""
+    code = "import os; os.sched_setaffinity(0, {0}) if hasattr(os, 'sched_setaffinity') else None\nwhile True: pass"
+    return subprocess.Popen([sys.executable, "-c", code])
 
 
 def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0) -> dict:
@@ -331,6 +338,7 @@ def main() -> int:
     p.add_argument("--rates", default="50,100,150,200,300,500")
     p.add_argument("--skip", default="", help="comma list of sections to skip: floor,realtime,cost,scale")
     p.add_argument("--profile", action="store_true", help="also py-spy every process of a 100 Hz run")
+    p.add_argument("--hog", action="store_true", help="a busy loop on one core through the realtime section")
     a = p.parse_args()
     import signal
 
@@ -374,9 +382,17 @@ def main() -> int:
             "| rate Hz | exit | worst miss | E(20)/simulate | s→c p50/p99 ms | input age p50/p99 ms | swarm CPU (cores) |"
         )
         print("|---|---|---|---|---|---|---|")
-        sustained = 0.0
-        for r in rates + ["auto"]:
-            row = realtime_row(tmp, r)
+        sustained, probe = 0.0, float("nan")
+        hog = _hog() if a.hog else None
+        try:
+            rows = [(r, realtime_row(tmp, r)) for r in ["auto", *rates]]
+        finally:
+            if hog is not None:
+                hog.kill()
+                hog.wait()
+        for r, row in rows:
+            if r == "auto" and row["auto"]:
+                probe = float(row["auto"]["probe_ticks_per_s"])
             label = f"auto → {row['rate']:g}" if r == "auto" else f"{row['rate']:g}"
             print(
                 f"| {label} | {row['rc']} | {row['miss']:.3f} | {row['E_ratio']:.3f} | {row['s2c_p50']:.1f} / {row['s2c_p99']:.1f} "
@@ -388,6 +404,11 @@ def main() -> int:
         print(
             f"\nsustained rate (< 1 % misses, E(20) within 5 %): {sustained:g} Hz"
             + (f"; / raw chain (new path) = {sustained / raw_new:.2f} (target >= 0.5)" if raw_new == raw_new else "")
+        )
+        print(
+            f"--rate auto's lockstep probe: {probe:.0f} ticks/s; sustained / probe = {sustained / probe:.2f} "
+            f"(auto assumes {REALTIME_SHARE:g} and runs {HEADROOM:g}x below it)"
+            + (" [with a CPU hog on one core]" if a.hog else "")
         )
     if "cost" not in skip:
         row = realtime_row(tmp, 100.0, seconds=10.0)
