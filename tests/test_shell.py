@@ -268,6 +268,32 @@ def test_every_message_kind_round_trips_through_its_encoders():
         wire.encode_fields(wire.SensorMsg, agent=1, tick=0, t=0.0, ycc=[1.0])
 
 
+@pytest.mark.parametrize(
+    ("given", "expect"),
+    [
+        (None, "SMALL"),  # unset: one worker per pool
+        ("", "()"),  # empty: Zenoh's defaults (Zenoh itself panics on "")
+        ("(rx: (worker_threads: 2))", "(rx: (worker_threads: 2))"),  # the user's own wins
+    ],
+)
+def test_the_shell_sizes_zenohs_runtime_unless_the_user_did_and_a_session_opens_with_it(given, expect):
+    import os
+
+    from phalanx.shell import SMALL_ZENOH_RUNTIME
+
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if given is not None:
+        env["ZENOH_RUNTIME"] = given
+    code = (
+        "import os, phalanx.shell, zenoh; c = zenoh.Config(); "
+        "c.insert_json5('scouting/multicast/enabled', 'false'); s = zenoh.open(c); s.close(); "
+        "print(os.environ['ZENOH_RUNTIME'])"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.strip() == (SMALL_ZENOH_RUNTIME if expect == "SMALL" else expect)
+
+
 # --------------------------------------------------------------------------------------------
 # Layers
 

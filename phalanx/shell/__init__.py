@@ -8,7 +8,7 @@ threads on two shared cores made a 7x7 matrix exponential take 25 ms instead of 
 (and Case 1's design 1.8 s instead of 0.05 s). It must happen before numpy is imported.
 
 For the same reason it sizes Zenoh's runtime pools (app, acc, tx, rx, net) at one worker thread
-each unless ``ZENOH_RUNTIME`` is set (Zenoh reads it when its runtime starts, at the first
+each unless ``ZENOH_RUNTIME`` is set (empty: Zenoh's defaults; Zenoh reads it when its runtime starts, at the first
 session). Measured with ``bench/raw_chain.py``, five pairs side by side on 2 cores: the raw
 lockstep chain ran 1.02-1.38x (median 1.24x) the ticks/s it ran with Zenoh's defaults, and the
 swarm at 100 Hz took ~15 % less CPU at the same deadline misses.
@@ -24,3 +24,5 @@ SMALL_ZENOH_RUNTIME = (
     "rx: (worker_threads: 1), net: (worker_threads: 1))"
 )
 _os.environ.setdefault("ZENOH_RUNTIME", SMALL_ZENOH_RUNTIME)
+if not _os.environ["ZENOH_RUNTIME"].strip():
+    _os.environ["ZENOH_RUNTIME"] = "()"  # empty: Zenoh's own defaults (Zenoh panics on "")
