@@ -294,6 +294,16 @@ def test_the_shell_sizes_zenohs_runtime_unless_the_user_did_and_a_session_opens_
     assert r.stdout.strip() == (SMALL_ZENOH_RUNTIME if expect == "SMALL" else expect)
 
 
+def test_rate_auto_runs_2x_below_the_share_of_the_probe_realtime_sustains():
+    """--rate auto: probe x REALTIME_SHARE (0.3, measured by bench/bench_processes.py) / 2, rounded
+    down to 10 Hz (1 Hz below 20 Hz), clamped to 5..1000 Hz; no usable probe gives 10 Hz."""
+    from phalanx.shell.conductor import auto_rate
+
+    # probe ticks/s -> Hz: 301 x 0.15 = 45.2 -> 40; 241 -> 36.2 -> 30; 120 -> 18.0 -> 18; 60 -> 9.0 -> 9
+    assert [auto_rate(p) for p in (301, 241, 120, 60, 10, 1e6)] == [40, 30, 18, 9, 5, 1000]
+    assert [auto_rate(p) for p in (0.0, -5.0, float("nan"), float("inf"))] == [10, 10, 10, 10]
+
+
 # --------------------------------------------------------------------------------------------
 # Layers
 
