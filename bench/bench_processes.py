@@ -78,7 +78,20 @@ def _tick(b: bytes) -> int:
         return -1
 
 
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) a live process has used, from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
+    """Lockstep ticks/s of the raw chain (bench/raw_chain.py) receiving by ``path``."""
+    return raw_chain(n_agents, ticks, path)[0]
+
+
+def raw_chain(n_agents: int, ticks: int, path: str = "old", pace: float = 0.0) -> tuple[float, float]:
+    """Run the raw chain: (its ticks/s, the CPU of all its processes in cores over the measured
+    ticks). ``pace`` > 0 paces the leader at that many ticks/s."""
     from procs import free_port
 
     port = free_port()
@@ -99,6 +112,10 @@ def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
         token = s.liveliness().declare_token(f"raw/{run}/alive/bench/0")
         base = [sys.executable, str(ROOT / "bench" / "raw_chain.py")]
         common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks), "--path", path]
+        common += ["--pace", str(pace)]
+        skip = min(200, ticks // 5)
+        cpu0: tuple[float, float] | None = None
+        cpu1 = (float("nan"), float("nan"))
         try:
             for i in range(1, n_agents + 1):
                 procs.append(subprocess.Popen(base + ["agent", "--id", str(i), *common]))
@@ -109,7 +126,11 @@ def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
                 if any(p.poll() not in (None, 0) for p in procs):
                     print("raw chain: a process failed", file=sys.stderr)
                     break
-                time.sleep(0.1)
+                if cpu0 is None and arrivals and arrivals[-1][0] >= skip:
+                    cpu0 = (time.perf_counter(), sum(_cpu_s(p.pid) for p in procs))
+                if cpu0 is not None and arrivals and arrivals[-1][0] >= ticks - 10:
+                    cpu1 = (time.perf_counter(), sum(_cpu_s(p.pid) for p in procs))
+                time.sleep(0.05)
         finally:
             for p in procs:
                 if p.poll() is None:
@@ -121,7 +142,8 @@ def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
                     p.kill()
             sub.undeclare()
             token.undeclare()
-    return _rate_from(arrivals, skip=min(200, ticks // 5))
+    cores = (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if cpu0 is not None else float("nan")
+    return _rate_from(arrivals, skip=skip), cores
 
 
 def realtime_stats(rate: float, seconds: float, tmp: Path) -> dict[str, float]:
@@ -413,10 +435,16 @@ def main() -> int:
     if "cost" not in skip:
         row = realtime_row(tmp, 100.0, seconds=10.0)
         lock = up_json(tmp, "--duration", "1")
+        paced = {path: raw_chain(6, 1200, path, pace=100.0) for path in ("direct", "fifo")}
         print(f"\n## Cost, load {os.getloadavg()[0]:.1f}")
         print(
             f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)"
         )
+        for path, (r, cores) in paced.items():
+            print(
+                f"  floor: the raw chain ({path} path, no control code) paced at 100 ticks/s ({r:.0f} reached): "
+                f"{100 * cores:.0f} % of one core"
+            )
         print(
             f"start-up to the first tick (lockstep, from starting the processes): {lock['run']['startup_s']:.2f} s (target <= 5 s)"
         )

@@ -5,7 +5,7 @@ a Phalanx lockstep run, with no control code (no validation, no step, no telemet
     agent i   --estimate/i--> netem (waits for all)  --net/i--> agent i, --netem/topology-->
     leader    --leader/0-->   netem;   leader advances on netem/topology
 
-``python bench/raw_chain.py ROLE --n N --run RUN --connect EP [--id I] [--ticks T] [--path P]``;
+``python bench/raw_chain.py ROLE --n N --run RUN --connect EP [--id I] [--ticks T] [--path P] [--pace HZ]``;
 the bench starts one process per role and agent, like `phalanx up`. ``--path`` is how a process
 receives (the message path under test, everything else equal):
 
@@ -40,6 +40,7 @@ def main() -> int:
     p.add_argument("--connect", required=True)
     p.add_argument("--ticks", type=int, default=2000)
     p.add_argument("--path", choices=["old", "direct", "fifo"], default="old")
+    p.add_argument("--pace", type=float, default=0.0, help="leader: at most this many ticks/s (0: as fast as it goes)")
     a = p.parse_args()
 
     def stop(*_):
@@ -177,7 +178,10 @@ def main() -> int:
                     ptop.put(orjson.dumps({"tick": k}))
                     k += 1
         else:
+            t0 = time.perf_counter()
             for k in range(a.ticks):
+                if a.pace > 0 and (wait := t0 + k / a.pace - time.perf_counter()) > 0:
+                    time.sleep(wait)
                 pl.put(orjson.dumps({"tick": k, "x": [1.0, -1.0]}))
                 while True:
                     key, v = q.get()
