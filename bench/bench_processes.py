@@ -103,6 +103,8 @@ def raw_chain(n_agents: int, ticks: int, path: str = "old", pace: float = 0.0) -
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("open/return_conditions/declares", "false")
     cfg.insert_json5("listen/endpoints", json.dumps([ep]))
+    for key, value in json.loads(os.environ.get("RAW_ZENOH_SET", "{}")).items():  # as raw_chain.py
+        cfg.insert_json5(key, json.dumps(value))
     arrivals: list[tuple[int, float]] = []
     procs = []
     with zenoh.open(cfg) as s:
@@ -126,11 +128,14 @@ def raw_chain(n_agents: int, ticks: int, path: str = "old", pace: float = 0.0) -
                 if any(p.poll() not in (None, 0) for p in procs):
                     print("raw chain: a process failed", file=sys.stderr)
                     break
-                if cpu0 is None and arrivals and arrivals[-1][0] >= skip:
-                    cpu0 = (time.perf_counter(), sum(_cpu_s(p.pid) for p in procs))
-                if cpu0 is not None and arrivals and arrivals[-1][0] >= ticks - 10:
-                    cpu1 = (time.perf_counter(), sum(_cpu_s(p.pid) for p in procs))
-                time.sleep(0.05)
+                if arrivals and arrivals[-1][0] >= skip and all(p.poll() is None for p in procs):
+                    try:  # the CPU from the skip-th tick to the last sample taken while all live
+                        sample = (time.perf_counter(), sum(_cpu_s(p.pid) for p in procs))
+                    except (FileNotFoundError, ProcessLookupError):
+                        pass
+                    else:
+                        cpu0, cpu1 = cpu0 or sample, sample
+                time.sleep(0.02)
         finally:
             for p in procs:
                 if p.poll() is None:
@@ -142,7 +147,7 @@ def raw_chain(n_agents: int, ticks: int, path: str = "old", pace: float = 0.0) -
                     p.kill()
             sub.undeclare()
             token.undeclare()
-    cores = (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if cpu0 is not None else float("nan")
+    cores = (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if cpu0 is not None and cpu1[0] > cpu0[0] else float("nan")
     return _rate_from(arrivals, skip=skip), cores
 
 

@@ -53,6 +53,8 @@ def main() -> int:
     cfg.insert_json5("open/return_conditions/declares", "false")
     cfg.insert_json5("connect/endpoints", json.dumps([a.connect]))
     cfg.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    for key, value in json.loads(os.environ.get("RAW_ZENOH_SET", "{}")).items():  # experiments
+        cfg.insert_json5(key, json.dumps(value))
     zenoh.init_log_from_env_or("error")
     root = f"raw/{a.run}"
     q: queue.Queue | queue.SimpleQueue = queue.Queue() if a.path == "old" else queue.SimpleQueue()
