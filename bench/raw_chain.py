@@ -7,7 +7,12 @@ a Phalanx lockstep run, with no control code (no validation, no step, no telemet
 
 ``python bench/raw_chain.py ROLE --n N --run RUN --connect EP [--id I] [--ticks T] [--path P] [--pace HZ]``;
 the bench starts one process per role and agent, like `phalanx up`. ``--path`` is how a process
-receives (the message path under test, everything else equal):
+receives (the message path under test, everything else equal). ``--pace HZ`` has the leader start
+tick k no earlier than k / HZ after its first: the chain at a realtime rate, whose CPU is the floor
+of a realtime swarm's at that rate. ``RAW_ZENOH_SET='{"key": value, ...}'`` inserts Zenoh config
+keys into every session of the chain, the bench's own included (for experiments: e.g.
+``{"transport/unicast/lowlatency": true, "transport/unicast/qos/enabled": false}`` measured no
+gain, 0.93x the lockstep ticks/s at the same paced CPU, three pairs on 2 cores):
 
 - ``old``: a Python callback per subscription, each run on a Python thread of its own by
   zenoh-python (``indirect=True``, the default), into a ``queue.Queue`` (Phalanx before issue 12);
