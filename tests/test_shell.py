@@ -304,6 +304,37 @@ def test_rate_auto_runs_2x_below_the_share_of_the_probe_realtime_sustains():
     assert [auto_rate(p) for p in (0.0, -5.0, float("nan"), float("inf"))] == [10, 10, 10, 10]
 
 
+def test_the_overrun_alarm_wants_more_than_one_late_tick_and_5_percent_of_the_window(monkeypatch):
+    from phalanx.shell import clock
+
+    now = [1000.0]
+    monkeypatch.setattr(clock.time, "time", lambda: now[0])
+    dt = 1 / 30  # the window (0.5 s) holds 15 ticks
+
+    def run(pattern: str) -> list[bool]:
+        load, seen = clock.Load(dt), []
+        for c in "." * 45 + pattern:  # 1.5 s on time: past the warm-up
+            now[0] += dt
+            load.tick(c == "x")
+            seen.append(load.overrun)
+        return seen[45:]
+
+    assert not any(run("." * 7 + "x" + "." * 20))  # one late tick: a hiccup (6.7 % of the window)
+    assert any(run("." * 7 + "xx" + "." * 20))  # two in half a second at 30 Hz: an overrun
+    assert not run("." * 7 + "xx" + "." * 20)[-1]  # and it clears once they leave the window
+    assert all(run("x" * 30)[2:])  # overload: on from the second miss
+    now[0] = 2000.0
+    load = clock.Load(1e-3)  # 1 kHz: the window holds 500 ticks, the alarm needs > 25 misses
+    for i in range(2000):
+        now[0] += 1e-3
+        load.tick(i >= 1500 and i % 20 == 0)  # 5 %: not more than 5 %
+    assert not load.overrun
+    for _ in range(30):
+        now[0] += 1e-3
+        load.tick(True)
+    assert load.overrun
+
+
 # --------------------------------------------------------------------------------------------
 # Layers
 

@@ -138,11 +138,13 @@ class Load:
 
     @property
     def overrun(self) -> bool:
-        """More than 5 % of the ticks of the last window missed their deadline (after the first
-        second: a run's totals count every tick, the alarm does not sound for its start-up)."""
+        """More than 5 % of the ticks of the last window, and more than one, missed their deadline
+        (after the first second: a run's totals count every tick, the alarm does not sound for its
+        start-up). One late tick is not an overrun: at 30 Hz the window holds 15 ticks, and a
+        single late finish (a scheduling hiccup of a few ms) made 6.7 % and sounded the alarm."""
         if self._t0 is None or time.time() - self._t0 < WARMUP_S:
             return False
-        return self._n >= 5 and self._miss > OVERRUN_MISS_RATIO * self._n
+        return self._n >= 5 and self._miss > max(1.0, OVERRUN_MISS_RATIO * self._n)
 
     def report(self) -> LoadReport:
         """The load now; CPU per computed tick (all threads) is averaged since the previous report
