@@ -34,7 +34,7 @@ RUN set -e; \
     python3 -m venv /opt/venv; \
     python -c 'import tomllib; print("\n".join(tomllib.load(open("/src/pyproject.toml","rb"))["project"]["dependencies"]))' \
         > /tmp/requirements.txt; \
-    pip install --quiet "setuptools>=64" wheel -r /tmp/requirements.txt; \
+    pip install --quiet "setuptools>=77" wheel -r /tmp/requirements.txt; \
     rm -f /tmp/requirements.txt /tmp/build-ca.pem; \
     rm -rf /root/.cache
 
