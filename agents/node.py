@@ -255,7 +255,7 @@ class Loop:
         self.epoch = epoch
         self.sent_at: dict[int, float] = {}
         self.ahead = max(60, int(round(0.5 / dt)))
-        wait_s = 0.8 * dt  # how long a tick waits for its own y^c(k) and delivery(k)
+        wait_s = s.input_wait * dt  # how long a tick waits for its own y^c(k) and delivery(k)
         self.was_fallback = False
         k = ticker.current()
         estimate_sent = -1

@@ -84,6 +84,11 @@ def test_every_setting_of_every_role_is_in_its_help_with_its_environment_variabl
 def test_bad_values_are_one_line_naming_flag_and_variable(tmp_path):
     with pytest.raises(SettingsError, match=r"^--rate must be a positive number, got -1.0 \(or env PHALANX_RATE\)$"):
         parse(AgentSettings, ["x", "--id", "1", "--rate", "-1"])
+    with pytest.raises(
+        SettingsError, match=r"^--input-wait Input should be less than 1 \(or env PHALANX_INPUT_WAIT\)$"
+    ):
+        parse(AgentSettings, ["x", "--id", "1", "--input-wait", "1.5"])
+    assert parse(AgentSettings, ["x", "--id", "1", "--input-wait", "0.6"]).input_wait == 0.6
     with pytest.raises(SettingsError, match=r"--run .*must be non-empty and contain none of"):
         parse(AgentSettings, ["x", "--id", "1", "--run", "a/b"])
     bad = tmp_path / "c.yaml"

@@ -423,6 +423,13 @@ class AgentSettings(NodeSettings):
         "realtime: on a tick without a fresh y^c, hold the newest innovation "
         "(y^c(j) − ŷ(j)) for up to 20 ms instead of predicting only",
     )
+    input_wait: float = setting(
+        0.8,
+        "realtime: how long a tick waits for its y^c(k) and its neighbours' delivery, as a share of "
+        "the period (0..1; the rest is for the step and the sends)",
+        gt=0.0,
+        lt=1.0,
+    )
 
 
 class LeaderSettings(NodeSettings):
