@@ -16,7 +16,7 @@ Publishes
 The loop: inputs of tick k → :class:`agents.logic.AgentLogic` (the control law of ``phalanx
 simulate``) → ζ(k + 1) at once, telemetry on the grid. Lockstep waits for y^c(k) and delivery(k)
 (re-publishing every 50 ms, timing out on a silent or dead process). Realtime ticks on the wall
-clock: it samples its sensor at t_k, waits up to 0.8 dt for y^c(k) and delivery(k), and lets
+clock: it samples its sensor at t_k, waits up to ``--input-wait`` (0.8) dt for y^c(k) and delivery(k), and lets
 :class:`phalanx.core.policy.InputPolicy` decide what it then uses; a backlog is read newest-first
 (older messages are superseded, never replayed), and an agent that fell behind steps the ticks it
 missed without waiting (its plant keeps the wall clock's time) and counts them as misses.
