@@ -4,5 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# --rate auto: a short lockstep probe of the swarm decides, at half the tick rate this machine sustains today
+# --rate auto: a short lockstep probe of the swarm decides: 0.15 of the lockstep tick rate this machine
+# sustains today (realtime keeps its deadlines up to ~0.3 of it; 2x headroom)
 exec .venv/bin/phalanx up paper-case1 --mode realtime --rate auto "$@"
