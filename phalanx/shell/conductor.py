@@ -21,10 +21,10 @@ from phalanx.shell.context import PROBE_TICKS, probe_run
 from phalanx.shell.node import CountedPublisher, Node
 
 # Realtime keeps its deadlines (< 1 % misses) up to about this share of the lockstep tick rate of
-# the same processes: lockstep waits for every message, a realtime agent must have them within 0.8
-# of a period and finish its tick before the next, scheduling delays included. Measured with
-# bench/bench_processes.py (its realtime rate table, 2 cores): 0.23-0.29 (70 Hz sustained, 100 Hz
-# missed 7-8 %; probe 300 ticks/s quiet, 241 with a CPU hog), 0.37 on an earlier day.
+# the same processes: lockstep waits for every message, a realtime agent must have them within
+# --input-wait (0.8) of a period and finish its tick before the next, scheduling delays included.
+# Measured with bench/bench_processes.py (its realtime rate table, 2 cores): 0.23 quiet (70 Hz
+# sustained, probe 301 ticks/s), 0.19 and 0.29 with a CPU hog on two days, 0.37 on an earlier day.
 REALTIME_SHARE = 0.3
 HEADROOM = 2.0  # and --rate auto stays this far below that: the machine's load changes under a run
 

@@ -42,7 +42,7 @@ from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.sampled import max_stable_dt
 from phalanx.shell.clock import Epoch
-from phalanx.shell.conductor import Conductor
+from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE, Conductor
 from phalanx.shell.context import SwarmContext
 from phalanx.shell.node import Node, env_for_children
 from phalanx.shell.settings import (
@@ -440,7 +440,8 @@ class Supervisor:
                     self.p.ctx = self.p.ctx.at_rate(self.auto["rate_hz"])
                     print(
                         f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
-                        f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz (0.15 of it: 2x headroom)",
+                        f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz "
+                        f"({REALTIME_SHARE / HEADROOM:g} of it: {HEADROOM:g}x headroom)",
                         file=sys.stderr,
                         flush=True,
                     )
