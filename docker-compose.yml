@@ -7,7 +7,7 @@
 # Every service runs the same image and differs only in command/environment. Docker networks have no
 # multicast, so every process is a Zenoh client of the `zenoh` router service (tcp/zenoh:7447), which
 # also starts the realtime run (the part `phalanx up` plays outside compose): once every process of
-# the scenario is alive it times their short lockstep probe, picks half its tick rate
+# the scenario is alive it times their short lockstep probe, picks 0.15 of its tick rate
 # (PHALANX_RATE=auto, the default: a rate this machine sustains today) and publishes the epoch.
 # Knobs (environment or .env): PHALANX_SCENARIO, PHALANX_RUN, PHALANX_MODE, PHALANX_RATE (Hz or auto),
 # PHALANX_EPOCH, PHALANX_ZENOH_MODE, PHALANX_TOKEN, PHALANX_DASHBOARD_PORT,
