@@ -43,6 +43,23 @@ def synthetic(ticks: int, agents=IDS, leaders=(0,)):
             yield wire.key(RUN, *suffix.split("/")), wire.encode(m), T0 + k * 1_000_000, m
 
 
+def telemetry(agent: int, tick: int, t: float, y=(0.0, 0.0)) -> wire.TelemetryMsg:
+    """A resilient agent's telemetry with zero estimates: what the tap needs of a tick."""
+    return wire.TelemetryMsg(
+        agent=agent,
+        tick=tick,
+        t=t,
+        method="resilient",
+        y=list(y),
+        yh=[0.0, 0.0],
+        zeta=[0.0, 0.0],
+        xhat=[],
+        ya_hat=[0.0, 0.0],
+        eps_hat=[],
+        u=[],
+    )
+
+
 def feed_all(tap, items):
     outs = []
     for topic, payload, ns, _m in items:
@@ -185,21 +202,7 @@ def test_a_missing_follower_does_not_stall_the_scene(case1):
     tap = fx.FoxgloveTap(RUN, fx.Shape.of(case1, dt=DT))
     items = [it for it in synthetic(101) if not it[0].endswith("telemetry/4")]
     assert not [o for o in feed_all(tap, items) if o.topic == fx.metrics_topic(RUN)]  # 0.1 s: still waiting
-    later = wire.encode(
-        wire.TelemetryMsg(
-            agent=1,
-            tick=110,
-            t=0.11,
-            method="resilient",
-            y=[0, 0],
-            yh=[0, 0],
-            zeta=[0, 0],
-            xhat=[],
-            ya_hat=[0, 0],
-            eps_hat=[],
-            u=[],
-        )
-    )
+    later = wire.encode(telemetry(1, 110, 0.11))
     outs = tap.feed(wire.telemetry_key(RUN, 1), later, T0 + fx.LATE_NS + 2 * 10**8)  # agent 4: over 2 s late
     rows = [orjson.loads(o.data) for o in outs if o.topic == fx.metrics_topic(RUN)]
     assert [r["tick"] for r in rows] == list(range(0, 101, 10))
@@ -339,21 +342,7 @@ def test_bad_messages_are_logged_at_most_once_a_second_per_key(case1):
     out += tap.feed(key, b"{}", T0 + 1_500_000_000)
     out += tap.feed(
         wire.telemetry_key(RUN, 9),
-        wire.encode(
-            wire.TelemetryMsg(
-                agent=9,
-                tick=0,
-                t=0.0,
-                method="resilient",
-                y=[0, 0],
-                yh=[0, 0],
-                zeta=[0, 0],
-                xhat=[],
-                ya_hat=[0, 0],
-                eps_hat=[],
-                u=[],
-            )
-        ),
+        wire.encode(telemetry(9, 0, 0.0)),
         T0,
     )
     logs = [validate(o, tap)["message"] for o in out]
@@ -375,19 +364,7 @@ def test_several_leaders_draw_their_hull():
         tap.feed(wire.leader_key(RUN, k), wire.encode(m), T0)
     outs = []
     for i in sc.follower_ids:
-        m = wire.TelemetryMsg(
-            agent=i,
-            tick=0,
-            t=0.0,
-            method="resilient",
-            y=[1.0, 1.0],
-            yh=[0.0, 0.0],
-            zeta=[0.0, 0.0],
-            xhat=[],
-            ya_hat=[0.0, 0.0],
-            eps_hat=[],
-            u=[],
-        )
+        m = telemetry(i, 0, 0.0, y=(1.0, 1.0))
         outs += tap.feed(wire.telemetry_key(RUN, i), wire.encode(m), T0)
     scene = validate(next(o for o in outs if o.topic == fx.scene_topic(RUN)), tap)
     hull = next(e for e in scene["entities"] if e["id"] == "hull")
