@@ -4,12 +4,15 @@
    (bench/raw_chain.py: the same processes and messages per tick, no control code), for each way
    of receiving: ``old`` (a Python thread per subscription, zenoh-python's default, Phalanx before
    issue 12), ``direct`` (on Zenoh's receive thread: Phalanx now), ``fifo`` (a Rust FIFO read with
-   recv()); each measured twice, interleaved.
+   recv()); and the same chain in Rust (native/rawchain, no Python at all: the machine's physical
+   floor), flat out and its CPU paced at 100 ticks/s beside the Python chain's; each measured
+   twice, interleaved. The Rust rows need ``scripts/setup.sh --native`` (else they say so).
 2. realtime: `phalanx up` at each rate for 20 s: the worst agent's miss ratio, latencies, E(20)
    against `phalanx simulate --dt 1/rate`; the sustained rate (the highest with < 1 % misses per
    agent and E(20) within 5 %) against the raw chain; and what --rate auto picks.
 3. cost: the swarm's CPU at 100 Hz (every process, /proc), start-up to the first tick.
-4. scale: lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario).
+4. scale: lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario), beside
+   the Python (``direct`` path) and the Rust raw chains at the same sizes.
 5. profile (--profile): py-spy of every process of a 100 Hz run, the top functions (GIL held).
 
     python bench/bench_processes.py [--quick] [--skip floor,realtime,cost,scale] [--profile]
@@ -84,15 +87,47 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def raw_rate(n_agents: int, ticks: int, path: str = "old") -> float:
-    """Lockstep ticks/s of the raw chain (bench/raw_chain.py) receiving by ``path``."""
-    return raw_chain(n_agents, ticks, path)[0]
+NOT_BUILT = "not built: run scripts/setup.sh --native"
 
 
-def raw_chain(n_agents: int, ticks: int, path: str = "old", pace: float = 0.0) -> tuple[float, float]:
+def rawchain_binary() -> Path | None:
+    """The Rust raw chain's binary (native/rawchain, built by ``scripts/setup.sh --native`` or
+    native/ci.sh), or None. Looked for in cargo's target dir: ``$PHALANX_CARGO_TARGET_DIR``, then
+    ``$CARGO_TARGET_DIR``, then the clone's ``native/target``, then native/ci.sh's default
+    ``~/.cache/phalanx-cargo-target``; the first that holds ``release/phalanx-rawchain`` wins."""
+    dirs = [os.environ.get("PHALANX_CARGO_TARGET_DIR"), os.environ.get("CARGO_TARGET_DIR")]
+    dirs += [str(ROOT / "native" / "target"), str(Path.home() / ".cache" / "phalanx-cargo-target")]
+    for d in dirs:
+        if d and (exe := Path(d) / "release" / "phalanx-rawchain").is_file() and os.access(exe, os.X_OK):
+            return exe
+    return None
+
+
+def raw_rate(n_agents: int, ticks: int, path: str = "old", impl: str = "python") -> float:
+    """Lockstep ticks/s of the raw chain (bench/raw_chain.py receiving by ``path``, or the Rust one)."""
+    return raw_chain(n_agents, ticks, path, impl=impl)[0]
+
+
+def raw_chain(
+    n_agents: int, ticks: int, path: str = "old", pace: float = 0.0, impl: str = "python"
+) -> tuple[float, float]:
     """Run the raw chain: (its ticks/s, the CPU of all its processes in cores over the measured
-    ticks). ``pace`` > 0 paces the leader at that many ticks/s."""
+    ticks). ``pace`` > 0 paces the leader at that many ticks/s. ``impl`` is ``"python"``
+    (bench/raw_chain.py, receiving by ``path``) or ``"rust"`` (native/rawchain's binary, one
+    receive path; :func:`rawchain_binary`, FileNotFoundError if it is not built)."""
     from procs import free_port
+
+    if impl == "rust":
+        exe = rawchain_binary()
+        if exe is None:
+            raise FileNotFoundError(f"the Rust raw chain is {NOT_BUILT}")
+        base = [str(exe)]
+        common_path: list[str] = []
+    elif impl == "python":
+        base = [sys.executable, str(ROOT / "bench" / "raw_chain.py")]
+        common_path = ["--path", path]
+    else:
+        raise ValueError(f"raw chain: unknown implementation {impl!r} (python or rust)")
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -112,8 +147,7 @@ def raw_chain(n_agents: int, ticks: int, path: str = "old", pace: float = 0.0) -
             f"raw/{run}/topology", lambda smp: arrivals.append((_tick(smp.payload.to_bytes()), time.perf_counter()))
         )
         token = s.liveliness().declare_token(f"raw/{run}/alive/bench/0")
-        base = [sys.executable, str(ROOT / "bench" / "raw_chain.py")]
-        common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks), "--path", path]
+        common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks), *common_path]
         common += ["--pace", str(pace)]
         skip = min(200, ticks // 5)
         cpu0: tuple[float, float] | None = None
@@ -161,15 +195,14 @@ def realtime_stats(rate: float, seconds: float, tmp: Path) -> dict[str, float]:
         time.sleep(seconds)
         # the statuses carry totals since the start: take two snapshots and difference them
         time.sleep(1.2)
-        st = [h.status.get(f"agent/{i}") for i in range(1, 7)]
-        st = [m for m in st if m is not None]
+        st = [m for m in (h.status.get(f"agent/{i}") for i in range(1, 7)) if m is not None]
         out: dict[str, float] = {}
         misses = sum(m.stats.get("deadline_misses", 0) for m in st)
         ticks = sum(m.stats.get("ticks", 0) for m in st)
         out["miss_ratio"] = misses / ticks if ticks else float("nan")
         for name in ("sensor_to_controller", "neighbour"):
             for q in ("p50", "p99"):
-                vals = [m.stats.get(f"{name}_{q}_ms") for m in st if f"{name}_{q}_ms" in m.stats]
+                vals = [m.stats[f"{name}_{q}_ms"] for m in st if f"{name}_{q}_ms" in m.stats]
                 out[f"{name}_{q}"] = float(np.median(vals)) if vals else float("nan")
         n = h.status.get("netem/0")
         out["netem_miss_ratio"] = (
@@ -378,13 +411,22 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="phalanx-bench-"))
     print(f"# Phalanx processes benchmark ({os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})", flush=True)
     raw_new = float("nan")
+    rust = rawchain_binary() is not None  # the Rust raw chain's rows, or NOT_BUILT in their place
+    paced_ticks = 600 if a.quick else 1200
     if "floor" not in skip:
-        runs = {"old": [], "direct": [], "fifo": [], "phalanx": []}
+        runs: dict[str, list[float]] = {"old": [], "direct": [], "fifo": [], "rust": [], "phalanx": []}
+        paced_cpu: dict[str, list[float]] = {"direct": [], "rust": []}
         for _ in range(2):
             for path in ("old", "direct", "fifo"):
                 runs[path].append(raw_rate(6, ticks, path))
+            if rust:
+                runs["rust"].append(raw_rate(6, ticks, impl="rust"))
             runs["phalanx"].append(lockstep_rate("paper-case1", 6, ticks, tmp))
-        m = {k: float(np.mean(v)) for k, v in runs.items()}
+        for _ in range(2):  # the CPU floor at a realtime rate, Python and Rust side by side
+            paced_cpu["direct"].append(raw_chain(6, paced_ticks, "direct", pace=100.0)[1])
+            if rust:
+                paced_cpu["rust"].append(raw_chain(6, paced_ticks, pace=100.0, impl="rust")[1])
+        m = {k: float(np.mean(v)) if v else float("nan") for k, v in runs.items()}
         raw_new = m["direct"]
         print(f"\n## Lockstep, Case 1 (6 agents, leader, netem, adversary), load {os.getloadavg()[0]:.1f}")
         print("| path | ticks/s (two runs) | mean |\n|---|---|---|")
@@ -392,14 +434,34 @@ def main() -> int:
             ("old", "raw chain, old path (a Python thread per subscription)"),
             ("direct", "raw chain, new path (callbacks on Zenoh's receive thread)"),
             ("fifo", "raw chain, Rust FIFO + recv()"),
+            ("rust", "raw chain in Rust (native/rawchain: the machine's floor)"),
             ("phalanx", "Phalanx lockstep (new path)"),
         ):
-            print(f"| {label} | {' / '.join(f'{x:.0f}' for x in runs[k])} | {m[k]:.0f} |")
+            if runs[k]:
+                print(f"| {label} | {' / '.join(f'{x:.0f}' for x in runs[k])} | {m[k]:.0f} |")
+            else:
+                print(f"| {label} | {NOT_BUILT} | |")
         print(
             f"\nnew raw / old raw = {m['direct'] / m['old']:.2f} (target >= 2); "
-            f"Phalanx / its raw chain = {m['phalanx'] / m['direct']:.2f} (target >= 0.7)",
+            f"Phalanx / its raw chain = {m['phalanx'] / m['direct']:.2f} (target >= 0.7)"
+            + (
+                f"; Rust raw / Python raw (new path) = {m['rust'] / m['direct']:.2f}, "
+                f"Phalanx / Rust raw = {m['phalanx'] / m['rust']:.2f}"
+                if rust
+                else ""
+            ),
             flush=True,
         )
+        print("\n| raw chain paced at 100 ticks/s | CPU of all its processes, cores (two runs) | mean |\n|---|---|---|")
+        for k, label in (("direct", "Python, new path"), ("rust", "Rust")):
+            if paced_cpu[k]:
+                mean = float(np.mean(paced_cpu[k]))
+                print(f"| {label} | {' / '.join(f'{x:.2f}' for x in paced_cpu[k])} | {mean:.2f} |")
+            else:
+                print(f"| {label} | {NOT_BUILT} | |")
+        if rust:
+            ratio = float(np.mean(paced_cpu["direct"])) / float(np.mean(paced_cpu["rust"]))
+            print(f"\nPython raw / Rust raw CPU at 100 ticks/s = {ratio:.2f}", flush=True)
     if "realtime" not in skip:
         rates = [float(x) for x in a.rates.split(",") if x] if not a.quick else [100.0, 200.0]
         print(
@@ -412,7 +474,8 @@ def main() -> int:
         sustained, probe = 0.0, float("nan")
         hog = _hog() if a.hog else None
         try:
-            rows = [(r, realtime_row(tmp, r)) for r in ["auto", *rates]]
+            targets: list[float | str] = ["auto", *rates]
+            rows = [(r, realtime_row(tmp, r)) for r in targets]
         finally:
             if hog is not None:
                 hog.kill()
@@ -441,6 +504,7 @@ def main() -> int:
         row = realtime_row(tmp, 100.0, seconds=10.0)
         lock = up_json(tmp, "--duration", "1")
         paced = {path: raw_chain(6, 1200, path, pace=100.0) for path in ("direct", "fifo")}
+        paced_rust = raw_chain(6, 1200, pace=100.0, impl="rust") if rust else None
         print(f"\n## Cost, load {os.getloadavg()[0]:.1f}")
         print(
             f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)"
@@ -450,6 +514,14 @@ def main() -> int:
                 f"  floor: the raw chain ({path} path, no control code) paced at 100 ticks/s ({r:.0f} reached): "
                 f"{100 * cores:.0f} % of one core"
             )
+        if paced_rust is not None:
+            r, cores = paced_rust
+            print(
+                f"  floor: the Rust raw chain (native/rawchain) paced at 100 ticks/s ({r:.0f} reached): "
+                f"{100 * cores:.0f} % of one core"
+            )
+        else:
+            print(f"  floor: the Rust raw chain paced at 100 ticks/s: {NOT_BUILT}")
         print(
             f"start-up to the first tick (lockstep, from starting the processes): {lock['run']['startup_s']:.2f} s (target <= 5 s)"
         )
@@ -457,14 +529,20 @@ def main() -> int:
         from phalanx.core.generate import random_scenario
 
         print("\n## Lockstep scale (random heterogeneous swarms, phalanx.core.generate)")
-        print(f"{'agents':>7} {'processes':>10} {'ticks/s':>10}")
+        print("ticks/s of Phalanx, of the Python raw chain (new path) and of the Rust raw chain at the same sizes;")
+        print("agent-ticks/s = agents x Phalanx's ticks/s")
+        print(f"{'agents':>7} {'processes':>10} {'ticks/s':>10} {'raw py':>10} {'raw rust':>10} {'agent-ticks/s':>14}")
         for n in [int(x) for x in a.sizes.split(",") if x]:
             sc = random_scenario(n, seed=1)
             f = tmp / f"swarm{n}.json"
             f.write_text(json.dumps(sc.model_dump(mode="json")))
             t = max(600, ticks // max(1, n // 6))
             rate = lockstep_rate(str(f), n, t, tmp)
-            print(f"{n:>7} {n + 3:>10} {rate:>10.0f}", flush=True)
+            raw_py = raw_rate(n, t, "direct")
+            raw_rust = f"{raw_rate(n, t, impl='rust'):>10.0f}" if rust else f"{'not built':>10}"
+            print(f"{n:>7} {n + 3:>10} {rate:>10.0f} {raw_py:>10.0f} {raw_rust} {n * rate:>14.0f}", flush=True)
+        if not rust:
+            print(f"raw rust: {NOT_BUILT}")
     if a.profile:
         print(
             f"\n## Profile of a 100 Hz run (6 s: /proc per thread, py-spy --gil at 500 Hz), load {os.getloadavg()[0]:.1f}"
