@@ -44,6 +44,24 @@ def narrator(tag: str, module: str):
     return say, skip
 
 
+# How long a test waits for a condition of a run before it fails: what a machine several times
+# slower than a quiet one still meets (a condition that holds never waits this long).
+PATIENCE_S = 60.0
+
+
+def wait_for(cond, timeout_s: float = PATIENCE_S, what: str = "a condition", every_s: float = 0.05):
+    """Poll ``cond()`` until it returns something truthy (returned) or ``timeout_s`` passes (an
+    AssertionError naming ``what``). Tests wait for behaviour this way, never for a fixed time."""
+    end = time.monotonic() + timeout_s
+    while True:
+        v = cond()
+        if v:
+            return v
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out ({timeout_s:g} s) waiting for {what}")
+        time.sleep(every_s)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

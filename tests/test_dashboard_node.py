@@ -132,7 +132,11 @@ def test_dashboard_process_follows_the_run_and_stops_cleanly(fake, tmp_path, sig
                     if len(frames) == 3:
                         break
         assert frames[-1]["tick"] > frames[0]["tick"] and frames[-1]["agents"]["ids"] == [1, 2, 3, 4, 5, 6]
-        assert hb.exists() and time.time() - hb.stat().st_mtime < 5
+        # the heartbeat is kept: rewritten while the process runs (judged by it changing, not by its age
+        # against the wall clock, which a stalled machine stretches)
+        assert hb.exists()
+        first = hb.stat().st_mtime_ns
+        _wait(lambda: hb.stat().st_mtime_ns != first, 60.0)
         # stop with a stream client still connected: it must not hold the process
         holder = threading.Thread(target=lambda: _hold_stream(url), daemon=True)
         holder.start()

@@ -88,6 +88,10 @@ class Swarm:
     def state(self) -> dict:
         return self.http.get("/api/state").json()
 
+    def wait_until_t(self, t: float, timeout_s: float = 300) -> dict:
+        """Until the run's own time reaches t (the wall clock only bounds the wait)."""
+        return self.wait_running(t, timeout_s)
+
     def close(self) -> int:
         self.http.close()
         if self.proc.poll() is None:
@@ -106,12 +110,18 @@ def _agent(st: dict, i: int) -> dict:
 
 
 def _ramp_episode(sw: Swarm, duration_s: float = 4.0) -> dict:
-    """Clear the scenario's attacks, let E settle, ramp agent 2 for duration_s, watch."""
+    """Clear the scenario's attacks, let E settle, ramp agent 2 for duration_s, watch.
+
+    Every wait is in the run's own time (``t`` of /api/state), so a slow machine (a lower --rate
+    auto, late ticks) sees the same episode; the wall clock only bounds how long a test may wait."""
     sw.wait_running(0.5)
     assert sw.http.delete("/api/attacks", headers=AUTH).status_code == 200
-    end = time.monotonic() + 20.0  # let E settle without attacks (slowly under the standard method)
-    time.sleep(2.0)
-    while time.monotonic() < end and (sw.state()["E"] or 0.0) > 0.3:
+    t_clear = sw.state()["t"]
+    # let E settle without attacks (slowly under the standard method): at least 2 s and at most 20 s
+    # of run time
+    sw.wait_until_t(t_clear + 2.0)
+    deadline = time.monotonic() + 300
+    while (st := sw.state())["t"] < t_clear + 20.0 and (st["E"] or 0.0) > 0.3 and time.monotonic() < deadline:
         time.sleep(0.5)
     before = sw.state()
     r = sw.http.post(
@@ -124,11 +134,15 @@ def _ramp_episode(sw: Swarm, duration_s: float = 4.0) -> dict:
     listed = sw.http.get("/api/attacks").json()
     assert any(a["id"] == ident for a in listed["attacks"]), listed
     samples = []
-    end = time.monotonic() + duration_s + 3.0
-    while time.monotonic() < end:
+    t_end = before["t"] + duration_s + 3.0
+    deadline = time.monotonic() + 300
+    while True:
         st = sw.state()
         a2 = _agent(st, 2)
         samples.append((st["t"], st["E"], a2["ya"], a2["ya_hat"], a2["attacked"]))
+        if st["t"] >= t_end:
+            break
+        assert time.monotonic() < deadline, f"the run did not reach t = {t_end:g} s in 300 s (at {st['t']})"
         time.sleep(0.2)
     after = sw.http.get("/api/attacks").json()
     series = sw.http.get(
@@ -187,39 +201,50 @@ def test_ramp_by_rest_is_injected_tracked_and_expires_resilient(resilient):
 
 
 def test_forced_topology_loss_and_resume(resilient):
+    """Counters are judged by what netem itself reports (its slots, its counters), never by how many
+    slots a second of wall clock holds: every wait is for a condition, with a deadline a machine
+    several times slower than this one meets."""
     sw = resilient
     sw.wait_running(0.5)
 
     def net() -> dict:
         return sw.http.get("/api/network").json()
 
+    def topo() -> dict:
+        return net()["topology"]
+
+    def wait_for(what: str, cond, timeout_s: float = 60.0) -> dict:
+        end = time.monotonic() + timeout_s
+        while True:
+            tp = topo()
+            if cond(tp):
+                return tp
+            assert time.monotonic() < end, f"timed out ({timeout_s:g} s) waiting for {what}: {tp}"
+            time.sleep(0.2)
+
     assert sw.http.post("/api/network", json={"topology": "G2"}, headers=AUTH).status_code == 200
-    time.sleep(1.0)
-    n1 = net()
-    time.sleep(1.0)
+    tp1 = wait_for("netem to publish G2 forced", lambda tp: tp["name"] == "G2" and tp["mode"] == "forced")
     n2 = net()
-    tp1, tp2 = n1["topology"], n2["topology"]
-    assert tp2["name"] == "G2" and tp2["mode"] == "forced"
     assert n2["netem"] is not None and n2["netem"]["forced"] == "G2"
-    assert sorted((int(e[0]), int(e[1])) for e in tp2["edges"]) == [(0, 1), (1, 2)]
+    assert sorted((int(e[0]), int(e[1])) for e in tp1["edges"]) == [(0, 1), (1, 2)]
     # netem's per-edge counters: G2's links deliver, G1-only links deliver nothing while forced
-    assert tp2["delivered"]["0->1"] > tp1["delivered"]["0->1"] + 20
+    tp2 = wait_for("50 more deliveries on 0->1 under G2", lambda tp: tp["delivered"]["0->1"] >= tp1["delivered"]["0->1"] + 50)
+    assert tp2["mode"] == "forced" and tp2["tick"] > tp1["tick"]
     assert tp2["delivered"]["1->3"] == tp1["delivered"]["1->3"]
-    # loss on every link: the active links' drop counters grow
+    # loss on every link: the active links' drop counters grow, their deliveries stop
     assert sw.http.post("/api/network", json={"loss": {"edges": "all", "p": 1.0}}, headers=AUTH).status_code == 200
-    time.sleep(1.0)
-    tp3 = net()["topology"]
-    time.sleep(1.0)
-    tp4 = net()["topology"]
-    assert tp4["dropped"].get("0->1", 0) > tp3["dropped"].get("0->1", 0) + 20
+    tp3 = wait_for("netem to publish p = 1 loss", lambda tp: tp["loss"] and min(tp["loss"].values()) == 1.0)
+    tp4 = wait_for(
+        "50 more drops on 0->1 under p = 1", lambda tp: tp["dropped"].get("0->1", 0) >= tp3["dropped"].get("0->1", 0) + 50
+    )
     assert tp4["delivered"]["0->1"] == tp3["delivered"]["0->1"]
     assert sw.http.post("/api/network", json={"heal": True}, headers=AUTH).status_code == 200
     # resume: the schedule (G1 most of the time) again, and G1-only links deliver again
     assert sw.http.post("/api/network", json={"schedule": "resume"}, headers=AUTH).status_code == 200
-    time.sleep(2.0)
-    tp5 = net()["topology"]
-    assert tp5["mode"] == "schedule"
-    assert tp5["delivered"]["1->3"] > tp2["delivered"]["1->3"] + 20
+    tp5 = wait_for(
+        "the schedule to deliver 1->3 again",
+        lambda tp: tp["mode"] == "schedule" and tp["delivered"]["1->3"] >= tp2["delivered"]["1->3"] + 20,
+    )
     # what /api/state shows is what netem published
     st = sw.state()["topology"]
     assert st["mode"] == "schedule" and st["delivered"]["1->3"] >= tp5["delivered"]["1->3"]

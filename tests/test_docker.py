@@ -274,7 +274,7 @@ def test_compose_case1_realtime(image: str) -> None:
                 ids = {a.get("id") for a in _get(client, "/api/attacks")["attacks"]}
                 return ids if set(attack["ids"]) <= ids else None
 
-            _wait("the attack in GET /api/attacks", attack_listed, 20, 0.5)
+            _wait("the attack in GET /api/attacks", attack_listed, 60, 0.5)
             sample_until(t_attack + 6.0)
 
             # one agent container dies: the others go on
@@ -288,14 +288,20 @@ def test_compose_case1_realtime(image: str) -> None:
                 p = _get(client, "/api/health")["processes"]
                 return p if p.get("agent/6") is False else None
 
-            _wait("agent/6 reported dead in /api/health", gone, 20, 0.5)
-            time.sleep(5.0)
-            st = _get(client, "/api/state")
-            ticks1 = {a["id"]: a["tick"] for a in st["agents"]}
-            moved = {i: ticks1[i] - ticks0[i] for i in AGENTS}
-            say(f"~5 s after the kill: ticks advanced {moved}")
-            for i in AGENTS[:-1]:
-                assert moved[i] > 2.0 * rate, f"agent {i} stopped after agent 6 was killed: {moved}"
+            _wait("agent/6 reported dead in /api/health", gone, 60, 0.5)
+
+            # the others go on: each advances 5 s of its own ticks (waited for, not timed)
+            def others_moved():
+                st_ = _get(client, "/api/state")
+                ticks1 = {a["id"]: a["tick"] for a in st_["agents"]}
+                moved_ = {i: ticks1[i] - ticks0[i] for i in AGENTS}
+                return (st_, moved_) if all(moved_[i] >= 5.0 * rate for i in AGENTS[:-1]) else None
+
+            try:
+                st, moved = _wait("the other agents to tick 5 s more after the kill", others_moved, 120, 0.5)
+            except AssertionError as err:
+                raise AssertionError(f"{err}: an agent stopped after agent 6 was killed") from None
+            say(f"after the kill: ticks advanced {moved}")
             h = proj.health()
             alive = [f"agent-{i}" for i in AGENTS[:-1]] + [
                 "leader",
@@ -441,7 +447,10 @@ def _check_recording(path: Path, t_attack: float, t_end: float, rate: float) -> 
     say(f"largest agent deadline-miss ratio: {miss:.1%}")
     win = [e for t, e in pts if 18.0 <= t <= 20.0]
     ref_win = [e for t, e in zip(ref.times, ref.E, strict=True) if 18.0 <= t <= 20.0]
-    assert len(win) > 20, f"too few samples in t = 18..20 s: {len(win)}"
+    # the run's own sample grid over the window (the report's times: a sample is missing when some
+    # agent's telemetry of it is): most of it must be there, however many ticks a second held
+    grid = [t for t in j["times"] if 18.0 <= t <= 20.0]
+    assert len(grid) >= 5 and len(win) >= 0.8 * len(grid), f"samples in t = 18..20 s: {len(win)} of {len(grid)}"
     got, want = sum(win) / len(win), sum(ref_win) / len(ref_win)
     say(
         f"mean E over t = 18..20 s: {got:.3g} (reference {want:.3g}); E(0) = {pts[0][1]:.3g} (reference {ref.E[0]:.3g})"

@@ -349,7 +349,15 @@ def test_the_bridge_serves_the_run_live_and_survives_bad_clients(tmp_path):
             assert by_topic[topic]["encoding"] == "json" and by_topic[topic]["schemaEncoding"] == "jsonschema"
         val = validators()
         metrics_val = jsonschema.Draft202012Validator(json.loads(by_topic[metrics_t]["schema"]))
-        time.sleep(0.5)  # the harness's own subscriptions hear the same ticks
+        # the harness's own subscriptions hear the same ticks (wait for them: a slow machine delivers late)
+        need = {scene_tick(scene) for _ns, scene in got[scene_t]} | {row["tick"] for _ns, row in got[metrics_t]}
+
+        def heard() -> bool:
+            with h.lock:
+                have = {(m.agent, m.tick) for ms in h.telemetry.values() for m in ms}
+            return all((i, k) in have for k in need for i in range(1, 7)) and all(k in leader for k in need)
+
+        h.wait_until(heard, 60, "the harness to hear the ticks the bridge served")
         with h.lock:
             tel = {(m.agent, m.tick): m for ms in h.telemetry.values() for m in ms}
         for _ns, scene in got[scene_t]:

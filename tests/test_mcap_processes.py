@@ -23,6 +23,7 @@ import httpx
 import orjson
 import pytest
 import zenoh
+from procs import wait_for
 
 from phalanx.core import mcapio, wire
 from phalanx.core.scenario import load_scenario
@@ -268,12 +269,14 @@ def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(rec
     assert line.startswith("dashboard: http"), procs.stderr("dashboard")
     url = line.split()[1].split("#")[0].rstrip("/")
     client = httpx.Client(base_url=url, timeout=10)
-    for _ in range(100):
+
+    def healthy() -> bool:
         try:
-            if client.get("/api/health").status_code == 200:
-                break
+            return client.get("/api/health").status_code == 200
         except httpx.HTTPError:
-            time.sleep(0.1)
+            return False
+
+    wait_for(healthy, what="the dashboard's /api/health")
     stats = procs.tmp / "replay.json"
     r = subprocess.run(
         [
@@ -303,12 +306,11 @@ def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(rec
     st = json.loads(stats.read_text())
     assert st["published"] == sum(counts.values()) and st["run"] == "replay-t"
     expected = _store_from_recording(out, 0.02).series(None, max_points=20000, attack=True)
-    served = None
-    for _ in range(100):  # the dashboard's worker may still be draining its queue
-        served = client.get("/api/series", params={"max_points": 20000, "attack": "true"}).json()
-        if served["tick"] == expected["tick"]:
-            break
-        time.sleep(0.1)
+    def drained() -> dict | None:  # the dashboard's worker may still be draining its queue
+        got = client.get("/api/series", params={"max_points": 20000, "attack": "true"}).json()
+        return got if got["tick"] == expected["tick"] else None
+
+    served = wait_for(drained, what="the dashboard to serve the recording's last tick")
     expected = json.loads(json.dumps(expected))
     # y^a "true" is the only series the dashboard takes across subscribers (attack/* vs telemetry/*):
     # zenoh-python runs each callback subscriber on its own thread, so which attack sample lands in
@@ -360,22 +362,19 @@ def test_replay_control_protocol_pause_step_seek_resume(recorded, procs):
             name="replay",
         )
         key = wire.control_key(run, "replay")
-        state = None
-        for _ in range(100):
+        def status() -> dict | None:
             try:
-                state = _query(s, key, {"op": "status"})
-                break
-            except AssertionError:
-                time.sleep(0.1)
-        assert state is not None and state["ok"] and state["data"]["state"] == "paused"
+                return _query(s, key, {"op": "status"})
+            except AssertionError:  # not up yet: no reply
+                return None
+
+        state = wait_for(status, what="the replay's control queryable")
+        assert state["ok"] and state["data"]["state"] == "paused"
         assert state["data"]["total"] == counts[wire.telemetry_key("live-a", 1)]
         bad = _query(s, key, {"op": "warp"})
         assert not bad["ok"] and "unknown op 'warp'" in bad["error"]
         assert _query(s, key, {"op": "step", "n": 3})["ok"]
-        for _ in range(100):
-            if len(got) >= 3:
-                break
-            time.sleep(0.05)
+        wait_for(lambda: len(got) >= 3, what="the three stepped messages")
         assert [t for _, t in got] == [0, 1, 2]
         st = _query(s, key, {"op": "status"})["data"]
         assert st["published"] == 3 and st["state"] == "paused"
@@ -384,7 +383,8 @@ def test_replay_control_protocol_pause_step_seek_resume(recorded, procs):
         assert _query(s, key, {"op": "seek", "t": t_seek})["ok"]
         assert _query(s, key, {"op": "resume"})["ok"]
         assert rp.wait(60) == 0, procs.stderr("replay")
-        time.sleep(0.3)
+        published = json.loads(stats.read_text())["published"]
+        wait_for(lambda: len(got) >= published, 30, "every replayed message to arrive")
         sub.undeclare()
     ticks = [t for _, t in got]
     assert ticks[:3] == [0, 1, 2] and ticks[3] > 2

@@ -637,3 +637,103 @@ def max_stable_dt(design: Design, method: str) -> float:
     eig = {n: np.linalg.eigvals(g.H) for n, g in design.graphs.items() if design.connected.get(n)}
     hl, _ = leader_max_stable_dt(eig, A0, design.K0 @ C0, dt)
     return min(h, hl)
+
+
+# --------------------------------------------------------------------------------------------
+# Stale inputs: the loop when what it acts on is m ticks old
+
+DELAY_MAX_STATES = 1500  # the largest companion matrix formed (a dense eigenvalue problem)
+
+
+def delayed_unstable_roots(A: np.ndarray, B: np.ndarray, m: int) -> int:
+    """How many roots of x_{k+1} = A x_k + B x_{k−m} lie on or outside the unit circle (0: stable):
+    the eigenvalues of its companion matrix, of size n(m+1) (at most :data:`DELAY_MAX_STATES`).
+
+    (The argument principle on χ(z) = det(z^{m+1} I − z^m A − B) is cheaper, but a loop sampled
+    fast has its roots within dt·|Re λ| of the circle, clustered near z = 1, and the winding count
+    miscounted them on Case 1's leader estimator at dt = 1 ms even with adaptive refinement.)
+    """
+    n = A.shape[0]
+    deg = n * (m + 1)
+    if deg > DELAY_MAX_STATES:
+        raise ValueError(f"a delay of {m} ticks on {n} states is {deg} > {DELAY_MAX_STATES} states")
+    comp = np.zeros((deg, deg))
+    comp[:n, :n] = A
+    comp[:n, m * n :] += B
+    if m:
+        comp[n:, :-n] = np.eye(m * n)
+    if not np.all(np.isfinite(comp)):
+        return deg
+    return int(np.sum(np.abs(np.linalg.eigvals(comp)) >= 1.0 - 1e-12))
+
+
+def input_delay_margin(design: Design, method: str, dt: float, *, max_ticks: int = 100) -> dict[str, int]:
+    """The largest constant age, in ticks of dt, of the inputs each loop acts on for which every
+    loop stays stable (each age from 0 up to it): ``measurement`` for the agents' observers (the
+    innovation ỹ of a y^c m ticks old, held: the rule of a realtime agent that has no fresh y^c)
+    and ``network`` for the leader estimator of every connected topology (the neighbours' ζ_j and
+    the leader states of a delivery m ticks old). -1: unstable even when fresh; the cap (``max_ticks``,
+    or fewer when the companion matrix would pass :data:`DELAY_MAX_STATES` states): stable up to there (found by doubling and bisection: the stable ages are taken to run from 0
+    to the margin). A linear method only (``paper``'s linear part otherwise).
+
+    The delayed loops, with Φ = e^{F dt}, Γ = ∫_0^dt e^{F s} ds of each error loop
+    (:func:`error_loops`) and of the leader estimator:
+
+        s_{k+1} = Φ s_k + Γ J C_y s_{k−m}
+        δ_{k+1} = (I ⊗ Φ0 − D_σ ⊗ Γ0 K0 C0) δ_k + (A_σ ⊗ Γ0 K0 C0) δ_{k−m}
+
+    (the leader states enter δ through a bounded forcing term and do not change its stability).
+    A constant age is the model: a realtime run's ages vary from tick to tick, so this is a
+    necessary condition for a stale loop to hold, and the measure of how much staleness it has.
+    """
+    loops = error_loops(design.agents, method)
+    steps = []
+    for lp in loops:
+        F, J, Cy = lp.observer
+        G, k, _ = F.shape
+        p = J.shape[2]
+        Z = np.zeros((G, k + p, k + p))
+        Z[:, :k, :k] = F * dt
+        Z[:, :k, k:] = J * dt
+        E = _expm(Z)
+        for g in range(G):
+            steps.append((E[g, :k, :k], E[g, :k, k:] @ Cy[g]))
+    sc = design.scenario
+    A0 = np.array(sc.leader_dynamics.A0, float)
+    KC = design.K0 @ np.array(sc.leader_dynamics.C0, float)
+    Phi0, Gam0 = _leader_hold(A0, np.array([dt]))
+    GK = Gam0[0] @ KC
+    N = len(design.agents)
+    nets = []
+    for name, g in design.graphs.items():
+        if design.connected.get(name):
+            A = np.kron(np.eye(N), Phi0[0]) - np.kron(np.diag(g.in_degree), GK)
+            nets.append((A, np.kron(g.adjacency, GK)))
+
+    def stable(pairs: list[tuple[np.ndarray, np.ndarray]], m: int) -> bool:
+        return not any(delayed_unstable_roots(A, B, m) for A, B in pairs)
+
+    def cap(pairs: list[tuple[np.ndarray, np.ndarray]]) -> int:  # the largest age a companion can hold
+        n = max((A.shape[0] for A, _ in pairs), default=1)
+        return min(max_ticks, DELAY_MAX_STATES // n - 1)
+
+    def margin(pairs: list[tuple[np.ndarray, np.ndarray]]) -> int:
+        # the first unstable age by doubling, then bisection (the delay margin: stable ages are
+        # taken to run from 0 to it, as they do for a loop that is stable when fresh)
+        top = cap(pairs)
+        if not stable(pairs, 0):
+            return -1
+        ok, m = 0, 1
+        while m <= top and stable(pairs, m):
+            ok, m = m, 2 * m
+        if m > top:
+            return top if stable(pairs, top) else _bisect(ok, top, pairs)
+        return _bisect(ok, m, pairs)
+
+    def _bisect(ok: int, bad: int, pairs: list[tuple[np.ndarray, np.ndarray]]) -> int:
+        while bad - ok > 1:
+            mid = (ok + bad) // 2
+            ok, bad = (mid, bad) if stable(pairs, mid) else (ok, mid)
+        return ok
+
+    return {"measurement": margin(steps), "network": margin(nets)}

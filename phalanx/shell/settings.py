@@ -466,6 +466,11 @@ class UpSettings(NodeSettings):
     quiet: bool = setting(False, "no progress line")
     foxglove: bool = setting(False, "also start the Foxglove WebSocket bridge (phalanx foxglove) on 127.0.0.1")
     foxglove_port: int = setting(8765, "the Foxglove bridge's port (0: any free one)")
+    on_overrun: Literal["continue", "stop"] = setting(
+        "continue",
+        "realtime: what a process's overrun alarm does to the run: continue (the run ends invalid, exit 3) or "
+        "stop it at once (exit 3; no invalid data recorded past the first overrun)",
+    )
 
 
 class DashboardSettings(RunSettings):

@@ -368,6 +368,12 @@ def _run(p: Plan) -> int:
     health = realtime_health(statuses, 1.0 / dt, sup.cpu.load) if s.mode == "realtime" else None
     if health is not None and sup.auto:
         health["auto"] = sup.auto
+    if health is not None:
+        health["on_overrun"] = s.on_overrun
+        health["first_overrun"] = sup.first_overrun
+        health["stopped"] = sup.stopped
+        if sup.stopped is not None:  # stopped at the alarm: invalid whatever the totals say
+            health["overrun"] = health["invalid"] = True
     if health is not None and rc == 0 and health["invalid"]:
         worst = max(
             (kv for kv in health["processes"].items() if kv[0].startswith("agent/")), key=lambda kv: kv[1]["miss_ratio"]
@@ -392,6 +398,10 @@ class Supervisor:
     def __init__(self, node: Node, p: Plan, essential: list[Child], collector: Collector):
         self.node, self.p, self.essential, self.collector = node, p, essential, collector
         self.overrun_said: set[str] = set()
+        # the first overrun alarm of the run ({process, t_s: its run time}) and, with --on-overrun
+        # stop, why and when the run was stopped (run seconds): both go into --json
+        self.first_overrun: dict[str, Any] | None = None
+        self.stopped: dict[str, Any] | None = None
         self.cpu = ChildCPU(p.children)
         self._last_cpu = 0.0
         s = p.settings
@@ -454,9 +464,11 @@ class Supervisor:
                 if now - self._last_cpu > 1.0:
                     self._last_cpu = now
                     self.cpu.sample()
-                if now - last_load > 0.2:
+                if now - last_load > 0.1:
                     last_load = now
                     self.watch_load()
+                    if self.stopped is not None:
+                        return EXIT_OVERRUN
             if not s.quiet and now - last_print > (0.5 if tty else 2.0):
                 last_print = now
                 line = self.progress()
@@ -466,7 +478,7 @@ class Supervisor:
     def watch_load(self) -> None:
         """One line, the first time each process reports that it cannot keep the rate."""
         statuses = self.collector.statuses()
-        for name, m in statuses.items():
+        for name, m in sorted(statuses.items(), key=lambda kv: kv[1].t):
             if m.stats.get("overrun", 0.0) >= 1.0 and name not in self.overrun_said:
                 self.overrun_said.add(name)
                 rate = 1.0 / self.p.ctx.dt
@@ -478,6 +490,17 @@ class Supervisor:
                     file=sys.stderr,
                     flush=True,
                 )
+                if self.first_overrun is None:
+                    self.first_overrun = {"process": name, "t_s": m.t, "window_miss_ratio": miss}
+        if self.first_overrun is not None and self.stopped is None and self.p.settings.on_overrun == "stop":
+            now_s = time.time() - self.epoch if self.epoch is not None else math.nan
+            self.stopped = {"reason": "overrun", **self.first_overrun, "stopped_at_s": now_s}
+            print(
+                f"phalanx up: --on-overrun stop: stopping the run at t = {now_s:.2f} s "
+                f"({self.first_overrun['process']} overran at t = {self.first_overrun['t_s']:.2f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def progress(self) -> str:
         s, dt = self.p.settings, self.p.ctx.dt
