@@ -9,7 +9,8 @@ Publishes (under ``phalanx/<run>/``) ``telemetry/i``, ``attack/i``, ``leader/k``
 ``alive/adversary/0``; answers ``ctl/adversary`` (start/stop/clear/list) and ``ctl/netem``
 (topology/resume/partition/loss/heal/state) with :class:`phalanx.core.wire.CommandReply`.
 The tracking error decays like exp(-t) plus, under an attack, ``leak`` times the estimate lag
-(``--method standard`` lets it grow with the attack instead).
+(``--no-attack-estimate`` lets it grow with the attack instead, as a method without an attack
+estimate does; ``--method`` is only the label its telemetry carries).
 """
 
 from __future__ import annotations
@@ -60,8 +61,10 @@ class FakeSwarm:
         dt: float = 0.01,
         rate_hz: float = 100.0,
         method: str = "resilient",
+        attack_estimate: bool = True,
     ):
         self.sc, self.s, self.run, self.dt, self.rate_hz, self.method = sc, session, run, dt, rate_hz, method
+        self.attack_estimate = attack_estimate
         self.ids = sc.follower_ids
         self.p = len(sc.leader_dynamics.C0)
         self.C0 = np.array(sc.leader_dynamics.C0)
@@ -234,8 +237,8 @@ class FakeSwarm:
                     else:
                         self.dropped[key] += 1
                 delivered, dropped = dict(self.delivered), dict(self.dropped)
-            # the estimate follows the attack with a 0.3 s lag (resilient) or not at all (standard)
-            if self.method == "standard":
+            # the estimate follows the attack with a 0.3 s lag, or there is none (E grows with y^a)
+            if not self.attack_estimate:
                 self._yah[:] = 0.0
                 e = e0 * math.exp(-t) + ya
             else:
@@ -299,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--connect", default=None)
     ap.add_argument("--rate", type=float, default=100.0, help="ticks per wall second")
     ap.add_argument("--dt", type=float, default=0.01, help="run seconds per tick")
-    ap.add_argument("--method", default="resilient")
+    ap.add_argument("--method", default="resilient", help="the method its telemetry names")
+    ap.add_argument("--no-attack-estimate", action="store_true", help="no ŷ^a: E grows with the attack")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario)
     cfg = zenoh.Config()
@@ -314,7 +318,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     with zenoh.open(cfg) as s:
-        fake = FakeSwarm(sc, s, run=args.run, dt=args.dt, rate_hz=args.rate, method=args.method).start()
+        fake = FakeSwarm(
+            sc,
+            s,
+            run=args.run,
+            dt=args.dt,
+            rate_hz=args.rate,
+            method=args.method,
+            attack_estimate=not args.no_attack_estimate,
+        ).start()
         try:
             stop.wait()
         finally:

@@ -99,7 +99,12 @@ CASES = [
     ("negative dt", "timing.dt", -0.001, "timing.dt: Input should be greater than 0"),
     ("sample below dt", "timing.sample_s", 0.0001, "timing.sample_s: must be >= dt"),
     ("K0 wrong shape", "controller.K0", [[1, 2]], "controller.K0: expected 2x2, got 1x2"),
-    ("unknown method", "controller.method", "magic", "controller.method: Input should be"),
+    (
+        "unknown method",
+        "controller.method",
+        "magic",
+        "controller.method: unknown method 'magic' (installed: resilient,",
+    ),
     (
         "negative kappa0",
         "controller.K0_design.kappa0",
@@ -181,9 +186,10 @@ def test_the_committed_json_schema_is_the_current_one():
     import json
     from pathlib import Path
 
-    from phalanx.core.scenario import scenario_json_schema
+    from phalanx.core.method import scenario_schema
+    from phalanx.core.scenario import METHODS
 
     committed = json.loads((Path(__file__).resolve().parents[1] / "docs" / "scenario.schema.json").read_text())
-    assert committed == json.loads(json.dumps(scenario_json_schema())), (
+    assert committed == json.loads(json.dumps(scenario_schema(list(METHODS)))), (
         "run: phalanx schema > docs/scenario.schema.json"
     )

@@ -14,6 +14,7 @@ import pytest
 from phalanx.core.certificate import Certificate
 from phalanx.core.design import certify_compensation, design
 from phalanx.core.frequency import transfer_matrix
+from phalanx.core.method import agent_systems
 from phalanx.core.ratefit import fit_rate, fit_rate_window, quiet_window
 from phalanx.core.sampled import error_loops, hold_map, max_stable_dt
 from phalanx.core.scenario import load_scenario, scenario_from_dict
@@ -49,7 +50,9 @@ def decay_rate_of_peaks(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> f
 
 
 def test_error_loop_one_tick_equals_the_swarm_step(case1_design):
-    """The certificate's per-agent one-tick map is the simulator's, on the error coordinates."""
+    """The certificate's per-agent one-tick map is the simulator's: every method's own loop (its
+    declared blocks but ζ and h), with the references at zero, steps as Swarm.step does, and its
+    tracking error is C x."""
     from phalanx.core.dynamics import Swarm
 
     d = case1_design
@@ -58,37 +61,24 @@ def test_error_loop_one_tick_equals_the_swarm_step(case1_design):
         sw = Swarm(d, method)
         sl = sw.layout.slices
         z = sw.z0 + rng.standard_normal(sw.z0.shape)
-        # a perfect leader estimate (ζ = x0 at the tick) isolates the agents' own loops
-        x0 = np.array(d.scenario.leaders[0].x0)
-        z[:, sl["zeta"]] = x0
+        # the references at zero: no leader estimate, no formation, nothing heard
+        z[:, sl["zeta"]] = 0.0
+        z[:, sl["h"]] = 0.0
         ya = rng.standard_normal((6, 2))
         y = sw.output(z)
-        s = np.tile(x0, (6, 1))  # every follower hears the exact leader through one link
-        z1 = sw.step(0.0, z, y + ya, s, np.ones(6))
-        x0_1 = x0 @ __import__("scipy.linalg", fromlist=["expm"]).expm(sw.A0 * sw.dt).T
-        for lp in error_loops(d.agents, method):
+        z1 = sw.step(0.0, z, y + ya, np.zeros((6, 2)), np.zeros(6))
+        assert np.all(z1[:, sl["zeta"]] == 0.0) and np.all(z1[:, sl["h"]] == 0.0)
+        for lp in error_loops(agent_systems(d, method), method):
             Ad, Bd = hold_map(lp.F, lp.J, lp.Cy, sw.dt)
             for g, aid in enumerate(lp.ids):
-                a = d.agent(aid)
                 k = sw.ids.index(aid)
-
-                def err(zz: np.ndarray, xl: np.ndarray, a=a, k=k, sl=sl, method=method) -> np.ndarray:
-                    x = zz[k, sl["x"]][: a.n]
-                    xh = zz[k, sl["xhat"]][: a.n]
-                    hh = zz[k, sl["h"]][: a.nh]
-                    chi = (
-                        []
-                        if method == "standard"
-                        else [
-                            zz[k, sl["ya_hat"]],
-                            zz[k, sl["rate"]][: a.N.shape[0] * a.p if method == "resilient" else 0],
-                        ]
-                    )
-                    return np.concatenate([x - a.X @ xl - a.Xh @ hh, x - xh, *chi])
-
-                want = err(z1, x0_1)
-                got = Ad[g] @ err(z, x0) + Bd[g] @ ya[k]
-                np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+                mdl = sw.local_models[k]
+                pos = np.concatenate(
+                    [np.arange(sl[b].start, sl[b].start + n) for b, n in mdl.blocks if b not in ("zeta", "h")]
+                )
+                got = Ad[g] @ z[k, pos] + Bd[g] @ ya[k]
+                np.testing.assert_allclose(got, z1[k, pos], rtol=1e-9, atol=1e-9)
+                np.testing.assert_allclose(lp.Ce[g] @ z[k, pos], y[k], rtol=1e-12, atol=1e-12)
 
 
 def test_sampled_spectral_radius_matches_the_simulated_decay():
@@ -279,9 +269,9 @@ def test_hinf_and_worst_frequency_match_a_simulated_sine_sweep(sweep_design, met
     gains = []
     for f in freqs:
         if f == 0:
-            H = transfer_matrix(d.agent(agent), method, 0.001, np.array([1e-9]))[0].real
+            H = transfer_matrix(agent_systems(d, method, [agent])[0], method, 0.001, np.array([1e-9]))[0].real
         else:
-            H = transfer_matrix(d.agent(agent), method, 0.001, np.array([f]))[0]
+            H = transfer_matrix(agent_systems(d, method, [agent])[0], method, 0.001, np.array([f]))[0]
         _, S, Vh = np.linalg.svd(H)
         g = measured_gain(d, method, agent, f, Vh[0].conj())
         assert g == pytest.approx(S[0], rel=0.05), (f, g, S[0])

@@ -228,14 +228,17 @@ def test_forced_topology_loss_and_resume(resilient):
     assert n2["netem"] is not None and n2["netem"]["forced"] == "G2"
     assert sorted((int(e[0]), int(e[1])) for e in tp1["edges"]) == [(0, 1), (1, 2)]
     # netem's per-edge counters: G2's links deliver, G1-only links deliver nothing while forced
-    tp2 = wait_for("50 more deliveries on 0->1 under G2", lambda tp: tp["delivered"]["0->1"] >= tp1["delivered"]["0->1"] + 50)
+    tp2 = wait_for(
+        "50 more deliveries on 0->1 under G2", lambda tp: tp["delivered"]["0->1"] >= tp1["delivered"]["0->1"] + 50
+    )
     assert tp2["mode"] == "forced" and tp2["tick"] > tp1["tick"]
     assert tp2["delivered"]["1->3"] == tp1["delivered"]["1->3"]
     # loss on every link: the active links' drop counters grow, their deliveries stop
     assert sw.http.post("/api/network", json={"loss": {"edges": "all", "p": 1.0}}, headers=AUTH).status_code == 200
     tp3 = wait_for("netem to publish p = 1 loss", lambda tp: tp["loss"] and min(tp["loss"].values()) == 1.0)
     tp4 = wait_for(
-        "50 more drops on 0->1 under p = 1", lambda tp: tp["dropped"].get("0->1", 0) >= tp3["dropped"].get("0->1", 0) + 50
+        "50 more drops on 0->1 under p = 1",
+        lambda tp: tp["dropped"].get("0->1", 0) >= tp3["dropped"].get("0->1", 0) + 50,
     )
     assert tp4["delivered"]["0->1"] == tp3["delivered"]["0->1"]
     assert sw.http.post("/api/network", json={"heal": True}, headers=AUTH).status_code == 200

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from phalanx.core.method import agent_systems
 from phalanx.core.sampled import delayed_unstable_roots, error_loops, input_delay_margin
 
 
@@ -42,7 +43,7 @@ def test_case1_measurement_margin_is_where_the_stale_loop_turns_unstable(case1_d
     pairs = []
     import scipy.linalg as sla
 
-    for lp in error_loops(case1_design.agents, "resilient"):
+    for lp in error_loops(agent_systems(case1_design, "resilient"), "resilient"):
         F, J, Cy = lp.observer
         k, p = F.shape[1], J.shape[2]
         for g in range(F.shape[0]):

@@ -10,6 +10,7 @@ import pytest
 from phalanx.core.design import attack_model_matrix, design
 from phalanx.core.errors import AssumptionError, ScenarioError
 from phalanx.core.frequency import transfer_matrix
+from phalanx.core.method import agent_systems
 from phalanx.core.scenario import InternalModel, load_scenario, scenario_from_dict
 from phalanx.core.simulate import simulate
 from phalanx.shell.cli import main
@@ -70,8 +71,8 @@ def test_sine_at_a_modelled_frequency_is_rejected(modelled):
     err = np.abs(r.attack_est[:4, -1] - r.attack_true[:4, -1]).max()
     assert err < 1e-3 * np.abs(r.attack_true[:4]).max()
     # and the certificate says why: H(e^{jω dt}) = 0 at 0.2 Hz, not at 0.3 Hz
-    for a in modelled.agents:
-        H = transfer_matrix(a, "resilient", 0.001, np.array([0.2, 0.3]))
+    for sys in agent_systems(modelled, "resilient"):
+        H = transfer_matrix(sys, "resilient", 0.001, np.array([0.2, 0.3]))
         assert np.abs(H[0]).max() < 1e-8 * max(1.0, np.abs(H[1]).max())
         assert np.abs(H[1]).max() > 1e-3
 
@@ -82,7 +83,7 @@ def test_without_the_oscillator_the_same_sines_are_not_rejected():
     assert r.E_at(60) > 0.1 * r.E_at(5)
     g = d.certificate["attack_response"]["resilient"]["1"]
     # 0.2 Hz is near the degree-1 estimator's peak gain on Case 1 (H∞ 13.7 at 0.39 Hz)
-    H = transfer_matrix(d.agent(1), "resilient", 0.001, np.array([0.2]))[0]
+    H = transfer_matrix(agent_systems(d, "resilient", [1])[0], "resilient", 0.001, np.array([0.2]))[0]
     assert np.linalg.norm(H, 2) > 5 and g["hinf"] > np.linalg.norm(H, 2)
 
 

@@ -306,6 +306,7 @@ def test_replay_at_rate_10_into_a_fresh_dashboard_serves_the_recorded_series(rec
     st = json.loads(stats.read_text())
     assert st["published"] == sum(counts.values()) and st["run"] == "replay-t"
     expected = _store_from_recording(out, 0.02).series(None, max_points=20000, attack=True)
+
     def drained() -> dict | None:  # the dashboard's worker may still be draining its queue
         got = client.get("/api/series", params={"max_points": 20000, "attack": "true"}).json()
         return got if got["tick"] == expected["tick"] else None
@@ -362,6 +363,7 @@ def test_replay_control_protocol_pause_step_seek_resume(recorded, procs):
             name="replay",
         )
         key = wire.control_key(run, "replay")
+
         def status() -> dict | None:
             try:
                 return _query(s, key, {"op": "status"})

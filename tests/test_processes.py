@@ -505,8 +505,9 @@ def test_garbage_on_every_key_is_dropped_and_counted(harness_factory):
     # (waited for in deliveries, not in slots: a loaded netem skips slots it is late for)
     d34 = h.topology[-1].delivered.get("3->4", 0)
     h.wait_until(
-        lambda: h.topology[-1].delivered.get("3->4", 0) > d34 + 50, 60, "3->4 delivering (a future-stamped state "
-        "would have shadowed agent 3's)"
+        lambda: h.topology[-1].delivered.get("3->4", 0) > d34 + 50,
+        60,
+        "3->4 delivering (a future-stamped state would have shadowed agent 3's)",
     )
     for n, p in h.procs.items():
         assert p.poll() is None, (n, h.log(n)[-2000:])

@@ -85,7 +85,7 @@ def test_a_bad_sweep_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, ext
     [
         (
             "base: paper-case1\nmethods: [resilient, magic]\n",
-            r"methods\[1\]: unknown method 'magic' \(choose from resilient, paper",
+            r"methods\[1\]: unknown method 'magic' \(installed: resilient, paper",
         ),
         ("base: paper-case1\nmethods: [resilient, resilient]\n", r"methods\[1\]: 'resilient' is listed twice"),
         ("base: paper-case1\nmethods: []\n", r"methods: List should have at least 1 item"),

@@ -203,8 +203,9 @@ class SampledData:
 
     @property
     def holds(self) -> bool:
-        """The scenario's own method is stable at dt."""
-        return self.methods[self.method].stable
+        """The scenario's own method is stable at dt (False for one that is not certified)."""
+        own = self.methods.get(self.method)
+        return own is not None and own.stable
 
     def as_dict(self) -> dict[str, Any]:
         return {

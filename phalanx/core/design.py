@@ -45,8 +45,9 @@ from phalanx.core.graphs import (
     containment_target_report,
     graph_certificate,
 )
+from phalanx.core.method import check_method, design_method, systems_of
 from phalanx.core.placement import place_batch
-from phalanx.core.sampled import gamma_norms, sampled_certificate
+from phalanx.core.sampled import NotCertified, gamma_norms, paper_sampled, sampled_certificate
 from phalanx.core.scenario import METHODS, Follower, InternalModel, Scenario
 from phalanx.core.schedule import TickSchedule, build_schedule
 
@@ -1173,10 +1174,24 @@ def _fmt_dt(h: float) -> str:
     return f"dt <= {h:.3g} s ({1.0 / h:.3g} Hz)"
 
 
+def certified_methods(method: str) -> list[str]:
+    """The methods a certificate covers: the built-ins and the run's own."""
+    return list(METHODS) + ([method] if method not in METHODS else [])
+
+
 def certify(
-    sc: Scenario, method: str, agents: Sequence[AgentDesign], topo: Topologies, k0: K0Result, *, dt: float | None = None
+    sc: Scenario,
+    method: str,
+    agents: Sequence[AgentDesign],
+    topo: Topologies,
+    k0: K0Result,
+    *,
+    dt: float | None = None,
+    method_gains: dict[str, dict[int, dict[str, np.ndarray]]] | None = None,
 ) -> Certificate:
-    """The certificate: Theorem 1, the compensation LMI, and the sampled loop at ``dt``."""
+    """The certificate: Theorem 1, the compensation LMI, and the sampled loop at ``dt`` of every
+    method of :func:`certified_methods` (a nonlinear one without a linear part is left out of the
+    sampled data and the attack response, with a note: "nonlinear: not certified")."""
     t1 = theorem1(sc, topo, k0)
     gc = topo.certificate
     warnings = list(t1.warnings)
@@ -1191,9 +1206,10 @@ def certify(
         )
     )
     n_ticks = max(1, int(round(sc.timing.duration_s / dt)))
-    sampled, paper = sampled_certificate(
-        agents,
-        METHODS,
+    gains = method_gains or {}
+    systems = {m: systems_of(sc, agents, k0.K0, m, gains.get(m)) for m in certified_methods(method)}
+    sampled = sampled_certificate(
+        systems,
         method,
         topo.graphs,
         topo.connected,
@@ -1206,7 +1222,14 @@ def certify(
         sc.timing.duration_s,
         n_ticks,
     )
-    response = {m: attack_response(agents, m, dt)[0] for m in METHODS}
+    # the paper's compensation, analysed for every agent (the certificate's paper_* rows)
+    paper = paper_sampled(systems["paper"], dt, sc.timing.duration_s)
+    response = {}
+    for m, syss in systems.items():
+        try:
+            response[m] = attack_response(syss, m, dt)[0]
+        except NotCertified as err:
+            notes.append(f"{err}: no sampled certificate, no attack response")
     gammas = gamma_norms(agents)
     rows = []
     for a in agents:
@@ -1353,9 +1376,11 @@ def design(sc: Scenario, *, method: str | None = None, dt: float | None = None) 
     method = method or sc.controller.method
     if dt is not None and not (math.isfinite(dt) and dt > 0):
         raise DesignError(f"dt must be a positive number of seconds, got {dt}")
+    check_method(sc, method)
     check_leader(sc)
     agents = design_agents(sc)
     topo = design_topologies(sc)
     k0 = design_K0(sc)
-    cert = certify(sc, method, agents, topo, k0, dt=dt)
-    return Design(sc, method, agents, k0.K0, topo.graphs, topo.connected, cert)
+    gains = {m: g for m in certified_methods(method) if (g := design_method(sc, agents, k0.K0, m))}
+    cert = certify(sc, method, agents, topo, k0, dt=dt, method_gains=gains)
+    return Design(sc, method, agents, k0.K0, topo.graphs, topo.connected, cert, gains)

@@ -51,128 +51,56 @@ from functools import cached_property
 
 import numpy as np
 import scipy.linalg as sla
-from numpy.typing import ArrayLike
 
-from phalanx.core.gains import AgentDesign, Design
-from phalanx.core.scenario import METHODS, Follower
+from phalanx.core.components import ComponentError
+from phalanx.core.gains import Design
+from phalanx.core.method import AgentSystem, Batch, LocalModel, agent_systems, check_model, get_method
 
 INTEGRATORS: tuple[str, ...] = ("exact", "rk4")
 
 
 @dataclass(frozen=True)
 class Layout:
-    """Block sizes of the local state, common to a batch (padded to the largest agent)."""
+    """Named blocks of the local state, common to a batch (each padded to its largest agent)."""
 
-    n: int
+    blocks: tuple[tuple[str, int], ...]
     p: int
-    d: int
     r: int
-    nh: int
     m: int
-    eps: int
 
     @cached_property
     def slices(self) -> dict[str, slice]:
-        n, p, d, r, nh = self.n, self.p, self.d, self.r, self.nh
-        sizes = [("x", n), ("xhat", n), ("ya_hat", p), ("rate", d * p), ("eps_hat", self.eps), ("zeta", r), ("h", nh)]
         out, k = {}, 0
-        for name, s in sizes:
+        for name, s in self.blocks:
             out[name] = slice(k, k + s)
             k += s
         return out
 
     @property
     def nz(self) -> int:
-        return 2 * self.n + self.p * (1 + self.d) + self.eps + self.r + self.nh
+        return int(sum(s for _, s in self.blocks))
 
 
-def _agent_blocks(
-    a: AgentDesign, lay: Layout, method: str, K0: np.ndarray, C0: np.ndarray, A0: np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """F, J, E, Dz, readouts for one agent, padded to the layout."""
-    sl = lay.slices
-    nz = lay.nz
-    n, p, nh, r = a.n, a.p, a.nh, lay.r
-    F = np.zeros((nz, nz))
-    J = np.zeros((nz, p))
-    E = np.zeros((nz, r))
-    Dz = np.zeros((nz, nz))
-    x, xh, ya, rt, ep, ze, hh = (sl[k] for k in ("x", "xhat", "ya_hat", "rate", "eps_hat", "zeta", "h"))
-    xs = slice(x.start, x.start + n)
-    xhs = slice(xh.start, xh.start + n)
-    hs = slice(hh.start, hh.start + nh)
-    BK1, BK2, BK3 = a.B @ a.K1, a.B @ a.K2, a.B @ a.K3
-    # plant: ẋ = A x + B u, u = K1 x̂ + K2 ζ + K3 h
-    F[xs, xs] = a.A
-    F[xs, xhs] = BK1
-    F[xs, ze] = BK2
-    F[xs, hs] = BK3
-    # observer: x̂̇ = A x̂ + B u + Lo ỹ
-    F[xhs, xhs] = a.A + BK1
-    F[xhs, ze] = BK2
-    F[xhs, hs] = BK3
-    if method == "resilient":
-        Lo, Mo, N = a.L_im, a.M_im, a.N
-    elif method == "standard":
-        Lo, Mo, N = a.L_std, np.zeros((p, p)), np.zeros_like(a.N)
-    else:
-        Lo, Mo, N = a.L, a.M, np.zeros_like(a.N)
-    # innovation ỹ = y^c − C x̂ − ŷ^a injected through inj
-    inj = np.zeros((nz, p))
-    inj[xhs] = Lo
-    inj[ya] = Mo
-    for k in range(lay.d):
-        inj[rt.start + k * p : rt.start + (k + 1) * p] = N[k] if k < N.shape[0] else 0.0
-    Y = np.zeros((p, nz))
-    Y[:, xhs] = a.C
-    if method != "standard":
-        Y[:, ya] = np.eye(p)
-    J += inj  # held innovation: c_k = J ỹ_k, with ỹ_k = y^c_k − Y z_k computed at the tick
-    if method == "resilient" and lay.d:
-        # the attack model χ̇ = (S ⊗ I_p) χ over χ = [ŷ^a, r̂_1..r̂_d, (u_k, v_k) per frequency]:
-        # ŷ̇^a += r̂_1 + Σ u_k, ṙ̂_k += r̂_{k+1}, u̇_k = ω_k v_k, v̇_k = −ω_k u_k (MATH.md §4)
-        S = a.attack_model
-        D = S.shape[0] - 1
-        if D > lay.d:
-            raise ValueError(f"agent {a.id}: its internal model has {D} blocks, the layout {lay.d}")
-        chi = slice(ya.start, ya.start + (1 + D) * p)
-        F[chi, chi] += np.kron(S, np.eye(p))
-    # leader estimator: ζ̇ = A0 ζ − K0 C0 (d ζ − s)
-    KC = K0 @ C0
-    F[ze, ze] = A0
-    E[ze] = K0 @ C0
-    Dz[ze, ze] = KC
-    F[hs, hs] = a.Ah
-    # readouts
-    Cy = np.zeros((p, nz))
-    Cy[:, xs] = a.C
-    Ch = np.zeros((p, nz))
-    Ch[:, hs] = a.Ch
-    Ku = np.zeros((lay.m, nz))
-    Ku[: a.m, xhs] = a.K1
-    Ku[: a.m, ze] = a.K2
-    Ku[: a.m, hs] = a.K3
-    return F, J, E, Dz, Y, Cy, Ch, Ku
+def _pad(models: list[LocalModel], systems: list[AgentSystem], who: str) -> Layout:
+    """The batch layout: every agent's blocks, in the first agent's order, at their largest size."""
+    names = [b for b, _ in models[0].blocks]
+    sizes = dict(models[0].blocks)
+    for mdl, sys in zip(models[1:], systems[1:], strict=True):
+        if [b for b, _ in mdl.blocks] != names:
+            raise ComponentError(
+                who,
+                f"agent {sys.id}: blocks {[b for b, _ in mdl.blocks]} differ from agent {systems[0].id}'s {names} "
+                "(every follower of a method needs the same block names, in the same order)",
+            )
+        for b, n in mdl.blocks:
+            sizes[b] = max(sizes[b], n)
+    a0 = systems[0]
+    return Layout(tuple((b, sizes[b]) for b in names), a0.p, a0.r, max(s.m for s in systems))
 
 
-def initial_state(f: Follower, a: AgentDesign, lay: Layout, method: str) -> np.ndarray:
-    sl = lay.slices
-    z = np.zeros(lay.nz)
-
-    def put(name: str, v: ArrayLike | None, size: int) -> None:
-        if v is not None:
-            s = sl[name]
-            z[s.start : s.start + size] = np.asarray(v, float)
-
-    put("x", f.x0, a.n)
-    put("xhat", f.xhat0, a.n)
-    if method != "standard":
-        put("ya_hat", f.ya_hat0, a.p)
-    if method == "paper":
-        put("eps_hat", f.eps_hat0, a.p)
-    put("zeta", f.zeta0, lay.r)
-    put("h", f.h0, a.nh)
-    return z
+def _scatter(mdl: LocalModel, lay: Layout) -> np.ndarray:
+    """Indices of the agent's states in the padded layout."""
+    return np.concatenate([np.arange(lay.slices[b].start, lay.slices[b].start + n) for b, n in mdl.blocks])
 
 
 class Swarm:
@@ -183,7 +111,8 @@ class Swarm:
     design
         The scenario's design.
     method
-        ``resilient``, ``paper``, ``no-compensation`` or ``standard``.
+        An installed method's name (``resilient``, ``paper``, ``no-compensation``, ``standard``,
+        or one a package registers) or ``module:Class`` (:mod:`phalanx.core.method`).
     ids
         The follower ids in the batch (all by default; one for an agent process).
     """
@@ -198,49 +127,69 @@ class Swarm:
         cache_size: int = 64,
         integrator: str = "exact",
     ):
-        if method not in METHODS:
-            raise ValueError(f"unknown method '{method}' (choose from {', '.join(METHODS)})")
         if integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator '{integrator}' (choose from {', '.join(INTEGRATORS)})")
         self.integrator = integrator
         sc = design.scenario
         ids = list(sc.follower_ids) if ids is None else list(ids)
         self.design = design
-        self.method = method
+        comp = get_method(method)
+        self.component = comp
+        self.method = method  # as the scenario names it: an installed name or module:Class
         self.ids = ids
-        by_id = {a.id: a for a in design.agents}
-        f_by_id = {f.id: f for f in sc.followers}
-        unknown = [i for i in ids if i not in by_id]
+        known = {a.id for a in design.agents}
+        unknown = [i for i in ids if i not in known]
         if unknown:
             raise ValueError(f"no follower with id {unknown[0]} in scenario '{sc.name}'")
-        agents = [by_id[i] for i in ids]
-        followers = [f_by_id[i] for i in ids]
-        A0 = np.array(sc.leader_dynamics.A0, float)
-        C0 = np.array(sc.leader_dynamics.C0, float)
-        self.A0, self.C0 = A0, C0
+        systems = agent_systems(design, method, ids)
+        models = [comp.local_model(s) for s in systems]
+        for mdl, sys in zip(models, systems, strict=True):
+            check_model(mdl, sys, f"method '{self.method}'")
+        self.systems = tuple(systems)
+        self.A0, self.C0 = systems[0].A0, systems[0].C0
         self.dt = float(dt if dt is not None else sc.timing.dt)
-        lay = Layout(
-            n=max(a.n for a in agents),
-            p=agents[0].p,
-            d=max(a.N.shape[0] for a in agents) if method == "resilient" else 0,  # internal-model blocks
-            r=A0.shape[0],
-            nh=max(a.nh for a in agents),
-            m=max(a.m for a in agents),
-            eps=agents[0].p if method == "paper" else 0,
-        )
+        lay = _pad(models, systems, f"method '{self.method}'")
         self.layout = lay
-        blocks = [_agent_blocks(a, lay, method, design.K0, C0, A0) for a in agents]
-        self.F, self.J, self.E, self.Dz, self.Y, self.Cy, self.Ch, self.Ku = (
-            np.stack([b[k] for b in blocks]) for k in range(8)
-        )
-        self.z0 = np.stack([initial_state(f, a, lay, method) for f, a in zip(followers, agents, strict=True)])
-        self.nonlinear = method == "paper"
-        self.paper_G = np.stack([a.paper_G for a in agents])
-        self.theta0 = float(sc.controller.theta0)
+        G, nz, p, r, m = len(ids), lay.nz, lay.p, lay.r, lay.m
+        self.F, self.Dz = np.zeros((G, nz, nz)), np.zeros((G, nz, nz))
+        self.J, self.E = np.zeros((G, nz, p)), np.zeros((G, nz, r))
+        self.Y, self.Cy, self.Ch = np.zeros((G, p, nz)), np.zeros((G, p, nz)), np.zeros((G, p, nz))
+        self.Ku = np.zeros((G, m, nz))
+        self.z0 = np.zeros((G, nz))
+        names = sorted({k for mdl in models for k in mdl.readouts})
+        sizes = {k: max(mdl.readouts[k].shape[0] for mdl in models if k in mdl.readouts) for k in names}
+        self.readouts: dict[str, np.ndarray] = {k: np.zeros((G, sizes[k], nz)) for k in names}
+        self._readout_sizes: dict[str, list[int]] = {k: [] for k in names}
+        for g, mdl in enumerate(models):
+            ix = _scatter(mdl, lay)
+            self.F[g][np.ix_(ix, ix)] = mdl.F
+            self.Dz[g][np.ix_(ix, ix)] = mdl.Dz
+            self.J[g][ix] = mdl.J
+            self.E[g][ix] = mdl.E
+            self.Y[g][:, ix] = mdl.Y
+            self.Cy[g][:, ix] = mdl.Cy
+            self.Ch[g][:, ix] = mdl.Ch
+            self.Ku[g][: mdl.Ku.shape[0], ix] = mdl.Ku
+            self.z0[g, ix] = mdl.z0
+            for k in names:
+                R = mdl.readouts.get(k)
+                if R is not None:
+                    self.readouts[k][g][: R.shape[0]][:, ix] = R
+                self._readout_sizes[k].append(0 if R is None else R.shape[0])
+        self.local_models = tuple(models)
+        term = comp.nonlinear(Batch(self.systems, lay.slices, nz))
+        if comp.linear != (term is None):
+            raise ComponentError(
+                f"method '{self.method}'",
+                "declares linear = False but nonlinear() returned no term"
+                if term is None
+                else "returned a nonlinear term but declares linear = True",
+            )
+        self._g = term
+        self.nonlinear = term is not None
         self._cache: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._cache_size = cache_size
-        sl = lay.slices
-        self._ya, self._eps, self._zeta = sl["ya_hat"], sl["eps_hat"], sl["zeta"]
+        self._zeta = lay.slices["zeta"]
         self._phi0, self._gam0 = self._rk4_polynomials() if integrator == "rk4" else self._exact_hold()
 
     # ---- linear closed form ----------------------------------------------------------------
@@ -298,15 +247,11 @@ class Swarm:
         Gam = h * (eye + hF / 2.0 + hF2 / 6.0 + hF3 / 24.0)
         return Phi, Gam
 
-    # ---- nonlinear (paper) -----------------------------------------------------------------
-    def _deriv(self, t: float, z: np.ndarray, c: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    # ---- nonlinear -------------------------------------------------------------------------
+    def _deriv(self, t: float, z: np.ndarray, c: np.ndarray, y_tilde: np.ndarray) -> np.ndarray:
         dz: np.ndarray = np.matmul(self.F, z[..., None])[..., 0] + c
-        vt = np.exp(-self.theta0 * t)
-        den = np.sqrt(rho * rho + vt * vt)
-        den = np.where(den > 0, den, np.inf)
-        dz[:, self._ya] += rho / den * z[:, self._eps]
-        dz[:, self._eps] += rho * rho / den
-        return dz
+        assert self._g is not None
+        return dz + self._g(t, z, y_tilde)
 
     def step(self, t: float, z: np.ndarray, yc: np.ndarray, s: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Advance the batch's local states by one tick from t with held inputs.
@@ -332,12 +277,11 @@ class Swarm:
         y_tilde = yc - np.matmul(self.Y, z[..., None])[..., 0]
         xi_term = d[:, None] * np.matmul(self.Dz, z[..., None])[..., 0]
         c = np.matmul(self.J, y_tilde[..., None])[..., 0] + np.matmul(self.E, s[..., None])[..., 0] - xi_term
-        rho = np.matmul(self.paper_G, y_tilde[..., None])[..., 0]
         h = self.dt
-        k1 = self._deriv(t, z, c, rho)
-        k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, rho)
-        k3 = self._deriv(t + h / 2, z + h / 2 * k2, c, rho)
-        k4 = self._deriv(t + h, z + h * k3, c, rho)
+        k1 = self._deriv(t, z, c, y_tilde)
+        k2 = self._deriv(t + h / 2, z + h / 2 * k1, c, y_tilde)
+        k3 = self._deriv(t + h / 2, z + h / 2 * k2, c, y_tilde)
+        k4 = self._deriv(t + h, z + h * k3, c, y_tilde)
         out: np.ndarray = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         return out
 
@@ -359,15 +303,33 @@ class Swarm:
     def zeta(self, z: np.ndarray) -> np.ndarray:
         return z[:, self._zeta]
 
+    def readout(self, z: np.ndarray, name: str) -> np.ndarray:
+        """A named read-out of every agent, (G, k) padded ((G, 0) when the method has none)."""
+        R = self.readouts.get(name)
+        if R is None:
+            return np.zeros((z.shape[0], 0))
+        out: np.ndarray = np.matmul(R, z[..., None])[..., 0]
+        return out
+
+    @property
+    def attack_estimate_matrix(self) -> np.ndarray:
+        """(G, p, nz): ŷ^a = R z (zero for a method without an attack estimate)."""
+        R = self.readouts.get("ya_hat")
+        return R if R is not None else np.zeros((len(self.ids), self.layout.p, self.layout.nz))
+
     def attack_estimate(self, z: np.ndarray) -> np.ndarray:
-        return z[:, self.layout.slices["ya_hat"]]
+        """ŷ^a of every agent, (G, p) (zeros for a method without one)."""
+        out: np.ndarray = np.matmul(self.attack_estimate_matrix, z[..., None])[..., 0]
+        return out
 
     def block(self, z: np.ndarray, name: str, index: int = 0) -> np.ndarray:
-        """A named block of one agent's state, unpadded (for telemetry)."""
-        a = self.design.agent(self.ids[index])
-        sl = self.layout.slices[name]
-        size = {"x": a.n, "xhat": a.n, "h": a.nh}.get(name, sl.stop - sl.start)
-        return z[index, sl.start : sl.start + size]
+        """A named read-out of one agent, unpadded (for telemetry; empty when it has none)."""
+        R = self.readouts.get(name)
+        if R is None:
+            return np.zeros(0)
+        k = self._readout_sizes[name][index]
+        out: np.ndarray = R[index, :k] @ z[index]
+        return out
 
 
 class LeaderExosystem:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from phalanx.core.certificate import AttackResponse
-from phalanx.core.gains import AgentDesign
+from phalanx.core.method import AgentSystem
 from phalanx.core.sampled import ErrorLoop, error_loops, hold_map, spectral_radius
 
 N_FREQ = 160
@@ -180,29 +180,29 @@ def _responses(dl: _Discrete, dt: float, n_freq: int) -> tuple[dict[int, AttackR
 
 
 def attack_response(
-    agents: Sequence[AgentDesign], method: str, dt: float, *, n_freq: int = N_FREQ
+    systems: Sequence[AgentSystem], method: str, dt: float, *, n_freq: int = N_FREQ
 ) -> tuple[dict[int, AttackResponse], Bode]:
-    """Per agent, the attack → tracking-error response of ``method``'s sampled loop at dt.
-
-    For ``paper`` the compensation is linearised at the LMI's gain (f^a = ρ̄, ε̂/ϑ = 1).
-    """
+    """Per agent, the attack → tracking-error response of ``method``'s sampled loop at dt, on the
+    loop the method offers for it (:meth:`~phalanx.core.method.Method.response_model`: for
+    ``paper`` the compensation linearised at the LMI's gain, f^a = ρ̄, ε̂/ϑ = 1).
+    :class:`~phalanx.core.sampled.NotCertified` for a method that offers none."""
     rows: dict[int, AttackResponse] = {}
     curves: dict[int, np.ndarray] = {}
     freqs = np.zeros(0)
-    for loop in error_loops(agents, method, paper_gain=1.0 if method == "paper" else 0.0):
+    for loop in error_loops(systems, method, which="response"):
         r, freqs, g = _responses(_discrete(loop, dt), dt, n_freq)
         rows.update(r)
         for aid, gg in zip(loop.ids, g, strict=True):
             curves[aid] = gg
-    ids = tuple(a.id for a in agents)
+    ids = tuple(s.id for s in systems)
     gains = np.stack([curves[i] for i in ids])
     stable = np.array([rows[i].stable for i in ids])
     return {i: rows[i] for i in ids}, Bode(method, ids, freqs, gains, stable)
 
 
-def transfer_matrix(agent: AgentDesign, method: str, dt: float, freqs_hz: np.ndarray) -> np.ndarray:
+def transfer_matrix(sys: AgentSystem, method: str, dt: float, freqs_hz: np.ndarray) -> np.ndarray:
     """H(e^{j2πf dt}) of one agent, (F, p, p): what a sine of frequency f in y^a does to e."""
-    loop = error_loops([agent], method, paper_gain=1.0 if method == "paper" else 0.0)[0]
+    loop = error_loops([sys], method, which="response")[0]
     dl = _discrete(loop, dt)
     H: np.ndarray = _H(dl, _z(np.atleast_1d(freqs_hz), dt))[0]
     return H

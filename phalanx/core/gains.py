@@ -84,6 +84,9 @@ class Design:
     # a phalanx.core.certificate.Certificate (read-only mapping: d.certificate["eta"]) or,
     # for a design read back from JSON, the plain dict
     certificate: Any = field(default_factory=dict)
+    # what each method's own design step computed (phalanx.core.method.Method.design): by method
+    # name, then follower id, then gain name (the built-ins' gains are the AgentDesign fields)
+    method_gains: dict[str, dict[int, dict[str, np.ndarray]]] = field(default_factory=dict)
 
     def agent(self, agent_id: int) -> AgentDesign:
         for a in self.agents:

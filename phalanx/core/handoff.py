@@ -74,6 +74,11 @@ def design_payload(d: Design) -> bytes:
             "K0": _enc(np.asarray(d.K0, float)),
             "agents": agents,
             "certificate": cert,
+            # each method's own design step: {method: {agent id: {gain: array}}}
+            "method_gains": {
+                m: {str(i): {k: _enc(np.asarray(v, float)) for k, v in g.items()} for i, g in rows.items()}
+                for m, rows in d.method_gains.items()
+            },
         },
         option=orjson.OPT_SERIALIZE_NUMPY,
     )
@@ -104,4 +109,10 @@ def design_from_payload(data: bytes, sc: Scenario, *, source: str = "--design") 
         agents.append(AgentDesign(**{k: _dec(v) for k, v in a.items() if k in names}))
     connected = classify_topologies(sc)
     graphs = {name: build_graph(sc, name) for name in sc.topologies}
-    return Design(sc, obj["method"], tuple(agents), _dec(obj["K0"]), graphs, connected, obj.get("certificate") or {})
+    gains = {
+        m: {int(i): {k: _dec(v) for k, v in g.items()} for i, g in rows.items()}
+        for m, rows in (obj.get("method_gains") or {}).items()
+    }
+    return Design(
+        sc, obj["method"], tuple(agents), _dec(obj["K0"]), graphs, connected, obj.get("certificate") or {}, gains
+    )

@@ -239,6 +239,7 @@ def attack_response_figure(design: Design, outdir: Path, *, max_curves: int = 12
     agents show the first ones and the envelope over all.
     """
     from phalanx.core.frequency import attack_response
+    from phalanx.core.method import agent_systems
 
     plt = _plt()
     outdir = Path(outdir)
@@ -249,7 +250,7 @@ def attack_response_figure(design: Design, outdir: Path, *, max_curves: int = 12
     methods = list(METHOD_STYLE)
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, squeeze=False)
     for ax, m in zip(axes.ravel(), methods, strict=True):
-        rows, bode = attack_response(design.agents, m, dt)
+        rows, bode = attack_response(agent_systems(design, m), m, dt)
         G = len(bode.ids)
         for g in range(min(G, max_curves)):
             if not bode.stable[g]:

@@ -30,7 +30,7 @@ is judged (its linear part, and the drift of its adaptive gain).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +39,7 @@ import scipy.linalg as sla
 from phalanx.core.certificate import PaperSampled, SampledData, SampledMethod, SwitchedCheck, TopologyRadius
 from phalanx.core.gains import AgentDesign, Design
 from phalanx.core.graphs import Graph
+from phalanx.core.method import AgentSystem, LocalModel, agent_systems, check_model, get_method
 from phalanx.core.schedule import TickSchedule
 
 # dense monodromy of the leader estimator up to this many states (N·r); above, per-mode only
@@ -60,109 +61,51 @@ class ErrorLoop:
     J: np.ndarray  # (G, k, p)
     Cy: np.ndarray  # (G, p, k)
     Ce: np.ndarray  # (G, p, k)
-    n: int  # size of the x̄ block; the observer block is s[n:]
-    plant_abscissa: np.ndarray  # (G,) max Re eig(A + B K1)
 
     @property
     def observer(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(F, J, C_y) of the observer block alone (what decides sampled stability)."""
-        n = self.n
-        return self.F[:, n:, n:], self.J[:, n:], self.Cy[:, :, n:]
+        """(F, J, C_y) of the loop (what decides sampled stability: its plant part, driven
+        continuously by u, is stable at every step)."""
+        return self.F, self.J, self.Cy
 
 
-def _one_loop(a: AgentDesign, method: str, *, paper_gain: float = 0.0) -> tuple[np.ndarray, ...]:
-    n, p = a.n, a.p
-    if method == "resilient":
-        S = a.attack_model
-        Gchi = np.vstack([a.M_im, a.N.reshape(-1, p)])
-        L = a.L_im
-    elif method == "standard":
-        S = np.zeros((0, 0))
-        Gchi = np.zeros((0, p))
-        L = a.L_std
-    else:  # no-compensation, and the paper's loop (its compensation f^a ≈ paper_gain · ρ̄)
-        S = np.zeros((1, 1))
-        Gchi = a.M + paper_gain * a.paper_G
-        L = a.L
-    q = S.shape[0] * p
-    k = 2 * n + q
-    F = np.zeros((k, k))
-    BK1 = a.B @ a.K1
-    F[:n, :n] = a.A + BK1
-    F[:n, n : 2 * n] = -BK1
-    F[n : 2 * n, n : 2 * n] = a.A
-    if q:
-        F[2 * n :, 2 * n :] = np.kron(S, np.eye(p))
-    J = np.zeros((k, p))
-    J[n : 2 * n] = -L
-    J[2 * n :] = Gchi
-    Cy = np.zeros((p, k))
-    Cy[:, n : 2 * n] = a.C
-    if q:
-        Cy[:, 2 * n : 2 * n + p] = -np.eye(p)
-    Ce = np.zeros((p, k))
-    Ce[:, :n] = a.C
-    return F, J, Cy, Ce
+class NotCertified(ValueError):
+    """A method that offers no linear loop to certify (a nonlinear one without a linear part)."""
 
 
-def error_loops(agents: Sequence[AgentDesign], method: str, *, paper_gain: float = 0.0) -> list[ErrorLoop]:
-    """The error loops of ``method`` for ``agents``, one :class:`ErrorLoop` per shape.
+def own_loop(model: LocalModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(F, J, C_y, C_e) of a follower's own loop from its local model: every state but the
+    reference blocks (ζ, h: the network and the formation, held at zero), with ỹ = (C − Y) z + y^a
+    and the tracking error e = C x (its references at zero)."""
+    own = model.own()
+    Cy = (model.Cy - model.Y)[:, own]
+    return model.F[np.ix_(own, own)], model.J[own], Cy, model.Cy[:, own]
 
-    For ``paper`` this is its linear part (f^a = 0: the no-compensation loop with the paper's L, M)
-    unless ``paper_gain`` > 0 linearises the compensation as f^a = paper_gain · ρ̄.
+
+def error_loops(systems: Sequence[AgentSystem], method: str, *, which: str = "linear") -> list[ErrorLoop]:
+    """The error loops of ``method`` for the followers of ``systems``, one :class:`ErrorLoop` per
+    shape, from the method's declared blocks (:mod:`phalanx.core.method`).
+
+    ``which`` is ``linear`` (its linear part: the model of a linear method; for ``paper`` f^a = 0)
+    or ``response`` (the loop the attack response is computed on: for ``paper`` the compensation
+    linearised at the LMI's gain, f^a = ρ̄). :class:`NotCertified` when the method has none.
     """
-    groups: dict[tuple[int, int], list[AgentDesign]] = {}
-    for a in agents:
-        groups.setdefault((a.n, a.N.shape[0] if method == "resilient" else -1), []).append(a)
+    comp = get_method(method)
+    groups: dict[int, list[tuple[int, tuple[np.ndarray, ...]]]] = {}
+    for sys in systems:
+        model = comp.linear_part(sys) if which == "linear" else comp.response_model(sys)
+        if model is None:
+            raise NotCertified(
+                f"method '{comp.name or method}' is nonlinear: not certified (it declares no linear part)"
+            )
+        check_model(model, sys, f"method '{comp.name or method}'")
+        parts = own_loop(model)
+        groups.setdefault(parts[0].shape[0], []).append((sys.id, parts))
     out = []
-    for (n, _), members in groups.items():
-        if len(members) < 4:
-            parts = [_one_loop(a, method, paper_gain=paper_gain) for a in members]
-            F, J, Cy, Ce = (np.stack([pt[i] for pt in parts]) for i in range(4))
-        else:
-            F, J, Cy, Ce = _stacked_loops(members, method, paper_gain)
-        absc = np.array([float(np.max(a.closed_loop_poles.real)) for a in members])
-        out.append(ErrorLoop(tuple(a.id for a in members), F, J, Cy, Ce, n, absc))
+    for members in groups.values():
+        F, J, Cy, Ce = (np.stack([pt[i] for _, pt in members]) for i in range(4))
+        out.append(ErrorLoop(tuple(i for i, _ in members), F, J, Cy, Ce))
     return out
-
-
-def _stacked_loops(members: Sequence[AgentDesign], method: str, paper_gain: float) -> tuple[np.ndarray, ...]:
-    """:func:`_one_loop` for many agents of one shape at once (the same matrices)."""
-    a0 = members[0]
-    n, p, G = a0.n, a0.p, len(members)
-    A = np.stack([a.A for a in members])
-    BK1 = np.stack([a.B @ a.K1 for a in members])
-    C = np.stack([a.C for a in members])
-    if method == "resilient":
-        S = a0.attack_model
-        L = np.stack([a.L_im for a in members])
-        Gchi = np.stack([np.vstack([a.M_im, a.N.reshape(-1, p)]) for a in members])
-    elif method == "standard":
-        S = np.zeros((0, 0))
-        L = np.stack([a.L_std for a in members])
-        Gchi = np.zeros((G, 0, p))
-    else:
-        S = np.zeros((1, 1))
-        L = np.stack([a.L for a in members])
-        Gchi = np.stack([a.M + paper_gain * a.paper_G for a in members])
-    q = S.shape[0] * p
-    k = 2 * n + q
-    F = np.zeros((G, k, k))
-    F[:, :n, :n] = A + BK1
-    F[:, :n, n : 2 * n] = -BK1
-    F[:, n : 2 * n, n : 2 * n] = A
-    if q:
-        F[:, 2 * n :, 2 * n :] = np.kron(S, np.eye(p))
-    J = np.zeros((G, k, p))
-    J[:, n : 2 * n] = -L
-    J[:, 2 * n :] = Gchi
-    Cy = np.zeros((G, p, k))
-    Cy[:, :, n : 2 * n] = C
-    if q:
-        Cy[:, :, 2 * n : 2 * n + p] = -np.eye(p)
-    Ce = np.zeros((G, p, k))
-    Ce[:, :, :n] = C
-    return F, J, Cy, Ce
 
 
 def hold_map(F: np.ndarray, J: np.ndarray, Cy: np.ndarray, h: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,11 +176,9 @@ def schur_stable(M: np.ndarray, squarings: int = 16) -> np.ndarray:
 
 
 def loop_radius(loop: ErrorLoop, h: float | np.ndarray) -> np.ndarray:
-    """Spectral radius of each agent's one-tick map at step h (the observer block and the plant)."""
-    F, J, Cy = loop.observer
-    Ad, _ = hold_map(F, J, Cy, h)
-    plant = np.exp(np.asarray(h, float) * loop.plant_abscissa)
-    rho: np.ndarray = np.maximum(spectral_radius(Ad), plant)
+    """Spectral radius of each agent's one-tick map at step h."""
+    Ad, _ = hold_map(loop.F, loop.J, loop.Cy, h)
+    rho: np.ndarray = spectral_radius(Ad)
     return rho
 
 
@@ -536,15 +477,18 @@ def gamma_norms(agents: Sequence[AgentDesign]) -> dict[int, float]:
     return out
 
 
-def paper_sampled(agents: Sequence[AgentDesign], dt: float, horizon_s: float) -> dict[int, PaperSampled]:
+def paper_sampled(systems: Sequence[AgentSystem], dt: float, horizon_s: float) -> dict[int, PaperSampled]:
     """Per agent: the paper's loop at dt (see :class:`~phalanx.core.certificate.PaperSampled`)."""
     out: dict[int, PaperSampled] = {}
-    lin = {i: float(r) for lp in error_loops(agents, "paper") for i, r in zip(lp.ids, loop_radius(lp, dt), strict=True)}
+    lin = {
+        i: float(r) for lp in error_loops(systems, "paper") for i, r in zip(lp.ids, loop_radius(lp, dt), strict=True)
+    }
     lz = {
         i: float(r)
-        for lp in error_loops(agents, "paper", paper_gain=1.0)
+        for lp in error_loops(systems, "paper", which="response")
         for i, r in zip(lp.ids, loop_radius(lp, dt), strict=True)
     }
+    agents = [s.agent for s in systems]
     gammas = gamma_norms(agents)
     for a in agents:
         gamma = gammas[a.id]
@@ -561,8 +505,7 @@ def paper_sampled(agents: Sequence[AgentDesign], dt: float, horizon_s: float) ->
 
 
 def sampled_certificate(
-    agents: Sequence[AgentDesign],
-    methods: Sequence[str],
+    systems: Mapping[str, Sequence[AgentSystem]],
     own_method: str,
     graphs: dict[str, Graph],
     connected: dict[str, bool],
@@ -574,16 +517,19 @@ def sampled_certificate(
     dt: float,
     horizon_s: float,
     n_ticks: int,
-) -> tuple[SampledData, dict[int, PaperSampled]]:
-    """Every method's sampled loop at dt; and the paper's per-agent verdicts."""
+) -> SampledData:
+    """Every method's sampled loop at dt (``systems``: the followers' systems by method name; a
+    method without a linear loop is left out: "nonlinear: not certified")."""
     lead = {name: float(leader_radius(eig_H[name], A0, KC, dt)) for name in used}
     conn_used = [n for n in used if connected[n]]
     switched = leader_monodromy({n: graphs[n] for n in used}, sched, A0, KC, dt, n_ticks)
     lead_dt, lead_who = leader_max_stable_dt({n: eig_H[n] for n in conn_used}, A0, KC, dt)
-    paper = paper_sampled(agents, dt, horizon_s) if "paper" in methods else {}
     out: dict[str, SampledMethod] = {}
-    for m in methods:
-        loops = error_loops(agents, m)
+    for m, syss in systems.items():
+        try:
+            loops = error_loops(syss, m)
+        except NotCertified:
+            continue
         radii: dict[int, float] = {}
         cont = True
         for lp in loops:
@@ -595,31 +541,24 @@ def sampled_certificate(
         max_rho = max([agent_max] + [lead[n] for n in conn_used])
         a_dt, a_who = loops_max_stable_dt(loops, dt)
         note = ""
-        if m == "paper":
-            cont = all(a.paper_certified for a in agents)
-            note = (
-                "nonlinear: judged by its linear part (f^a = 0) and the drift of its adaptive gain over "
-                f"the {horizon_s:g} s horizon (the agents' paper_sampled rows)"
-            )
-            worst = min(paper.values(), key=lambda ps: ps.max_dt)
-            if worst.max_dt < a_dt:
-                a_dt = worst.max_dt
-                a_who = f"agent {next(i for i, ps in paper.items() if ps is worst)} (adaptive-gain drift)"
-            if not cont:
-                a_dt, a_who = 0.0, "the continuous-time loop (the compensation is not certified)"
+        limits = get_method(m).sampled_limits(syss, dt, horizon_s)
+        certified = True
+        if limits is not None:
+            cont, note, certified = limits.continuous_stable, limits.note, limits.certified
+            if limits.max_dt < a_dt or not cont:
+                a_dt, a_who = limits.max_dt, limits.limited_by
         h_max, who = (a_dt, a_who) if a_dt <= lead_dt else (lead_dt, lead_who)
-        stable = bool(cont and max_rho < 1.0 and switched.stable is not False)
-        if m == "paper":
-            stable = stable and all(ps.certified for ps in paper.values())
+        stable = bool(cont and max_rho < 1.0 and switched.stable is not False and certified)
         out[m] = SampledMethod(stable, max_rho, h_max, who, radii, per_topo, switched, cont, note)
-    return SampledData(dt, own_method, out), paper
+    return SampledData(dt, own_method, out)
 
 
 def max_stable_dt(design: Design, method: str) -> float:
     """The largest step (s) at which ``method``'s sampled loop stays stable (``phalanx up --rate``
     warns below 1/this): every agent's loop and every connected topology's leader estimator
-    Schur-stable, and for ``paper`` its compensation within bounds over the horizon. 0: unstable
-    at any dt; inf: stable up to dt·2^14. Read from the certificate when it has it."""
+    Schur-stable, and the method's own limits (for ``paper`` its compensation within bounds over
+    the horizon). 0: unstable at any dt; inf: stable up to dt·2^14 (or a method that is not
+    certified). Read from the certificate when it has it."""
     cert = design.certificate
     try:
         v = cert["sampled_data"]["methods"][method]["max_stable_dt"]
@@ -629,11 +568,14 @@ def max_stable_dt(design: Design, method: str) -> float:
     sc = design.scenario
     dt = sc.timing.dt
     A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
-    h, _ = loops_max_stable_dt(error_loops(design.agents, method), dt)
-    if method == "paper":
-        if not all(a.paper_certified for a in design.agents):
-            return 0.0
-        h = min([h] + [ps.max_dt for ps in paper_sampled(design.agents, dt, sc.timing.duration_s).values()])
+    systems = agent_systems(design, method)
+    try:
+        h, _ = loops_max_stable_dt(error_loops(systems, method), dt)
+    except NotCertified:
+        return math.inf
+    limits = get_method(method).sampled_limits(systems, dt, sc.timing.duration_s)
+    if limits is not None:
+        h = 0.0 if not limits.continuous_stable else min(h, limits.max_dt)
     eig = {n: np.linalg.eigvals(g.H) for n, g in design.graphs.items() if design.connected.get(n)}
     hl, _ = leader_max_stable_dt(eig, A0, design.K0 @ C0, dt)
     return min(h, hl)
@@ -653,7 +595,7 @@ def delayed_unstable_roots(A: np.ndarray, B: np.ndarray, m: int) -> int:
     fast has its roots within dt·|Re λ| of the circle, clustered near z = 1, and the winding count
     miscounted them on Case 1's leader estimator at dt = 1 ms even with adaptive refinement.)
     """
-    n = A.shape[0]
+    n = int(A.shape[0])
     deg = n * (m + 1)
     if deg > DELAY_MAX_STATES:
         raise ValueError(f"a delay of {m} ticks on {n} states is {deg} > {DELAY_MAX_STATES} states")
@@ -686,8 +628,8 @@ def input_delay_margin(design: Design, method: str, dt: float, *, max_ticks: int
     A constant age is the model: a realtime run's ages vary from tick to tick, so this is a
     necessary condition for a stale loop to hold, and the measure of how much staleness it has.
     """
-    loops = error_loops(design.agents, method)
-    steps = []
+    loops = error_loops(agent_systems(design, method), method)
+    steps: list[tuple[np.ndarray, np.ndarray]] = []
     for lp in loops:
         F, J, Cy = lp.observer
         G, k, _ = F.shape
@@ -704,11 +646,11 @@ def input_delay_margin(design: Design, method: str, dt: float, *, max_ticks: int
     Phi0, Gam0 = _leader_hold(A0, np.array([dt]))
     GK = Gam0[0] @ KC
     N = len(design.agents)
-    nets = []
-    for name, g in design.graphs.items():
+    nets: list[tuple[np.ndarray, np.ndarray]] = []
+    for name, graph in design.graphs.items():
         if design.connected.get(name):
-            A = np.kron(np.eye(N), Phi0[0]) - np.kron(np.diag(g.in_degree), GK)
-            nets.append((A, np.kron(g.adjacency, GK)))
+            A = np.kron(np.eye(N), Phi0[0]) - np.kron(np.diag(graph.in_degree), GK)
+            nets.append((A, np.kron(graph.adjacency, GK)))
 
     def stable(pairs: list[tuple[np.ndarray, np.ndarray]], m: int) -> bool:
         return not any(delayed_unstable_roots(A, B, m) for A, B in pairs)

@@ -19,13 +19,14 @@ from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from phalanx.core.errors import ScenarioError
 
 Matrix = list[list[float]]
 Vector = list[float]
-Method = Literal["resilient", "paper", "no-compensation", "standard"]
+# the built-in methods (phalanx.core.methods), in the order reports list them; any installed method
+# or module:Class is a valid controller.method (phalanx.core.components)
 METHODS: tuple[str, ...] = ("resilient", "paper", "no-compensation", "standard")
 
 
@@ -217,7 +218,14 @@ class InternalModel(_Model):
 
 
 class Controller(_Model):
-    method: Method = "resilient"
+    method: str = Field(
+        "resilient",
+        description="the controller: an installed method (`phalanx components`: resilient, paper, no-compensation, "
+        "standard, and any a package registers) or module:Class",
+    )
+    params: dict[str, Any] = Field(
+        default_factory=dict, description="the method's own parameters (its Params model; see `phalanx components`)"
+    )
     K0: Matrix | None = Field(None, description="explicit K0; else designed (Theorem 1)")
     K0_design: K0Design = K0Design()
     internal_model_degree: int = Field(
@@ -291,6 +299,12 @@ class Scenario(_Model):
     K1_design: K1Design = K1Design()
     timing: Timing = Timing()
     seed: int = 0
+    # the file or preset it was read from (not a field: errors found later name it too)
+    _source: str | None = PrivateAttr(None)
+
+    @property
+    def source(self) -> str | None:
+        return self._source
 
     @field_validator("name")
     @classmethod
@@ -566,6 +580,7 @@ def scenario_from_dict(data: Any, source: str | None = None) -> Scenario:
         check_scenario(sc)
     except ScenarioError as err:
         raise ScenarioError(err.path, err.message, source) from None
+    sc._source = source
     return sc
 
 

@@ -95,6 +95,13 @@ def metrics(
     return e, E, est, zerr
 
 
+def sample_every(sample_s: float, dt: float) -> int:
+    """The sample grid in ticks: every ``round(sample_s / dt)``-th tick, and every tick when dt is
+    longer than ``sample_s`` (one rule for simulate, sweeps and the processes: a realtime rate picked
+    by ``--rate auto`` may make a tick longer than the sample period asked for)."""
+    return max(1, int(round(sample_s / dt)))
+
+
 STEPPERS: tuple[str, ...] = ("auto", "events", "blocks", "ticks")
 # the event-jumping stepper holds the whole swarm's one-tick map as one dense matrix: past this
 # many states a tick of batched per-agent products is cheaper than a dense matrix power
@@ -153,7 +160,7 @@ def simulate(
     timing = sc.timing.model_copy(update={"dt": dt, "duration_s": duration, "sample_s": sample})
     sc_t = sc.model_copy(update={"timing": timing})
     n_ticks = int(round(duration / dt))
-    every = max(1, int(round(sample / dt)))
+    every = sample_every(sample, dt)
     sched = build_schedule(sc_t, duration)
     seg_of_tick = sched.topology_per_tick(n_ticks + 1)
 
@@ -596,14 +603,15 @@ def _run_events(
     Xs = at_stop[np.searchsorted(stops, sample_ticks)]
     if diverged_tick is not None:
         Xs[sample_ticks > diverged_tick, :nzN] = np.nan
-    ya_s, ze_s = lay.slices["ya_hat"], swarm.layout.slices["zeta"]
+    ze_s = swarm.layout.slices["zeta"]
+    Ra = swarm.attack_estimate_matrix
     R = np.zeros((N, 2 * p + r + p, N * nz))  # per agent: y, y_h, ζ, ŷ^a
     for i in range(N):
         blk = slice(i * nz, (i + 1) * nz)
         R[i, :p, blk] = swarm.Cy[i]
         R[i, p : 2 * p, blk] = swarm.Ch[i]
         R[i, 2 * p + np.arange(r), i * nz + ze_s.start + np.arange(r)] = 1.0
-        R[i, 2 * p + r + np.arange(p), i * nz + ya_s.start + np.arange(p)] = 1.0
+        R[i, 2 * p + r :, blk] = Ra[i]
     reads = (Xs[:, :nzN] @ R.reshape(-1, nzN).T).reshape(S, N, 2 * p + r + p)
     y, yh = reads[:, :, :p], reads[:, :, p : 2 * p]
     zeta, yah = reads[:, :, 2 * p : 2 * p + r], reads[:, :, 2 * p + r :]
@@ -711,9 +719,8 @@ def _run_blocks(
     R_out = np.zeros((N, n_read, nv))
     R_out[:, :p, :nz] = swarm.Cy
     R_out[:, p : 2 * p, :nz] = swarm.Ch
-    ya_s = lay.slices["ya_hat"]
     R_out[:, 2 * p + np.arange(r), ze.start + np.arange(r)] = 1.0
-    R_out[:, 2 * p + r + np.arange(p), ya_s.start + np.arange(p)] = 1.0
+    R_out[:, 2 * p + r :, :nz] = swarm.attack_estimate_matrix
 
     locals_: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 

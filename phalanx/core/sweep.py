@@ -45,8 +45,10 @@ import orjson
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from phalanx.core.components import ComponentError
 from phalanx.core.errors import PhalanxError, ScenarioError
-from phalanx.core.scenario import METHODS, Scenario, format_validation_error, load_scenario, scenario_from_dict
+from phalanx.core.method import get_method
+from phalanx.core.scenario import Scenario, format_validation_error, load_scenario, scenario_from_dict
 from phalanx.core.simulate import SimResult, fit_rate
 
 SWEEP_VERSION = 1  # part of every run's hash: bump when what a run computes changes
@@ -330,8 +332,10 @@ def plan_sweep(sweep: Sweep, base: Scenario | None = None, *, runner: str = "ref
         raise SweepError(f"unknown runner '{runner}' (choose from {', '.join(RUNNERS)})")
     seen: set[str] = set()
     for k, m in enumerate(spec.methods):
-        if m not in METHODS:
-            raise _fail(src, f"methods[{k}]", f"unknown method '{m}' (choose from {', '.join(METHODS)})")
+        try:
+            get_method(m, field=f"methods[{k}]")
+        except ComponentError as err:
+            raise _fail(src, f"methods[{k}]", err.message) from None
         if m in seen:
             raise _fail(src, f"methods[{k}]", f"'{m}' is listed twice")
         seen.add(m)

@@ -20,7 +20,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("phalanx.shell.commands.simulate", "run the reference simulator"),
     "sweep": ("phalanx.shell.commands.sweep", "run a campaign of simulations (local pool or Ray), resumable"),
     "sweep-report": ("phalanx.shell.commands.sweep_report", "figures and a summary of a sweep's results"),
-    "schema": ("phalanx.shell.commands.schema", "print the scenario JSON Schema"),
+    "schema": ("phalanx.shell.commands.schema", "print the scenario JSON Schema (with the installed components)"),
+    "components": (
+        "phalanx.shell.commands.components",
+        "list the installed controllers, attacks, impairments, detectors",
+    ),
     "presets": ("phalanx.shell.commands.presets", "list the shipped scenario presets"),
     "certs": ("phalanx.shell.commands.certs", "a local CA and one key pair per process identity, for --secure DIR"),
     "up": ("phalanx.shell.up", "start the whole swarm as processes over Zenoh"),

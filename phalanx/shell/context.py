@@ -15,6 +15,7 @@ from pathlib import Path
 from phalanx.core.errors import PhalanxError
 from phalanx.core.gains import Design
 from phalanx.core.scenario import Scenario, load_scenario
+from phalanx.core.simulate import sample_every
 from phalanx.shell.node import Node
 from phalanx.shell.settings import NodeSettings
 
@@ -80,11 +81,9 @@ class SwarmContext:
         sc = self.scenario
         if dt != sc.timing.dt:
             sc = sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": dt})})
-        # the scenario's sample_s, or every tick when dt is longer; a --sample shorter than dt is an error
-        sample = self.sample_given if self.sample_given is not None else max(sc.timing.sample_s, dt)
-        if sample < dt * (1 - 1e-9):
-            raise PhalanxError(f"--sample {sample:g} must be >= dt = {dt:g}")
-        every = max(1, int(round(sample / dt)))
+        # --sample or the scenario's sample_s, on every tick when dt is longer (a rate --rate auto
+        # picks may make it so: a slow day ran Case 1 at 20 Hz under --sample 0.02)
+        every = sample_every(self.sample_given if self.sample_given is not None else sc.timing.sample_s, dt)
         dur = duration if duration is not None else self.duration
         last = None if dur is None else int(round(dur / dt))
         return SwarmContext(

@@ -36,7 +36,6 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
-from phalanx.core.scenario import Method
 
 ENV_PREFIX = "PHALANX_"
 
@@ -350,7 +349,10 @@ class NodeSettings(RunSettings):
         "path decides, at 0.15 of the tick rate it sustains (realtime keeps ~0.3 of it; 2x headroom)",
     )
     duration: float | None = setting(None, "stop after this much run time, s (default: run on)")
-    method: Method | None = setting(None, "controller method (default: the scenario's)")
+    method: str | None = setting(
+        None,
+        "controller method: an installed one (`phalanx components`) or module:Class (default: the scenario's)",
+    )
     sample: float | None = setting(
         None,
         "telemetry and attack-truth period, s (default: the scenario's sample_s); "

@@ -10,8 +10,6 @@ import math
 import sys
 from typing import Any
 
-from phalanx.core.scenario import METHODS
-
 
 def _fmt_num(v: Any) -> str:
     if isinstance(v, float):
@@ -164,7 +162,12 @@ def _print_attack_response(c: dict[str, Any]) -> None:
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="preset name or .yaml/.json file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--method", choices=METHODS, default=None)
+    p.add_argument(
+        "--method",
+        default=None,
+        metavar="METHOD",
+        help="the run's method: an installed one (`phalanx components`) or module:Class (default: the scenario's)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--dt", type=float, default=None, help="certify the loop sampled at this step, s (default: the scenario's)"
@@ -185,6 +188,11 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     dt = args.dt if args.dt is not None else (1.0 / args.rate if args.rate is not None else None)
     d = design(sc, method=args.method, dt=dt)
+    own = args.method or sc.controller.method
+    if own not in d.certificate["sampled_data"]["methods"]:
+        raise PhalanxError(
+            f"method '{own}' is nonlinear: not certified (it declares no linear part; see `phalanx components`)"
+        )
     j = d.to_json()
     if args.json:
         print(json.dumps(j))

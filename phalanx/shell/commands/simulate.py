@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from phalanx.core.errors import PhalanxError
-from phalanx.core.scenario import METHODS
+from phalanx.core.method import check_method
 
 if TYPE_CHECKING:
     from phalanx.core.attacks import ReplayLoader
@@ -33,7 +33,13 @@ def _progress(desc: str, enabled: bool):
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="preset name or .yaml/.json file")
-    p.add_argument("--method", choices=[*METHODS, "all"], default=None)
+    p.add_argument(
+        "--method",
+        default=None,
+        metavar="METHOD",
+        help="an installed method (`phalanx components`), module:Class, or 'all' (the built-ins and the "
+        "scenario's own); default: the scenario's",
+    )
     p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--dt", type=float, default=None, help="step, seconds (default: the scenario's)")
     p.add_argument(
@@ -86,7 +92,7 @@ def _arrivals(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from phalanx.core.design import design
+    from phalanx.core.design import certified_methods, design
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
 
@@ -97,14 +103,18 @@ def run(args: argparse.Namespace) -> int:
             raise PhalanxError(f"--{name} must be a positive number, got {v}")
     dt = args.dt if args.dt is not None else sc.timing.dt
     sample = args.sample if args.sample is not None else sc.timing.sample_s
-    if sample < dt * (1 - 1e-9):
-        raise PhalanxError(f"--sample {sample} must be >= dt = {dt}")
-    methods = list(METHODS) if args.method == "all" else [args.method or sc.controller.method]
+    sample = max(sample, dt)  # a sample period shorter than a tick: every tick (simulate.sample_every)
+    if args.method == "all":
+        methods = certified_methods(sc.controller.method)
+    else:
+        methods = [args.method or sc.controller.method]
+    for m in methods:
+        check_method(sc, m)  # an unknown or broken method: one line, before anything runs
     loader: ReplayLoader | None = None
     if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
         from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
     arrivals = _arrivals(args)
-    d = design(sc, dt=dt)
+    d = design(sc, method=methods[0] if len(methods) == 1 else None, dt=dt)  # the method's own design step too
     results = {}
     show = sys.stderr.isatty() and not args.quiet
     for m in methods:
