@@ -48,7 +48,7 @@ def _mix(z: np.ndarray) -> np.ndarray:
 def bits(seed: int, stream: str | int, ticks: ArrayLike, index: ArrayLike = 0) -> np.ndarray:
     """64 random bits for each (tick, index), broadcast together."""
     sid = stream_id(stream) if isinstance(stream, str) else int(stream)
-    key = np.uint64((int(seed) * 0x632BE59BD9B4E019 + sid) % 2**64)
+    key = np.asarray((int(seed) * 0x632BE59BD9B4E019 + sid) % 2**64, dtype=np.uint64)
     t = np.asarray(ticks, dtype=np.int64).astype(np.uint64)
     i = np.asarray(index, dtype=np.int64).astype(np.uint64)
     with np.errstate(over="ignore"):
