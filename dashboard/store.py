@@ -9,9 +9,10 @@ Telemetry arrives per agent and per tick. Samples are bucketed on a grid of ``sa
 time (server-side downsampling at ingest: an agent publishing every 1 ms tick costs one dict
 assignment per message). A bucket is closed when every follower has reported in it, or when a
 bucket ``max_pending`` later has started; missing agents are filled with their latest values.
-At a closed bucket the paper's metrics are computed (one definition, :func:`phalanx.core.simulate.metrics`
-when the agents do not send e_i themselves): E = (1/N) sqrt(Σ‖e_i‖²) and the leader-estimate
-error max_i ‖ζ_i − Σ_k γ_k x_k‖.
+At a closed bucket the paper's metrics are computed (defined once, in :mod:`phalanx.core.metrics`):
+E = (1/N) sqrt(Σ‖e_i‖²) and the leader-estimate error max_i ‖ζ_i − Σ_k γ_k x_k‖. (A telemetry
+message may carry its own e_i and ζ error; no agent sends them, only the synthetic source of the
+recorder's tests, recorder/synth.py, and then they win.)
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from phalanx.core.metrics import estimator_error, performance_index, reference, tracking_error
 from phalanx.core.scenario import Scenario
 from phalanx.core.wire import AttackMsg, LeaderMsg, StatusMsg, TelemetryMsg, TopologyMsg, jsonable
 
@@ -252,14 +254,14 @@ class Store:
             if m.zeta_error is not None:
                 zerr_msg[k] = m.zeta_error
         # x_ref per agent row: Σ_k γ_k x_k at the tick of that agent's sample when heard
-        x_latest = sh.gammas @ self.leader_x
+        x_latest = reference(sh.gammas, self.leader_x)
         x_ref = np.tile(x_latest, (N, 1))
         for a, m in msgs.items():
             row = self._leader_hist.get(m.tick)
             if row is not None and np.all(np.isfinite(row)):
-                x_ref[self._index[a]] = sh.gammas @ row
-        e = y - yh - x_ref @ sh.C0.T
-        zerr = np.linalg.norm(zeta - x_ref, axis=1)
+                x_ref[self._index[a]] = reference(sh.gammas, row)
+        e = tracking_error(y, yh, x_ref @ sh.C0.T)
+        zerr = np.linalg.norm(estimator_error(zeta, x_ref)[0], axis=1)
         # an agent's own e_i / ζ error wins: it is computed at the agent's exact tick
         e = np.where(np.isfinite(e_msg), e_msg, e)
         zerr = np.where(np.isfinite(zerr_msg), zerr_msg, zerr)
@@ -271,7 +273,7 @@ class Store:
         err = np.linalg.norm(e, axis=1)
         self.t[j] = t
         self.tick[j] = tick
-        self.E[j] = float(np.sqrt(np.sum(e * e)) / N) if np.all(np.isfinite(e)) else np.nan
+        self.E[j] = float(performance_index(e)) if np.all(np.isfinite(e)) else np.nan
         self.est[j] = float(np.max(zerr)) if np.any(np.isfinite(zerr)) else np.nan
         self.err[j] = err
         self.zerr[j] = zerr
@@ -345,7 +347,7 @@ class Store:
         sh = self.shape
         with self.lock:
             if np.all(np.isfinite(self.leader_x)):
-                y_ref = sh.C0 @ (sh.gammas @ self.leader_x)
+                y_ref = sh.C0 @ reference(sh.gammas, self.leader_x)
             else:
                 y_ref = np.full(sh.p, np.nan)
             return {

@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 
 from dashboard.app import create_app
 from dashboard.store import Source, SourceUnavailable, Store, SwarmShape
+from phalanx.core.metrics import swarm_metrics as metrics
 from phalanx.core.scenario import load_scenario
-from phalanx.core.simulate import metrics
 from phalanx.core.wire import AdversaryCommand, AttackMsg, LeaderMsg, NetemCommand, TelemetryMsg, TopologyMsg
 
 TOKEN = "s3cret-token"

@@ -18,9 +18,10 @@ from adversary.logic import AttackBook
 from phalanx.core import mcapio, wire
 from phalanx.core.design import design
 from phalanx.core.dynamics import LeaderExosystem, Swarm
+from phalanx.core.metrics import swarm_metrics as metrics
 from phalanx.core.scenario import load_scenario
 from phalanx.core.schedule import build_schedule
-from phalanx.core.simulate import metrics, simulate
+from phalanx.core.simulate import simulate
 
 T0_NS = 1_790_000_000_000_000_000
 DURATION = 3.0

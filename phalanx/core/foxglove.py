@@ -27,7 +27,7 @@ attack listing, and returns the derived messages, each as JSON bytes:
     ``estimator_error``, ``e_<i>`` = ‖e_i‖, ``zeta_error_<i>`` = ‖ζ_i − Σγ_k x_k‖, ``ya_<i>_<c>``
     (the true injection) and ``ya_hat_<i>_<c>`` (its estimate), ``attacked_<i>`` (0/1); a Plot
     path is e.g. ``/phalanx/<run>/metrics.E``. E and the errors are
-    :func:`phalanx.core.simulate.metrics` on the followers that reported, as ``phalanx report``
+    :mod:`phalanx.core.metrics` on the followers that reported, as ``phalanx report``
     computes them.
 
 The topics start with ``/`` (so Foxglove message paths read naturally) and are not Zenoh keys:
@@ -48,6 +48,7 @@ import orjson
 
 from phalanx.core import wire
 from phalanx.core.mcapio import is_derived
+from phalanx.core.metrics import estimator_error, performance_index, reference, swarm_metrics, tracking_error
 
 __all__ = ["FoxgloveTap", "Shape", "Sample", "is_derived", "layout", "scene_update", "metrics_row", "log_entry"]
 
@@ -365,25 +366,18 @@ class Sample:
     dropped: list[tuple[int, int]] = field(default_factory=list)
 
     def errors(self) -> tuple[np.ndarray, float, float, np.ndarray]:
-        """(e (n, p), E, estimator error, ζ errors (n, r)): :func:`phalanx.core.simulate.metrics`."""
-        if self.C0 is not None and self.leader_x.shape[0] == self.gammas.size:
-            from phalanx.core.simulate import metrics as swarm_metrics  # (imported once, when first drawn)
-
-            with np.errstate(all="ignore"):
-                return swarm_metrics(self.y, self.yh, self.leader_x, self.zeta, self.gammas, self.C0)
-        # learned shape (no C0): y_ref = Σ γ_k y_k, the same quantity (y_k = C0 x_k)
+        """(e (n, p), E, estimator error, ζ errors (n, r)): :mod:`phalanx.core.metrics`."""
         with np.errstate(all="ignore"):
-            y_ref = self.gammas @ self.leader_y
-            e = self.y - self.yh - y_ref
-            n = max(1, self.y.shape[0])
-            zerr = self.zeta - self.gammas @ self.leader_x
-            est = float(np.max(np.linalg.norm(zerr, axis=1))) if zerr.size else math.nan
-            return e, float(np.sqrt(np.sum(e * e)) / n), est, zerr
+            if self.C0 is not None and self.leader_x.shape[0] == self.gammas.size:
+                return swarm_metrics(self.y, self.yh, self.leader_x, self.zeta, self.gammas, self.C0)
+            # learned shape (no C0): y_ref = Σ γ_k y_k, the same quantity (y_k = C0 x_k)
+            e = tracking_error(self.y, self.yh, self.reference())
+            zerr, est = estimator_error(self.zeta, reference(self.gammas, self.leader_x))
+            return e, float(performance_index(e)), float(est), zerr
 
     def reference(self) -> np.ndarray:
         """Σ γ_k y_k, the point the formation is built around."""
-        ref: np.ndarray = self.gammas @ self.leader_y
-        return ref
+        return reference(self.gammas, self.leader_y)
 
 
 def scene_update(s: Sample, log_ns: int) -> dict[str, Any]:

@@ -20,6 +20,7 @@ import numpy as np
 from phalanx.core.attacks import AttackSchedule, ReplayLoader
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
+from phalanx.core.metrics import estimator_error, performance_index, reference, swarm_metrics, tracking_error
 from phalanx.core.scenario import Attack
 from phalanx.core.schedule import TickSchedule, build_schedule
 from phalanx.core.wire import jsonable
@@ -76,23 +77,6 @@ def result_json(r: SimResult) -> dict[str, Any]:
         "topology": list(r.topology),
         "diverged_at": r.diverged_at,
     }
-
-
-def metrics(
-    y: np.ndarray, yh: np.ndarray, leader_x: np.ndarray, zeta: np.ndarray, gammas: np.ndarray, C0: np.ndarray
-) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """(e (N, p), E, estimator error, ζ errors (N, r)) at one instant.
-
-    One definition for the simulator, `phalanx up --json` and `phalanx report`.
-    """
-    x_ref = gammas @ leader_x
-    y_ref = C0 @ x_ref
-    e = y - yh - y_ref
-    N = y.shape[0]
-    E = float(np.sqrt(np.sum(e * e)) / N)
-    zerr = zeta - x_ref
-    est = float(np.max(np.linalg.norm(zerr, axis=1)))
-    return e, E, est, zerr
 
 
 def sample_every(sample_s: float, dt: float) -> int:
@@ -256,13 +240,13 @@ def _record(
     """Sample ``s_idx`` of every output series (the tick-by-tick steppers share it)."""
     C0 = swarm.C0
     yh = swarm.formation_output(z)
-    e, E, est, zerr = metrics(y, yh, xl, swarm.zeta(z), gammas, C0)
+    e, E, est, zerr = swarm_metrics(y, yh, xl, swarm.zeta(z), gammas, C0)
     out["E"][s_idx], out["est"][s_idx] = E, est
     out["e"][:, s_idx], out["zerr"][:, s_idx] = e, zerr
     out["ya"][:, s_idx], out["yah"][:, s_idx] = ya, swarm.attack_estimate(z)
     out["y"][:, s_idx], out["yh"][:, s_idx] = y, yh
     out["ly"][:, s_idx] = exo.output(xl)
-    out["ry"][s_idx] = C0 @ (gammas @ xl)
+    out["ry"][s_idx] = C0 @ reference(gammas, xl)
 
 
 def _result(
@@ -616,13 +600,13 @@ def _run_events(
     y, yh = reads[:, :, :p], reads[:, :, p : 2 * p]
     zeta, yah = reads[:, :, 2 * p : 2 * p + r], reads[:, :, 2 * p + r :]
     xl = Xs[:, nzN : nzN + nl].reshape(S, M, r)
-    x_ref = np.einsum("k,skr->sr", gammas, xl)
+    x_ref = reference(gammas, xl)
     y_ref = x_ref @ C0.T
-    e = y - yh - y_ref[:, None, :]
-    zerr = zeta - x_ref[:, None, :]
+    e = tracking_error(y, yh, y_ref)
+    zerr, est = estimator_error(zeta, x_ref)
     out = {
-        "E": np.sqrt(np.sum(e * e, axis=(1, 2))) / N,
-        "est": np.max(np.linalg.norm(zerr, axis=2), axis=1),
+        "E": performance_index(e),
+        "est": est,
         "e": e.transpose(1, 0, 2),
         "zerr": zerr.transpose(1, 0, 2),
         "ya": np.stack([a.value(sample_ticks * dt) for a in attacks], axis=0),
@@ -817,13 +801,13 @@ def _run_blocks(
     y, yh = reads[:, :, :p], reads[:, :, p : 2 * p]
     zeta, yah = reads[:, :, 2 * p : 2 * p + r], reads[:, :, 2 * p + r :]
     xl = lead.reshape(S, M, r)
-    x_ref = np.einsum("k,skr->sr", gammas, xl)
+    x_ref = reference(gammas, xl)
     y_ref = x_ref @ C0.T
-    e = y - yh - y_ref[:, None, :]
-    zerr = zeta - x_ref[:, None, :]
+    e = tracking_error(y, yh, y_ref)
+    zerr, est = estimator_error(zeta, x_ref)
     out = {
-        "E": np.sqrt(np.sum(e * e, axis=(1, 2))) / N,
-        "est": np.max(np.linalg.norm(zerr, axis=2), axis=1),
+        "E": performance_index(e),
+        "est": est,
         "e": e.transpose(1, 0, 2),
         "zerr": zerr.transpose(1, 0, 2),
         "yah": yah.transpose(1, 0, 2),

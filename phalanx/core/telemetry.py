@@ -4,7 +4,7 @@ Pure (no Zenoh): ``phalanx up --json`` feeds it what it heard live, ``phalanx re
 MCAP recording holds. The sampling rule is the reference simulator's: sample s is tick
 ``k = s·every`` with ``every = round(sample_s / dt)``, and every quantity of sample s is the state
 *at* tick k, before the step from k (an agent's TelemetryMsg(k) carries exactly that). The metrics
-are :func:`phalanx.core.simulate.metrics`, so the numbers are those of ``phalanx simulate`` whenever the
+are :func:`phalanx.core.metrics.swarm_metrics`, so the numbers are those of ``phalanx simulate`` whenever the
 messages are.
 
 Gaps are tolerated: a follower with no TelemetryMsg at a sampled tick (dead, restarting, lost)
@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
+from phalanx.core.metrics import reference, swarm_metrics
 from phalanx.core.scenario import Scenario
-from phalanx.core.simulate import DIVERGED, SimResult, metrics, result_json
+from phalanx.core.simulate import DIVERGED, SimResult, result_json
 from phalanx.core.wire import AttackMsg, LeaderMsg, TelemetryMsg, TopologyMsg
 
 
@@ -118,7 +119,7 @@ def sim_result_from_messages(
         k = s * every
         xl = np.stack([tr.at(k) for tr in tracks]) if M else np.zeros((0, r))
         ly[:, s] = xl @ C0.T
-        ry[s] = C0 @ (gammas @ xl)
+        ry[s] = C0 @ reference(gammas, xl)
         rows = [(n, tel.get((i, k))) for n, i in enumerate(ids)]
         have = [(n, m) for n, m in rows if m is not None]
         name = top[k].topology if k in top else (have[0][1].topology if have else "")
@@ -133,10 +134,8 @@ def sim_result_from_messages(
         y = np.array([m.y for _, m in have], float)
         yh = np.array([m.yh for _, m in have], float)
         zeta = np.array([m.zeta for _, m in have], float)
-        e, E_s, est_s, zerr = metrics(y, yh, xl, zeta, gammas, C0)
-        if len(have) < N:
-            # E = (1/N) sqrt(Σ‖e_i‖²) over the followers that reported
-            E_s = float(np.sqrt(np.sum(e * e)) / len(have))
+        # E = (1/N) sqrt(Σ‖e_i‖²) over the followers that reported (metrics.performance_index)
+        e, E_s, est_s, zerr = swarm_metrics(y, yh, xl, zeta, gammas, C0)
         E[s], est[s] = E_s, est_s
         e_all[idx, s] = e
         zerr_all[idx, s] = zerr
