@@ -24,11 +24,12 @@ fi
 "$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "Phalanx needs Python 3.11 or newer")'
 # A stamp of what was installed from which pyproject.toml: a second run (every quickstart) skips
 # pip when nothing changed and the installed phalanx still starts (a dev install serves a plain one).
-hash=$(sha256sum pyproject.toml | cut -d' ' -f1)
+# (a dev install also installs the example packages under examples/: the tests run them as a user would)
+hash=$(cat pyproject.toml examples/*/pyproject.toml 2>/dev/null | sha256sum | cut -d' ' -f1)
 stamp="$VENV/.phalanx-setup"
 if [ -f "$stamp" ] && { [ "$(cat "$stamp")" = "$hash $kind" ] || [ "$(cat "$stamp")" = "$hash dev" ]; } \
     && "$VENV/bin/phalanx" --help >/dev/null 2>&1; then
-    echo "Phalanx already installed in $VENV (pyproject.toml unchanged; ok)"
+    echo "Phalanx already installed in $VENV (pyproject.toml files unchanged; ok)"
 else
     if [ ! -x "$VENV/bin/python" ]; then
         "$PY" -m venv "$VENV"
@@ -37,6 +38,9 @@ else
     "$VENV/bin/python" -m pip install -q --upgrade pip
     if [ "$kind" = dev ]; then
         "$VENV/bin/python" -m pip install -q -e '.[dev]'
+        for ex in examples/*/; do  # packages that extend Phalanx from outside, installed as a user would
+            [ -f "$ex/pyproject.toml" ] && "$VENV/bin/python" -m pip install -q --no-deps -e "$ex"
+        done
     else
         "$VENV/bin/python" -m pip install -q -e .
     fi

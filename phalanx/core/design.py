@@ -24,6 +24,7 @@ sufficient conditions that fail are warnings in the certificate, solver warnings
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings as _warnings
 from collections.abc import Hashable, Sequence
@@ -1342,6 +1343,26 @@ def certify(
 # Whole-scenario design
 
 
+def _own_loop_poles(
+    sc: Scenario,
+    agents: Sequence[AgentDesign],
+    K0: np.ndarray,
+    method: str,
+    gains: dict[int, dict[str, np.ndarray]] | None,
+) -> tuple[AgentDesign, ...]:
+    """A method other than the built-ins: the poles the design reports for it are those of each
+    agent's own continuous-time loop (its declared blocks but ζ and h; for the built-ins, the
+    observer's), none for a method that offers no linear part."""
+    from phalanx.core.sampled import NotCertified, error_loops
+
+    try:
+        loops = error_loops(systems_of(sc, agents, K0, method, gains), method)
+    except NotCertified:
+        return tuple(dataclasses.replace(a, observer_poles={**a.observer_poles, method: np.zeros(0)}) for a in agents)
+    poles = {i: np.linalg.eigvals(lp.F[g] + lp.J[g] @ lp.Cy[g]) for lp in loops for g, i in enumerate(lp.ids)}
+    return tuple(dataclasses.replace(a, observer_poles={**a.observer_poles, method: poles[a.id]}) for a in agents)
+
+
 def check_leader(sc: Scenario) -> None:
     """(A0, C0) detectable, or an AssumptionError."""
     A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
@@ -1382,5 +1403,7 @@ def design(sc: Scenario, *, method: str | None = None, dt: float | None = None) 
     topo = design_topologies(sc)
     k0 = design_K0(sc)
     gains = {m: g for m in certified_methods(method) if (g := design_method(sc, agents, k0.K0, m))}
+    if any(method not in a.observer_poles for a in agents):
+        agents = _own_loop_poles(sc, agents, k0.K0, method, gains.get(method))
     cert = certify(sc, method, agents, topo, k0, dt=dt, method_gains=gains)
     return Design(sc, method, agents, k0.K0, topo.graphs, topo.connected, cert, gains)

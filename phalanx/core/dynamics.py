@@ -81,16 +81,17 @@ class Layout:
         return int(sum(s for _, s in self.blocks))
 
 
-def _pad(models: list[LocalModel], systems: list[AgentSystem], who: str) -> Layout:
+def _pad(models: list[LocalModel], systems: list[AgentSystem]) -> Layout:
     """The batch layout: every agent's blocks, in the first agent's order, at their largest size."""
     names = [b for b, _ in models[0].blocks]
     sizes = dict(models[0].blocks)
     for mdl, sys in zip(models[1:], systems[1:], strict=True):
         if [b for b, _ in mdl.blocks] != names:
             raise ComponentError(
-                who,
-                f"agent {sys.id}: blocks {[b for b, _ in mdl.blocks]} differ from agent {systems[0].id}'s {names} "
-                "(every follower of a method needs the same block names, in the same order)",
+                "controller.method",
+                f"method '{sys.method}', agent {sys.id}: blocks {[b for b, _ in mdl.blocks]} differ from agent "
+                f"{systems[0].id}'s {names} (every follower of a method needs the same block names, in the same order)",
+                sys.source,
             )
         for b, n in mdl.blocks:
             sizes[b] = max(sizes[b], n)
@@ -144,11 +145,11 @@ class Swarm:
         systems = agent_systems(design, method, ids)
         models = [comp.local_model(s) for s in systems]
         for mdl, sys in zip(models, systems, strict=True):
-            check_model(mdl, sys, f"method '{self.method}'")
+            check_model(mdl, sys)
         self.systems = tuple(systems)
         self.A0, self.C0 = systems[0].A0, systems[0].C0
         self.dt = float(dt if dt is not None else sc.timing.dt)
-        lay = _pad(models, systems, f"method '{self.method}'")
+        lay = _pad(models, systems)
         self.layout = lay
         G, nz, p, r, m = len(ids), lay.nz, lay.p, lay.r, lay.m
         self.F, self.Dz = np.zeros((G, nz, nz)), np.zeros((G, nz, nz))
@@ -180,10 +181,14 @@ class Swarm:
         term = comp.nonlinear(Batch(self.systems, lay.slices, nz))
         if comp.linear != (term is None):
             raise ComponentError(
-                f"method '{self.method}'",
-                "declares linear = False but nonlinear() returned no term"
-                if term is None
-                else "returned a nonlinear term but declares linear = True",
+                "controller.method",
+                f"method '{self.method}' "
+                + (
+                    "declares linear = False but nonlinear() returned no term"
+                    if term is None
+                    else "returned a nonlinear term but declares linear = True"
+                ),
+                sc.source,
             )
         self._g = term
         self.nonlinear = term is not None

@@ -67,6 +67,8 @@ class AgentSystem:
     K0: np.ndarray
     params: BaseModel
     gains: Mapping[str, np.ndarray] = field(default_factory=dict)
+    method: str = ""  # the method as the scenario names it (for errors)
+    source: str | None = None  # the scenario's file or preset (for errors)
 
     @property
     def id(self) -> int:
@@ -290,10 +292,11 @@ class Method:
     linear: ClassVar[bool] = True
 
     # ---- what a method declares -------------------------------------------------------------
-    def params(self, sc: Scenario) -> BaseModel:
-        """Its parameters for a scenario: ``controller.params`` validated by :attr:`Params`."""
+    def params(self, sc: Scenario, *, own: bool = True) -> BaseModel:
+        """Its parameters for a scenario: ``controller.params`` validated by :attr:`Params` when it
+        is the scenario's own method (``own``), else its defaults (a method a run is compared with)."""
         try:
-            return self.Params.model_validate(sc.controller.params)
+            return self.Params.model_validate(sc.controller.params if own else {})
         except ValidationError as err:
             path, msg = format_validation_error(err)
             raise ComponentError(f"controller.params.{path}" if path else "controller.params", msg) from None
@@ -336,16 +339,21 @@ def get_method(ref: str, *, field: str = "controller.method", source: str | None
     return method_class(ref, field=field, source=source)()
 
 
-def check_model(model: LocalModel, sys: AgentSystem, who: str) -> None:
-    """Every block present and every matrix of the right shape and finite, or a ComponentError."""
+def check_model(model: LocalModel, sys: AgentSystem) -> None:
+    """Every block present and every matrix of the right shape and finite, or a ComponentError
+    naming ``controller.method``, the method and the agent."""
+
+    def fail(msg: str) -> ComponentError:
+        return ComponentError("controller.method", f"method '{sys.method}', agent {sys.id}: {msg}", sys.source)
+
     names = [b for b, _ in model.blocks]
     for b in REQUIRED_BLOCKS:
         if b not in names:
-            raise ComponentError(who, f"agent {sys.id}: no block '{b}' (blocks: {', '.join(names)})")
+            raise fail(f"no block '{b}' (blocks: {', '.join(names)})")
     sizes = dict(model.blocks)
     for b, want in (("x", sys.n), ("zeta", sys.r), ("h", sys.nh)):
         if sizes[b] != want:
-            raise ComponentError(who, f"agent {sys.id}: block '{b}' has {sizes[b]} states, expected {want}")
+            raise fail(f"block '{b}' has {sizes[b]} states, expected {want}")
     nz, p, r, m = model.nz, sys.p, sys.r, sys.m
     for name, arr, shape in (
         ("F", model.F, (nz, nz)),
@@ -361,15 +369,13 @@ def check_model(model: LocalModel, sys: AgentSystem, who: str) -> None:
         a = np.asarray(arr)
         if a.shape != shape:
             got = "x".join(map(str, a.shape)) or "a scalar"
-            raise ComponentError(
-                who, f"agent {sys.id}: {name} is {got}, expected {'x'.join(map(str, shape))} (nz = {nz}, p = {p})"
-            )
+            raise fail(f"{name} is {got}, expected {'x'.join(map(str, shape))} (nz = {nz}, p = {p})")
         if not np.all(np.isfinite(a)):
-            raise ComponentError(who, f"agent {sys.id}: {name} has NaN or inf entries")
+            raise fail(f"{name} has NaN or inf entries")
     for name, R in model.readouts.items():
         R = np.asarray(R)
         if R.ndim != 2 or R.shape[1] != nz:
-            raise ComponentError(who, f"agent {sys.id}: read-out '{name}' is not a k x {nz} matrix")
+            raise fail(f"read-out '{name}' is not a k x {nz} matrix")
 
 
 def systems_of(
@@ -383,7 +389,7 @@ def systems_of(
     """The :class:`AgentSystem` of each follower (all by default) under ``method``: the common
     design's ``agents`` and K0, the method's parameters and its own gains by follower id."""
     comp = get_method(method)
-    params = comp.params(sc)
+    params = comp.params(sc, own=method == sc.controller.method)
     own = own_gains or {}
     by_id = {a.id: a for a in agents}
     f_by_id = {f.id: f for f in sc.followers}
@@ -391,7 +397,7 @@ def systems_of(
     C0 = np.array(sc.leader_dynamics.C0, float)
     K0 = np.asarray(K0, float)
     return [
-        AgentSystem(by_id[i], f_by_id[i], A0, C0, K0, params, own.get(i, {}))
+        AgentSystem(by_id[i], f_by_id[i], A0, C0, K0, params, own.get(i, {}), method, sc.source)
         for i in (list(sc.follower_ids) if ids is None else list(ids))
     ]
 
@@ -433,9 +439,10 @@ def design_method(
 def check_method(sc: Scenario, method: str | None = None) -> Method:
     """The scenario's method (or ``method``) found, and its parameters valid: a ComponentError
     naming ``controller.method`` or ``controller.params.<field>`` otherwise."""
-    comp = get_method(method or sc.controller.method, source=sc.source)
+    ref = method or sc.controller.method
+    comp = get_method(ref, source=sc.source)
     try:
-        comp.params(sc)
+        comp.params(sc, own=ref == sc.controller.method)
     except ComponentError as err:
         raise ComponentError(err.path, err.message, sc.source) from None
     return comp

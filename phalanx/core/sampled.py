@@ -98,7 +98,7 @@ def error_loops(systems: Sequence[AgentSystem], method: str, *, which: str = "li
             raise NotCertified(
                 f"method '{comp.name or method}' is nonlinear: not certified (it declares no linear part)"
             )
-        check_model(model, sys, f"method '{comp.name or method}'")
+        check_model(model, sys)
         parts = own_loop(model)
         groups.setdefault(parts[0].shape[0], []).append((sys.id, parts))
     out = []

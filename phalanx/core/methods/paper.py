@@ -34,10 +34,11 @@ class Paper(Method):
     Params = PaperParams
     linear = False
 
-    def params(self, sc: Scenario) -> BaseModel:
+    def params(self, sc: Scenario, *, own: bool = True) -> BaseModel:
         # θ0 where it always was (controller.theta0), or as a parameter (controller.params.theta0)
-        params = {"theta0": sc.controller.theta0, **sc.controller.params}
-        return super().params(sc.model_copy(update={"controller": sc.controller.model_copy(update={"params": params})}))
+        params = {"theta0": sc.controller.theta0, **(sc.controller.params if own else {})}
+        ctl = sc.controller.model_copy(update={"params": params})
+        return super().params(sc.model_copy(update={"controller": ctl}), own=True)
 
     def local_model(self, sys: AgentSystem) -> LocalModel:
         a = sys.agent
