@@ -205,14 +205,29 @@ class Swarm:
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
-        Phi0, Gam0 = self._phi0, self._gam0
-        A = Phi0 - Gam0 @ (np.matmul(self.J, self.Y) + d[:, None, None] * self.Dz)
-        step = np.concatenate([A, Gam0 @ self.J, Gam0 @ self.E], axis=2)
-        out = (np.ascontiguousarray(step), Gam0)
+        A0, A1, By, Bs = self.affine_map
+        A = A0 + d[:, None, None] * A1
+        step = np.concatenate([A, By, Bs], axis=2)
+        out = (np.ascontiguousarray(step), self._gam0)
         self._cache[key] = out
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return out
+
+    @cached_property
+    def affine_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A_0, A_1, B_y, B_s): the one-tick map of the linear methods, affine in the in-degree d,
+
+            z+ = (A_0 + d A_1) z + B_y y^c + B_s s,
+            A_0 = Φ0 − Γ0 J Y,  A_1 = −Γ0 Dz,  B_y = Γ0 J,  B_s = Γ0 E
+
+        (each (G, nz, ·)). What every agent steps with, and what the design hands over to an
+        implementation in another language (:mod:`phalanx.core.tickmap`): the same arrays, so
+        both execute one law."""
+        Phi0, Gam0 = self._phi0, self._gam0
+        A0 = Phi0 - Gam0 @ np.matmul(self.J, self.Y)
+        A1 = -(Gam0 @ self.Dz)
+        return A0, A1, Gam0 @ self.J, Gam0 @ self.E
 
     def discretization(self, d: np.ndarray) -> np.ndarray:
         """The (G, nz, nz + p + r) one-tick map [Φ0 − Γ0 (J Y + d Dz) | Γ0 J | Γ0 E] of the linear

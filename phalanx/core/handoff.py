@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -61,8 +62,10 @@ def _dec(v: Any) -> Any:
     return v
 
 
-def design_payload(d: Design) -> bytes:
-    """The JSON bytes of a design for ``--design FILE``."""
+def design_payload(d: Design, *, tick_maps: Mapping[float, dict[str, Any]] | None = None) -> bytes:
+    """The JSON bytes of a design for ``--design FILE``; with ``tick_maps`` (dt -> the
+    :func:`phalanx.core.tickmap.tick_maps` of the run's method at that dt) also each agent's
+    per-tick law as data, for an implementation in another language (keyed ``repr(dt)``)."""
     agents = [{f.name: _enc(getattr(a, f.name)) for f in dataclasses.fields(a)} for a in d.agents]
     cert = d.to_json()["certificate"]
     return orjson.dumps(
@@ -75,6 +78,7 @@ def design_payload(d: Design) -> bytes:
             "agents": agents,
             "certificate": cert,
             # each method's own design step: {method: {agent id: {gain: array}}}
+            "tick_maps": {repr(float(dt)): tm for dt, tm in (tick_maps or {}).items()},
             "method_gains": {
                 m: {str(i): {k: _enc(np.asarray(v, float)) for k, v in g.items()} for i, g in rows.items()}
                 for m, rows in d.method_gains.items()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import orjson
@@ -87,6 +88,7 @@ class Conductor:
         epoch: float | None = None,
         delay_s: float = 1.0,
         start_timeout_s: float = 120.0,
+        on_rate: Callable[[float], None] | None = None,
     ):
         self.node = node
         self.expected = expected
@@ -98,6 +100,7 @@ class Conductor:
         self.auto: dict[str, float] = {}
         self.epoch: float | None = epoch if self.probe is None else None
         self._given_epoch = epoch
+        self._on_rate = on_rate  # called once the probe has picked the rate, before the epoch is fixed
         self._pub: CountedPublisher = node.publisher(wire.status_key(node.run, "up", 0))
         self._last_put = 0.0
 
@@ -109,6 +112,8 @@ class Conductor:
                 measured = self.probe.rate()
                 self.rate_hz = auto_rate(measured)
                 self.auto = {"probe_ticks_per_s": measured, "probe_ticks": float(PROBE_TICKS), "rate_hz": self.rate_hz}
+                if self._on_rate is not None:
+                    self._on_rate(self.rate_hz)
             elif now - self.t0 > self.start_timeout_s:
                 return (
                     f"--rate auto: the probe did not finish within {self.start_timeout_s:g} s "

@@ -33,7 +33,7 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
@@ -167,6 +167,8 @@ class Plan:
     design_file: Path | None
     max_stable_dt: float = math.inf
     t_start: float = 0.0  # time.monotonic() when the children were started
+    design: Any = None  # the Design, once computed
+    tick_maps: dict[float, dict[str, Any]] = field(default_factory=dict)  # dt -> tickmap.tick_maps
 
 
 def plan(s: UpSettings, workdir: Path) -> Plan:
@@ -265,12 +267,31 @@ def write_design(p: Plan) -> None:
     """Design once, for every agent (a violated assumption is one line, exit 2); the sampled
     loop's largest stable dt comes with it."""
     from phalanx.core.design import design
-    from phalanx.core.handoff import design_payload
 
-    d = design(p.ctx.scenario)
+    d = design(p.ctx.scenario, method=p.ctx.method)  # (the run's method's own design step too)
+    p.design = d
     assert p.design_file is not None
-    p.design_file.write_bytes(design_payload(d))
+    write_tick_maps(p, [p.ctx.dt])
     p.max_stable_dt = max_stable_dt(d, p.ctx.method)
+
+
+def write_tick_maps(p: Plan, dts: list[float]) -> None:
+    """(Re)write the design file, with each agent's per-tick law at every dt of ``dts`` for a
+    linear method (phalanx.core.tickmap: what an agent in another language executes); atomically,
+    so a process reading it never sees half a file."""
+    from phalanx.core.handoff import design_payload
+    from phalanx.core.tickmap import NoTickMap, tick_maps
+
+    assert p.design is not None and p.design_file is not None
+    for dt in dts:
+        if dt not in p.tick_maps:
+            try:
+                p.tick_maps[dt] = tick_maps(p.design, p.ctx.method, dt)
+            except NoTickMap:
+                break
+    tmp = p.design_file.with_suffix(".tmp")
+    tmp.write_bytes(design_payload(p.design, tick_maps=p.tick_maps))
+    tmp.replace(p.design_file)
 
 
 def stability_warning(method: str, dt: float, max_dt: float) -> str | None:
@@ -416,8 +437,15 @@ class Supervisor:
                 epoch=epoch,
                 delay_s=1.0,
                 start_timeout_s=s.start_timeout,
+                on_rate=self._rate_picked,
             )
         self._rate_said = False
+
+    def _rate_picked(self, rate_hz: float) -> None:
+        """--rate auto decided: the per-tick law at that rate goes into the design file before the
+        epoch is broadcast (an agent in another language reads it when the epoch comes)."""
+        if self.p.design is not None:
+            write_tick_maps(self.p, [1.0 / rate_hz])
 
     @property
     def epoch(self) -> float | None:
