@@ -31,6 +31,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 ROOT = "phalanx"
 DEFAULT_RUN = "default"
+# The version of the protocol these keys and messages make (docs/protocol.md). Every process says
+# it in its status; a process of another version is refused by the one that reads it.
+PROTOCOL_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 
 
@@ -224,6 +227,7 @@ class StatusMsg(Message):
     t: float = 0.0
     counters: dict[str, int] = Field(default_factory=dict)
     stats: dict[str, float] = Field(default_factory=dict)
+    protocol: int = Field(PROTOCOL_VERSION, description="the protocol version the process speaks")
 
 
 class PublishedMsg(Message):
@@ -348,6 +352,16 @@ def stamp_problem(msg: Any, dt: float, latest_ok_t: float | None) -> str | None:
     if latest_ok_t is not None and msg.t > latest_ok_t:
         return f"stamped t = {msg.t:.6g} s (tick {msg.tick}), far ahead of {latest_ok_t:.3f} s"
     return None
+
+
+def protocol_problem(msg: StatusMsg) -> str | None:
+    """One line when a process speaks another protocol version than this one, else None."""
+    if msg.protocol == PROTOCOL_VERSION:
+        return None
+    return (
+        f"{msg.role}/{msg.ident} speaks protocol version {msg.protocol}; this swarm speaks version "
+        f"{PROTOCOL_VERSION}: refused (docs/protocol.md)"
+    )
 
 
 def error_line(err: Exception) -> str:

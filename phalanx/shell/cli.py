@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("phalanx.shell.commands.sweep", "run a campaign of simulations (local pool or Ray), resumable"),
     "sweep-report": ("phalanx.shell.commands.sweep_report", "figures and a summary of a sweep's results"),
     "schema": ("phalanx.shell.commands.schema", "print the scenario JSON Schema (with the installed components)"),
+    "protocol": (
+        "phalanx.shell.commands.protocol",
+        "write the protocol as files (schemas, keys, policy cases) for other languages",
+    ),
     "components": (
         "phalanx.shell.commands.components",
         "list the installed controllers, attacks, impairments, detectors",

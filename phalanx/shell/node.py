@@ -570,12 +570,16 @@ class Node:
         given = Epoch.parse(spec)
         if given is not None:
             return given, {}
-        box: queue.Queue[dict[str, float]] = queue.Queue()
+        box: queue.Queue[dict[str, float] | str] = queue.Queue()
 
         def cb(sample: Any) -> None:
             try:
                 msg = wire.decode(sample.payload.to_bytes(), wire.StatusMsg)
             except wire.BadMessage:
+                return
+            problem = wire.protocol_problem(msg)
+            if problem is not None:
+                box.put_nowait(problem)
                 return
             e = msg.stats.get("epoch")
             if e is not None and math.isfinite(e):
@@ -584,6 +588,8 @@ class Node:
         sub = self.session.declare_subscriber(wire.status_key(self.run, "up", 0), cb)
         try:
             stats = box.get(timeout=wait_s)
+            if isinstance(stats, str):  # the epoch came from a process of another protocol version
+                raise PhalanxError(stats)
             return float(stats["epoch"]), stats
         except queue.Empty:
             log(

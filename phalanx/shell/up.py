@@ -468,6 +468,10 @@ class Supervisor:
                 return EXIT_FAILED
             if all(c.poll() == 0 for c in self.essential if c.role != "recorder"):
                 return 0
+            refused = self.refused()
+            if refused:
+                print(f"\nphalanx up: {refused}", file=sys.stderr)
+                return EXIT_FAILED
             if self.conductor is not None:
                 err = self.conductor.poll()
                 if err is not None:
@@ -502,6 +506,18 @@ class Supervisor:
                 line = self.progress()
                 print(("\r" + line + "\033[K") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
             time.sleep(0.05)
+
+    def refused(self) -> str | None:
+        """A process of another protocol version (by its status): one line, and the run stops."""
+        for b in list(self.collector.latest_status.values()):
+            try:
+                m = wire.decode(b, wire.StatusMsg)
+            except wire.BadMessage:
+                continue
+            problem = wire.protocol_problem(m)
+            if problem is not None:
+                return problem
+        return None
 
     def watch_load(self) -> None:
         """One line, the first time each process reports that it cannot keep the rate."""
