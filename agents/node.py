@@ -39,6 +39,9 @@ from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AgentSettings, add_arguments
 
 RESEND_S = 0.05  # lockstep: re-publish this tick's messages when nothing moved for this long
+RESEND_MAX_S = 1.0  # ... and back off, doubling, while the tick stays stalled: a swarm waiting for a late
+# process (an --external one started by hand) would otherwise flood the adversary with resends; it
+# relayed each and the backlog made later measurements seconds late
 CATCH_UP_MAX = 1000  # realtime: step at most this many missed ticks; beyond, jump (a stalled process)
 
 
@@ -202,6 +205,7 @@ class Loop:
         node, s = self.node, self.settings
         sensor_timeout = s.sensor_timeout if s.sensor_timeout is not None else 5.0
         t_tick = t_sent = time.monotonic()
+        resend_s = RESEND_S
         while True:
             have_m, have_d = k in measured, k in delivered
             now = time.monotonic()
@@ -218,10 +222,11 @@ class Loop:
                 have_d = (not node.alive.is_alive("netem") and not starting) or now - t_tick > limit
             if have_m and have_d:
                 return None
-            if now - t_sent > RESEND_S:
+            if now - t_sent > resend_s:
                 self.publish_inputs(k)
                 self.c["resends"] += 1
                 t_sent = now
+                resend_s = min(RESEND_MAX_S, 2 * resend_s)
             item = node.inbox.get(RESEND_S)
             if item is None:
                 continue

@@ -64,15 +64,17 @@ def _lockstep(node: Node, leader: LeaderLogic, pub, ctx: SwarmContext, s: Leader
         if ctx.last_tick is not None and k >= ctx.last_tick:
             break
         t_tick = t_sent = time.monotonic()
+        resend_s = RESEND_S  # doubling up to 1 s while the tick stays stalled (no resend flood)
         while True:
             now = time.monotonic()
             alive = node.alive.is_alive("netem")
             starting = not node.alive.was_seen("netem") and now - t_start < s.start_timeout
             if (not alive and not starting) or (alive and now - t_tick > s.tick_timeout):
                 break  # netem gone or silent: go on by ourselves
-            if now - t_sent > RESEND_S:
+            if now - t_sent > resend_s:
                 pub.put(leader.message())
                 t_sent = now
+                resend_s = min(1.0, 2 * resend_s)
             item = node.inbox.get(RESEND_S)
             if item is None:
                 continue

@@ -176,8 +176,8 @@ class Settings(BaseSettings):
             value = getattr(self, name)
             if name not in self.model_fields_set and value == f.default:
                 continue
-            if value is None:
-                continue
+            if value is None or (value == "" and f.default == ""):
+                continue  # an empty value is the default, and would not survive a shell
             if m["positional"]:
                 pos.append(str(value))
                 continue
@@ -406,6 +406,17 @@ class NodeSettings(RunSettings):
         return _parse_epoch(v)
 
     @property
+    def externals(self) -> list[tuple[str, str]]:
+        """``--external`` as (role, id) pairs (``phalanx up``: the processes run by the user)."""
+        out = []
+        for item in getattr(self, "external", "").split(","):
+            item = item.strip()
+            if item:
+                role, _, ident = item.partition("/")
+                out.append((role, ident or "0"))
+        return out
+
+    @property
     def awaited(self) -> list[tuple[str, str]]:
         out = []
         for item in self.await_for.split(","):
@@ -468,6 +479,18 @@ class UpSettings(NodeSettings):
     quiet: bool = setting(False, "no progress line")
     foxglove: bool = setting(False, "also start the Foxglove WebSocket bridge (phalanx foxglove) on 127.0.0.1")
     foxglove_port: int = setting(8765, "the Foxglove bridge's port (0: any free one)")
+    external: str = setting(
+        "",
+        "processes you run yourself (a device, a program in another language): role/id, comma-separated, e.g. "
+        "agent/3,agent/5; up starts the others, prints what each external one must run, and waits for it",
+        metavar="ROLE/ID[,..]",
+    )
+    design_file: Path | None = setting(
+        None,
+        "write the design handed to the processes here (default: a temporary file; with --external, "
+        "./phalanx-design-<run>.json) — it holds each agent's per-tick law (docs/protocol.md)",
+        metavar="FILE",
+    )
     on_overrun: Literal["continue", "stop"] = setting(
         "continue",
         "realtime: what a process's overrun alarm does to the run: continue (the run ends invalid, exit 3) or "

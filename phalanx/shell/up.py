@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -85,6 +86,7 @@ class Child:
         self.role, self.ident, self.argv = role, ident, argv
         self.proc: subprocess.Popen | None = None
         self.rc: int | None = None
+        self.external = False  # --external: the user runs it; argv is the reference it would have been
 
     @property
     def name(self) -> str:
@@ -102,6 +104,70 @@ class Child:
         if self.rc is None and self.proc is not None:
             self.rc = self.proc.poll()
         return self.rc
+
+
+SWARM_ROLES = ("agent", "leader", "netem", "adversary")
+
+
+def _check_externals(s: UpSettings, sc: Any) -> set[tuple[str, str]]:
+    """``--external``'s processes, each a process of this swarm (else one line naming it)."""
+    out: set[tuple[str, str]] = set()
+    ids = {"agent": [str(i) for i in sc.follower_ids], "leader": [str(k) for k in sc.leader_ids]}
+    for role, ident in s.externals:
+        if role not in SWARM_ROLES:
+            raise PhalanxError(f"--external {role}/{ident}: not a swarm role (roles: {', '.join(SWARM_ROLES)})")
+        known = ids.get(role, ["0"])
+        if ident not in known:
+            raise PhalanxError(
+                f"--external {role}/{ident}: no {role} {ident} in scenario '{sc.name}' ({role}s: {', '.join(known)})"
+            )
+        out.add((role, ident))
+    return out
+
+
+def external_instructions(p: Plan) -> list[str]:
+    """What each external process must run: the reference command it replaces, the run, the
+    endpoint, the design file, its keys (docs/protocol.md)."""
+    s = p.settings
+    lines = []
+    for c in p.children:
+        if not c.external:
+            continue
+        run = s.run
+        ident = c.ident if c.ident is not None else 0
+        keys_in, keys_out = _keys_of(c.role, ident)
+        lines += [
+            f"external {c.key}: start it now (up waits for its token alive/{c.key}, at most {s.start_timeout:g} s)",
+            f"  the reference it replaces: {shlex.join(c.argv)}",
+            f"  run id {run}; Zenoh: connect to {p.seed_ep or ','.join(s.connect) or '(Zenoh defaults)'}"
+            + (
+                f"; TLS identity '{c.role}-{ident}' from {s.secure}"
+                if s.secure is not None and c.role in ("agent", "leader")
+                else (f"; TLS identity '{c.role}' from {s.secure}" if s.secure is not None else "")
+            ),
+            f"  design (per-tick law under tick_maps, docs/protocol.md): {p.design_file}",
+            f"  reads {', '.join(keys_in)}; writes {', '.join(keys_out)}"
+            + ("; the realtime epoch comes on status/up/0" if s.mode == "realtime" else "; lockstep"),
+        ]
+    return lines
+
+
+def _keys_of(role: str, ident: Any) -> tuple[list[str], list[str]]:
+    """The keys a role reads and writes, from the key table (phalanx.core.acl)."""
+    from phalanx.core import acl
+
+    run = "<run>"
+    reads, writes = [], []
+    for ch in acl.CHANNELS:
+        if ch.kind == "liveliness":
+            continue
+        for r, scope in ch.writers:
+            if r == role:
+                writes.append(ch.key(run, role, str(ident) if scope == "own" else "*").split(f"{run}/", 1)[1])
+        for r, scope in ch.readers:
+            if r == role:
+                reads.append(ch.key(run, role, str(ident) if scope == "own" else "*").split(f"{run}/", 1)[1])
+    return sorted(set(reads)), sorted(set(writes))
 
 
 class Collector:
@@ -209,7 +275,11 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     }
     if s.rate == "auto" and s.mode != "realtime":
         raise PhalanxError("--rate auto: only with --mode realtime (lockstep has no rate)")
-    design_file = workdir / "design.json"  # written by _run while the other processes start
+    # written by _run while the other processes start; where the user says, or with --external in
+    # the working directory (an external process, maybe on another machine, must be given it)
+    design_file = s.design_file or (
+        Path(f"phalanx-design-{s.run}.json").resolve() if s.externals else workdir / "design.json"
+    )
     node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
     node_common.pop("await_for", None)
     if s.mode == "realtime":
@@ -217,10 +287,14 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     rec_wait = "recorder/0" if s.record else ""
     py = [sys.executable, "-m"]
     children: list[Child] = []
+    externals = _check_externals(s, sc)
 
     def add(role: str, ident: Any, pkg: str, cls: type[NodeSettings], **extra: Any) -> None:
         child = cls.build(**{k: v for k, v in {**node_common, **extra}.items() if k in cls.model_fields})
-        children.append(Child(role, ident, py + [pkg, *child.argv()]))
+        c = Child(role, ident, py + [pkg, *child.argv()])
+        if (role, str(ident if ident is not None else 0)) in externals:
+            c.external = True
+        children.append(c)
 
     # with a recording, every process waits for the recorder before its first message (so the file
     # holds all of them); netem also waits for `up` itself before tick 0
@@ -363,6 +437,10 @@ def _run(p: Plan) -> int:
                     warn = None if s.rate == "auto" else stability_warning(ctx.method, dt, p.max_stable_dt)
                     if warn:
                         print(f"phalanx up: {warn}", file=sys.stderr)
+                    for line in external_instructions(p):
+                        print(line, file=sys.stderr, flush=True)
+                    continue
+                if c.external:
                     continue
                 proc = c.start(env)
                 extra = f"  http{'s' if s.https else ''}://{s.host}:{s.port}/" if c.role == "dashboard" else ""
@@ -466,7 +544,7 @@ class Supervisor:
                 for c in failed:
                     print(f"\nphalanx up: {c.name} failed (exit code {c.rc}); stopping the swarm", file=sys.stderr)
                 return EXIT_FAILED
-            if all(c.poll() == 0 for c in self.essential if c.role != "recorder"):
+            if all(c.poll() == 0 for c in self.essential if c.role != "recorder" and not c.external):
                 return 0
             refused = self.refused()
             if refused:
