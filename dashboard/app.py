@@ -34,7 +34,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from dashboard.deps import Dash, DesignCache
 from dashboard.models import RequestError
-from dashboard.routes import attacks, network, page, read, replay, stream
+from dashboard.routes import attacks, faults, network, page, read, replay, stream
 from dashboard.store import Source
 from phalanx.core.scenario import SIGNAL_KINDS, Scenario
 
@@ -196,7 +196,15 @@ def create_app(
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)
     app.add_exception_handler(RequestValidationError, _on_validation)  # type: ignore[arg-type]
     app.add_exception_handler(RequestError, _on_request_error)  # type: ignore[arg-type]
-    for router in (read.router, attacks.router, network.router, replay.router, stream.router, page.router):
+    for router in (
+        read.router,
+        attacks.router,
+        network.router,
+        faults.router,
+        replay.router,
+        stream.router,
+        page.router,
+    ):
         app.include_router(router)
     app.mount("/static", StaticFiles(directory=page.STATIC), name="static")
     return app

@@ -495,3 +495,14 @@ def test_up_with_foxglove_starts_one_bridge_from_its_settings_model(tmp_path, mo
         for c in up.plan(UpSettings.build(scenario="paper-case1", dashboard=False), tmp_path).children
         if c.role == "foxglove"
     ]
+
+
+def test_a_fault_is_one_event():
+    """phalanx up's FaultMsg (faults injected by command, processes that died) becomes one Log event."""
+    tap = fx.FoxgloveTap("r")
+    msg = wire.FaultMsg(id="f1", op="kill", target="agent/3", t=2.5, state="applied", duration_s=2.0)
+    outs = tap.feed(wire.fault_key("r"), wire.encode(msg), 10**18)
+    assert len(outs) == 1 and tap.events == 1
+    entry = orjson.loads(outs[0].data)
+    assert entry["message"] == "fault f1: kill agent/3 applied for 2 s at t = 2.500 s"
+    assert entry["level"] == fx.WARNING and entry["name"] == "phalanx up"

@@ -237,6 +237,7 @@ def test_every_message_kind_round_trips_through_its_encoders():
             loss={"0->1": 0.1},
         ),
         wire.AttackMsg(agent=4, tick=6, t=0.006, ya=[0.1, 0.2], active=["a1"]),
+        wire.FaultMsg(id="f1", op="kill", target="agent/3", t=1.5, state="applied", duration_s=2.0),
         wire.TelemetryMsg(
             agent=5,
             tick=7,

@@ -285,6 +285,22 @@ CHANNELS: tuple[Channel, ...] = (
         message="queryable: replay ops (pause, resume, step, seek, rate) → `CommandReply`",
     ),
     Channel(
+        "ctl/up",
+        "queryable",
+        lambda r, role, i: wire.control_key(r, "up"),
+        writers=(("up", ALL),),
+        readers=(("dashboard", ALL), ("client", ALL)),
+        message="queryable: `FaultCommand` (kill, pause, resume, restart a process; list) → `CommandReply`",
+    ),
+    Channel(
+        "faults",
+        "data",
+        lambda r, role, i: wire.fault_key(r),
+        writers=(("up", ALL),),
+        readers=(("dashboard", ALL), ("foxglove", ALL)),
+        message="`FaultMsg` a fault injected by command, or a process that died, and what was done",
+    ),
+    Channel(
         "alive/<role>/<id>",
         "liveliness",
         lambda r, role, i: wire.alive_key(r, role, i),

@@ -883,6 +883,19 @@ class FoxgloveTap:
             )
         return out
 
+    def _fault(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
+        """A fault injected by command, or a process that died (phalanx up's ``faults``): one event."""
+        try:
+            m = wire.decode(payload, wire.FaultMsg)
+        except wire.BadMessage as err:
+            return self._bad(topic, str(err), log_ns)
+        level = WARNING if m.op in ("kill", "died") and m.state in ("applied", "died") else INFO
+        until = f" for {m.duration_s:g} s" if m.duration_s is not None and m.state == "applied" else ""
+        text = f"fault {m.id}: {m.op} {m.target} {m.state}{until} at t = {m.t:.3f} s" + (
+            f" ({m.detail})" if m.detail else ""
+        )
+        return self._event(log_ns, level, "phalanx up", text, 0, m.t)
+
     def _published(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
         parts = topic.split("/")
         if len(parts) >= 5:
@@ -896,6 +909,7 @@ class FoxgloveTap:
         "netem": _topology,
         "status": _status_msg,
         "published": _published,
+        "faults": _fault,
     }
 
     # ---- output --------------------------------------------------------------------------------

@@ -96,6 +96,10 @@ def published_key(run: str, role: str, ident: int | str = 0) -> str:
     return key(run, "published", role, ident)
 
 
+def fault_key(run: str) -> str:
+    return key(run, "faults")
+
+
 def all_keys(run: str) -> str:
     return key(run, "**")
 
@@ -242,6 +246,24 @@ class PublishedMsg(Message):
     counts: dict[str, int] = Field(default_factory=dict)
 
 
+FaultOp = Literal["kill", "pause", "resume", "restart", "died"]
+
+
+class FaultMsg(Message):
+    """A fault of a process, as ``phalanx up`` applied or saw it: injected by command (kill,
+    pause, resume, restart; expiring after ``duration_s``) or a process that died by itself
+    (``died``, with what the ``--on-failure`` policy did)."""
+
+    kind: Literal["fault"] = "fault"
+    id: str
+    op: FaultOp
+    target: str = Field(description="role/id, e.g. agent/3")
+    t: float = Field(description="run time, s (wall seconds since start in lockstep)")
+    state: Literal["applied", "expired", "restarted", "died", "refused"] = "applied"
+    duration_s: float | None = None
+    detail: str = ""
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     m.model_fields["kind"].default: m
     for m in (
@@ -255,6 +277,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         TelemetryMsg,
         StatusMsg,
         PublishedMsg,
+        FaultMsg,
     )
 }
 
@@ -269,6 +292,7 @@ CHANNEL_KINDS: dict[str, type[Message]] = {
     "netem": TopologyMsg,
     "status": StatusMsg,
     "published": PublishedMsg,
+    "faults": FaultMsg,
 }
 
 
@@ -460,6 +484,24 @@ class ReplayCommand(Message):
 
 
 REPLAY_OPS: tuple[str, ...] = tuple(ReplayCommand.model_fields["op"].annotation.__args__)  # type: ignore[union-attr]
+
+
+class FaultCommand(Message):
+    """A command for ``phalanx up``'s queryable ``ctl/up`` (and the dashboard's POST /api/faults):
+    kill, pause (SIGSTOP) or resume (SIGCONT) or restart a process of the run, optionally undone
+    after ``duration_s`` (a kill restarts it, a pause resumes it); ``list`` the faults so far."""
+
+    op: Literal["kill", "pause", "resume", "restart", "list"]
+    target: str | None = Field(None, pattern=r"^[a-z]+/[0-9]+$", description="role/id of a process of the run")
+    duration_s: float | None = Field(None, gt=0, description="undo after this long (kill: restart; pause: resume)")
+
+    @model_validator(mode="after")
+    def _args(self) -> FaultCommand:
+        if self.op != "list" and self.target is None:
+            raise ValueError(f"target: required for op '{self.op}'")
+        if self.duration_s is not None and self.op not in ("kill", "pause"):
+            raise ValueError(f"duration_s: only for kill and pause, not '{self.op}'")
+        return self
 
 
 class CommandReply(Message):

@@ -491,6 +491,11 @@ class UpSettings(NodeSettings):
         "./phalanx-design-<run>.json) — it holds each agent's per-tick law (docs/protocol.md)",
         metavar="FILE",
     )
+    on_failure: Literal["stop", "continue", "restart"] = setting(
+        "stop",
+        "a process that dies by itself: stop the swarm (the run is not valid), let it continue without it, or "
+        "restart it (faults asked for on purpose, POST /api/faults or ctl/up, are not failures)",
+    )
     on_overrun: Literal["continue", "stop"] = setting(
         "continue",
         "realtime: what a process's overrun alarm does to the run: continue (the run ends invalid, exit 3) or "

@@ -45,6 +45,7 @@ from phalanx.core.sampled import max_stable_dt
 from phalanx.shell.clock import Epoch
 from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE, Conductor
 from phalanx.shell.context import SwarmContext
+from phalanx.shell.faults import Faults
 from phalanx.shell.node import Node, env_for_children
 from phalanx.shell.settings import (
     AdversarySettings,
@@ -87,6 +88,8 @@ class Child:
         self.proc: subprocess.Popen | None = None
         self.rc: int | None = None
         self.external = False  # --external: the user runs it; argv is the reference it would have been
+        self.judged = False  # its death was handled by the --on-failure policy
+        self.env: dict[str, str] | None = None
 
     @property
     def name(self) -> str:
@@ -96,8 +99,10 @@ class Child:
     def key(self) -> str:
         return f"{self.role}/{self.ident if self.ident is not None else 0}"
 
-    def start(self, env: dict[str, str]) -> subprocess.Popen[bytes]:
-        self.proc = proc = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL)
+    def start(self, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+        """Start it (again: a restart reuses the environment of the first start)."""
+        self.env = env if env is not None else self.env
+        self.proc = proc = subprocess.Popen(self.argv, env=self.env, stdin=subprocess.DEVNULL)
         return proc
 
     def poll(self) -> int | None:
@@ -453,6 +458,8 @@ def _run(p: Plan) -> int:
             _stop_all(p.children)
         for c in p.children:
             crc = c.poll()
+            if sup.faults.down(c.key):
+                continue  # killed on purpose, or dead under --on-failure continue: in the --json's faults
             if crc not in (0, None) and not (stopped_by_signal and crc in (-signal.SIGTERM, -signal.SIGINT)):
                 out_lines.append(f"phalanx up: {c.name} exited with code {crc}")
                 rc = rc or EXIT_FAILED
@@ -487,7 +494,7 @@ def _run(p: Plan) -> int:
         if not stopped_by_signal:  # a run stopped by hand ends as the user asked; one that ran its course did not hold
             rc = EXIT_OVERRUN
     if s.json_out:
-        _write_json(p, collector, health, rc)
+        _write_json(p, collector, health, rc, sup.faults.events)
     return rc
 
 
@@ -518,6 +525,21 @@ class Supervisor:
                 on_rate=self._rate_picked,
             )
         self._rate_said = False
+        self.faults = Faults(
+            p.children,
+            policy=s.on_failure,
+            start=lambda c: c.start(),
+            publish=node.publisher(wire.fault_key(node.run)).put,
+            now_s=self.run_time,
+        )
+        node.queryable(wire.control_key(node.run, "up"), self.faults.on_query)
+
+    def run_time(self) -> float:
+        """The run's time now: since the epoch in realtime; the newest agent tick's in lockstep."""
+        if self.epoch is not None:
+            return max(0.0, time.time() - self.epoch)
+        ticks = [m.tick for n, m in self.collector.statuses().items() if n.startswith("agent/")]
+        return max(ticks, default=0) * self.p.ctx.dt
 
     def _rate_picked(self, rate_hz: float) -> None:
         """--rate auto decided: the per-tick law at that rate goes into the design file before the
@@ -539,12 +561,15 @@ class Supervisor:
         tty = sys.stderr.isatty()
         while True:
             now = time.monotonic()
-            failed = [c for c in self.essential if c.poll() not in (None, 0)]
-            if failed:
-                for c in failed:
-                    print(f"\nphalanx up: {c.name} failed (exit code {c.rc}); stopping the swarm", file=sys.stderr)
+            why = self.faults.poll()  # faults due to expire; children that died (--on-failure)
+            if why is not None:
+                print(f"\nphalanx up: {why}", file=sys.stderr)
                 return EXIT_FAILED
-            if all(c.poll() == 0 for c in self.essential if c.role != "recorder" and not c.external):
+            if all(
+                c.poll() == 0 or self.faults.down(c.key)
+                for c in self.essential
+                if c.role != "recorder" and not c.external
+            ):
                 return 0
             refused = self.refused()
             if refused:
@@ -732,7 +757,9 @@ def realtime_health(
     }
 
 
-def _write_json(p: Plan, collector: Collector, health: dict[str, Any] | None, rc: int) -> None:
+def _write_json(
+    p: Plan, collector: Collector, health: dict[str, Any] | None, rc: int, faults: list[dict[str, Any]]
+) -> None:
     from phalanx.core.telemetry import results_from_messages
 
     s, ctx = p.settings, p.ctx
@@ -764,6 +791,7 @@ def _write_json(p: Plan, collector: Collector, health: dict[str, Any] | None, rc
     }
     if health is not None:
         res["realtime"] = health
+    res["faults"] = faults  # injected by command, or processes that died (--on-failure)
     out = Path(s.json_out)  # type: ignore[arg-type]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res))
