@@ -46,7 +46,12 @@ BUILTIN: dict[str, dict[str, str]] = {
         "standard": "phalanx.core.methods.standard:Standard",
     },
     "attacks": {},
-    "impairments": {},
+    "impairments": {
+        "bernoulli": "phalanx.core.impairments.bernoulli:Bernoulli",
+        "gilbert-elliott": "phalanx.core.impairments.gilbert_elliott:GilbertElliott",
+        "delay": "phalanx.core.impairments.delay:Delay",
+        "partition": "phalanx.core.impairments.partition:Partition",
+    },
     "detectors": {},
 }
 DISTRIBUTION = "phalanx"
