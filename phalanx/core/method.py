@@ -468,4 +468,8 @@ def scenario_schema(methods: Sequence[str] | None = None) -> dict[str, Any]:
         ps.setdefault("description", f"the parameters of method '{m}'")
         rules.append({"if": {"properties": {"method": {"const": m}}}, "then": {"properties": {"params": ps}}})
     ctrl["allOf"] = rules
+    # the network impairments' parameters likewise (the built-ins when the methods are the built-ins)
+    from phalanx.core.network import BUILTIN_IMPAIRMENTS, add_schema_rules
+
+    add_schema_rules(schema, None if methods is None else BUILTIN_IMPAIRMENTS)
     return schema

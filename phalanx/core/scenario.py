@@ -22,6 +22,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from phalanx.core.errors import ScenarioError
+from phalanx.core.network import Network, check_network, network_nodes
 
 Matrix = list[list[float]]
 Vector = list[float]
@@ -298,6 +299,9 @@ class Scenario(_Model):
     controller: Controller = Controller()
     K1_design: K1Design = K1Design()
     timing: Timing = Timing()
+    network: Network = Field(
+        default_factory=Network, description="network impairments (loss, delay, partitions), drawn with `seed`"
+    )
     seed: int = 0
     # the file or preset it was read from (not a field: errors found later name it too)
     _source: str | None = PrivateAttr(None)
@@ -519,6 +523,8 @@ def check_scenario(sc: Scenario) -> None:
             raise ScenarioError(f"timing.{name}", "must be finite")
     if t.sample_s < t.dt * (1 - 1e-9):
         raise ScenarioError("timing.sample_s", f"must be >= dt = {t.dt}")
+    topologies = {name: topo.edges for name, topo in sc.topologies.items()}
+    check_network(sc.network, network_nodes(follower_ids, sc.leader_ids, topologies), dt=t.dt)
 
 
 def check_signal(path: str, sig: Any, p: int) -> None:
