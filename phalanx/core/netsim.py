@@ -1,8 +1,8 @@
 """The reference simulator with a realtime network: messages that come late or never.
 
 :func:`simulate_arrivals` runs the same closed loop as :func:`phalanx.core.simulate.simulate`
-(``stepper="ticks"``: one :meth:`~phalanx.core.dynamics.Swarm.step` per tick for the whole swarm),
-but every agent decides what it feeds its controller at tick k with the realtime agent's own
+(``stepper="ticks"``: one :meth:`~phalanx.core.dynamics.Swarm.step` per tick for the whole swarm,
+under the scenario's ``network`` impairments as there), but every agent decides what it feeds its controller at tick k with the realtime agent's own
 rules, :class:`phalanx.core.policy.InputPolicy`, from arrivals drawn by an :class:`Arrivals`
 model: each y^c_i(t_k) and each netem delivery of slot k arrives within its tick's wait, some
 ticks late, or never. With no late or lost message it is ``simulate`` to round-off (tested); with
@@ -21,6 +21,7 @@ import numpy as np
 from phalanx.core.attacks import AttackSchedule
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
+from phalanx.core.network import build_network
 from phalanx.core.policy import InputPolicy, PolicyConfig
 from phalanx.core.scenario import Attack
 from phalanx.core.schedule import build_schedule
@@ -29,6 +30,7 @@ from phalanx.core.simulate import (
     _empty_outputs,
     _finite_state,
     _graph_matrices,
+    _neighbour_sums,
     _record,
     _result,
 )
@@ -113,6 +115,8 @@ def simulate_arrivals(
     exo = LeaderExosystem(swarm.A0, C0, dt)
     xl = np.array([ld.x0 for ld in sc.leaders], float)
     W, Bl, D = _graph_matrices(design, sched.names, N)
+    # the scenario's network impairments decide what netem's delivery of slot k holds, as in simulate
+    heard = _neighbour_sums(design, build_network(sc.network, seed=sc.seed, dt=dt, source=sc.source), swarm.layout.r)
     by_agent: dict[int, list[Attack]] = {i: [] for i in ids}
     for a in sc.attacks:
         by_agent[a.agent].append(a)
@@ -151,14 +155,17 @@ def simulate_arrivals(
                 continue
             # what tick k sends: y^c_i(t_k) through the adversary, netem's slot-k deliveries
             yc_now = y + ya
-            s_now = W[name] @ swarm.zeta(z) + Bl[name] @ xl
+            if heard is None:
+                s_now, d_now = W[name] @ swarm.zeta(z) + Bl[name] @ xl, D[name]
+            else:
+                s_now, d_now = heard(k, name, swarm.zeta(z), xl)
             dm = arrivals.draw(rng, N, arrivals.late, arrivals.lost)
             dd = arrivals.draw(rng, N, arrivals.net_late, arrivals.net_lost)
             for n in range(N):
                 if dm[n] >= 0:
                     pending[k + dm[n]].append((n, "m", k, yc_now[n]))
                 if dd[n] >= 0:
-                    pending[k + dd[n]].append((n, "d", k, _Delivery(k, s_now[n], float(D[name][n]))))
+                    pending[k + dd[n]].append((n, "d", k, _Delivery(k, s_now[n], float(d_now[n]))))
             for n, kind, tick, value in pending.pop(k, ()):
                 recv = (k + (0.5 * WAIT_FRACTION if tick == k else 0.0)) * dt  # late ones: at the tick's start
                 if kind == "m":

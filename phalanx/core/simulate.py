@@ -21,6 +21,7 @@ from phalanx.core.attacks import AttackSchedule, ReplayLoader
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
 from phalanx.core.metrics import estimator_error, performance_index, reference, swarm_metrics, tracking_error
+from phalanx.core.network import NeighbourSums, NetworkModel, build_network
 from phalanx.core.scenario import Attack
 from phalanx.core.schedule import TickSchedule, build_schedule
 from phalanx.core.wire import jsonable
@@ -158,16 +159,20 @@ def simulate(
     attacks = [
         AttackSchedule.from_attacks(by_agent[i], p, replay_loader, [where[id(a)] for a in by_agent[i]]) for i in ids
     ]
+    net = build_network(sc.network, seed=sc.seed, dt=dt, source=sc.source)
     why_not = {
-        "events": _events_unavailable(swarm, sc.attacks, len(sc.leaders)),
-        "blocks": _blocks_unavailable(swarm, sc.attacks),
+        "events": _events_unavailable(swarm, sc.attacks, len(sc.leaders), network=net),
+        "blocks": _blocks_unavailable(swarm, sc.attacks, network=net),
         "ticks": "",
     }
     if stepper != "auto" and why_not[stepper]:
         raise ValueError(f"stepper '{stepper}' is not available here: {why_not[stepper]}")
     chosen = stepper if stepper != "auto" else next(k for k in ("events", "blocks", "ticks") if not why_not[k])
     run = {"events": _run_events, "blocks": _run_blocks, "ticks": _run_ticks}[chosen]
-    res = run(design, swarm, sched, seg_of_tick, attacks, n_ticks, every, dt, progress)
+    if chosen == "ticks" and net.impaired:
+        res = _run_ticks(design, swarm, sched, seg_of_tick, attacks, n_ticks, every, dt, progress, network=net)
+    else:
+        res = run(design, swarm, sched, seg_of_tick, attacks, n_ticks, every, dt, progress)
     res.extra["stepper"] = chosen
     res.extra["integrator"] = swarm.integrator if not swarm.nonlinear else "rk4"
     return res
@@ -185,9 +190,20 @@ def _linear_unavailable(swarm: Swarm, attacks: list[Attack]) -> str:
     return ""
 
 
-def _events_unavailable(swarm: Swarm, attacks: list[Attack], n_leaders: int) -> str:
+def _network_unavailable(network: NetworkModel | None) -> str:
+    """Why neither jumping stepper can run under this network ('' when it can): an impairment
+    changes who hears whom tick by tick (loss, delay, partitions), so the one-tick map is not
+    constant between the events the jumping steppers know."""
+    if network is None or not network.impaired:
+        return ""
+    return f"the network impairs links tick by tick ({network.describe()})"
+
+
+def _events_unavailable(
+    swarm: Swarm, attacks: list[Attack], n_leaders: int, *, network: NetworkModel | None = None
+) -> str:
     """Why the whole-swarm event-jumping stepper cannot run this swarm ('' when it can)."""
-    why = _linear_unavailable(swarm, attacks)
+    why = _network_unavailable(network) or _linear_unavailable(swarm, attacks)
     if why:
         return why
     n_states = swarm.z0.size + n_leaders * swarm.layout.r + sum(_generator_size(a, swarm.layout.p) for a in attacks)
@@ -196,11 +212,11 @@ def _events_unavailable(swarm: Swarm, attacks: list[Attack], n_leaders: int) -> 
     return ""
 
 
-def _blocks_unavailable(swarm: Swarm, attacks: list[Attack]) -> str:
+def _blocks_unavailable(swarm: Swarm, attacks: list[Attack], *, network: NetworkModel | None = None) -> str:
     """Why the per-agent block stepper cannot run this swarm ('' when it can): besides a linear
     method, the leader estimate ζ must read only ζ and the network (F, J, Dz zero from the rest
     into ζ's rows), so that the network part can run apart from the agents' own states."""
-    why = _linear_unavailable(swarm, attacks)
+    why = _network_unavailable(network) or _linear_unavailable(swarm, attacks)
     if why:
         return why
     ze = swarm.layout.slices["zeta"]
@@ -305,8 +321,12 @@ def _run_ticks(
     every: int,
     dt: float,
     progress: Callable[[int, int], None] | None,
+    *,
+    network: NetworkModel | None = None,
 ) -> SimResult:
-    """One :meth:`Swarm.step` per tick (the agents' own information pattern, any method)."""
+    """One :meth:`Swarm.step` per tick (the agents' own information pattern, any method); under an
+    impairing ``network``, each agent hears what netem's lockstep delivery rule lets through
+    (:class:`~phalanx.core.network.NeighbourSums`)."""
     sc = design.scenario
     ids = swarm.ids
     N = len(ids)
@@ -317,6 +337,7 @@ def _run_ticks(
     xl = np.array([ld.x0 for ld in sc.leaders], float)
     replayed = [n for n, a in enumerate(attacks) if a.replays]
     W, Bl, D = _graph_matrices(design, sched.names, N)
+    heard = _neighbour_sums(design, network, swarm.layout.r)
 
     # attack signals, vectorised over chunks of ticks (memory stays O(N · chunk))
     chunk = max(1, min(n_ticks + 1, 2_000_000 // max(1, N * p)))
@@ -361,14 +382,29 @@ def _run_ticks(
                 continue
             yc = y + ya
             zeta = swarm.zeta(z)
-            s = W[name] @ zeta + Bl[name] @ xl
-            z = swarm.step(t, z, yc, s, D[name])
+            if heard is None:
+                s, d = W[name] @ zeta + Bl[name] @ xl, D[name]
+            else:
+                s, d = heard(k, name, zeta, xl)
+            z = swarm.step(t, z, yc, s, d)
             xl = exo.step(xl)
             if progress is not None and k % report_every == 0:
                 progress(k, n_ticks)
     if progress is not None:
         progress(n_ticks, n_ticks)
     return _result(design, swarm, out, S, every, dt, topo_names, diverged_at)
+
+
+def _neighbour_sums(design: Design, network: NetworkModel | None, r: int) -> NeighbourSums | None:
+    """The per-tick neighbour sums under an impairing network (None: the topology's own)."""
+    if network is None or not network.impaired:
+        return None
+    sc = design.scenario
+    topologies = {
+        name: [(int(e[0]), int(e[1]), float(e[2]) if len(e) == 3 else 1.0) for e in topo.edges]
+        for name, topo in sc.topologies.items()
+    }
+    return NeighbourSums(network, topologies, sc.follower_ids, sc.leader_ids, r)
 
 
 def _finite_state(z: np.ndarray) -> bool:
