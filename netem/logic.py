@@ -1,20 +1,26 @@
 """The network emulator's rules, pure (no Zenoh, no clock): which links are up at a tick, what each
-follower hears, and the per-link impairments.
+follower hears, and netem's run-time commands on top of the scenario's impairments.
 
 A link j→i is *active* at tick k when the edge is in the topology in force — σ(t_k) from the
 scenario's schedule (:func:`phalanx.core.schedule.build_schedule`), or a topology forced by command —
-and, under a partition, j and i are in the same group. On top, each link may lose messages
-(Bernoulli, or Gilbert–Elliott: a good state that delivers and a bad state that loses with
-probability p) and delay them (a fixed delay plus a uniform jitter in [0, jitter]). Every draw
-comes from one seeded ``np.random.Generator``, so a lockstep run is reproducible.
+and it is not cut by a partition (a command's groups, or a partition of the scenario's
+``network.partitions`` in force). What the network does to an active link — loss (Bernoulli or
+Gilbert–Elliott), delay and jitter in whole ticks — is the core's
+(:mod:`phalanx.core.network`, the components of :mod:`phalanx.core.impairments`): the very
+functions ``phalanx simulate`` runs, every draw a pure function of (seed, link, tick), so a lockstep
+swarm and the simulator give the same run. A ``loss`` command replaces the scenario's ``loss`` and
+``delay`` on the links it names (or on all of them) with the same components (its ``delay_ms`` and
+``jitter_ms`` rounded up to ticks); ``heal`` removes what commands set (the scenario's network
+stays).
 
 Time is in one unit the caller chooses: virtual seconds (tick·dt) in lockstep, wall seconds since
-the epoch in realtime. A source's states are kept with their stamps; a link with delay D delivers
-the newest state stamped at or before now − D.
+the epoch in realtime. A source's states are kept with their stamps; a link delayed by d ticks
+delivers the newest state stamped at or before now − d·dt.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,9 +28,19 @@ from typing import Any
 import numpy as np
 
 from phalanx.core.errors import PhalanxError
+from phalanx.core.network import (
+    DelaySpec,
+    Link,
+    LinkEffect,
+    LossSpec,
+    NetworkModel,
+    bind,
+    build_network,
+)
 from phalanx.core.wire import CommandReply, NetemCommand
 
 EPS_T = 1e-9
+WINDOW = 512  # ticks of a link's effect computed at once (a pure function of the tick: cached)
 
 
 class NetemError(PhalanxError):
@@ -33,7 +49,7 @@ class NetemError(PhalanxError):
 
 @dataclass
 class LinkModel:
-    """Impairments of one link (or the default of every link)."""
+    """A ``loss`` command's impairments of one link (or of every link), as the command gives them."""
 
     model: str = "bernoulli"
     p: float = 0.0
@@ -41,27 +57,33 @@ class LinkModel:
     p_bad_good: float = 1.0
     delay_ms: float = 0.0
     jitter_ms: float = 0.0
-    bad: bool = False
-
-    def lost(self, rng: np.random.Generator) -> bool:
-        if self.model == "gilbert":
-            # transition first, then lose with p in the bad state
-            if self.bad:
-                if rng.random() < self.p_bad_good:
-                    self.bad = False
-            elif rng.random() < self.p_good_bad:
-                self.bad = True
-            return self.bad and rng.random() < self.p
-        return self.p > 0 and rng.random() < self.p
-
-    def delay_s(self, rng: np.random.Generator) -> float:
-        d = self.delay_ms
-        if self.jitter_ms > 0:
-            d += rng.uniform(0.0, self.jitter_ms)
-        return d * 1e-3
+    _net: NetworkModel | None = field(default=None, repr=False, compare=False)
 
     def impaired(self) -> bool:
         return self.p > 0 or self.delay_ms > 0 or self.jitter_ms > 0
+
+    def network(self, *, seed: int, dt: float) -> NetworkModel:
+        """The core's components for it: loss in the ``loss`` slot, delay in the ``delay`` slot (the
+        scenario's streams: a command gives the draws the same entry in the scenario gives)."""
+        if self._net is None:
+            if self.model == "gilbert":
+                loss = LossSpec.model_validate(
+                    {
+                        "model": "gilbert-elliott",
+                        "p": self.p,
+                        "p_good_bad": self.p_good_bad,
+                        "p_bad_good": self.p_bad_good,
+                    }
+                )
+            else:
+                loss = LossSpec.model_validate({"model": "bernoulli", "p": self.p})
+            ticks = [max(0, int(math.ceil(ms * 1e-3 / dt - 1e-9))) for ms in (self.delay_ms, self.jitter_ms)]
+            delay = DelaySpec.model_validate({"ticks": ticks[0], "jitter_ticks": ticks[1]})
+            self._net = NetworkModel([bind("loss", loss, seed=seed, dt=dt), bind("delay", delay, seed=seed, dt=dt)])
+        return self._net
+
+    def copy(self) -> LinkModel:
+        return LinkModel(self.model, self.p, self.p_good_bad, self.p_bad_good, self.delay_ms, self.jitter_ms)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -106,29 +128,49 @@ class NetemLogic:
     Parameters
     ----------
     scenario
-        The scenario (its topologies' edges, follower and leader ids).
+        The scenario (its topologies' edges, follower and leader ids, its ``network``).
     schedule
         The :class:`phalanx.core.schedule.TickSchedule` of σ.
-    rng
-        Draws of loss and jitter.
+    seed
+        The seed of every draw (default: the scenario's ``seed``, as ``phalanx simulate``); a
+        ``np.random.Generator`` is taken as one integer drawn from it.
+    dt
+        The run's tick (default: the scenario's): delays are whole ticks of it.
     """
 
-    def __init__(self, scenario, schedule, rng: np.random.Generator):
+    def __init__(
+        self,
+        scenario,
+        schedule,
+        seed: int | np.random.Generator | None = None,
+        *,
+        dt: float | None = None,
+    ):
         self.sc = scenario
         self.schedule = schedule
-        self.rng = rng
+        if isinstance(seed, np.random.Generator):
+            seed = int(seed.integers(0, 2**63))
+        self.seed = int(scenario.seed if seed is None else seed)
+        self.dt = float(dt if dt is not None else scenario.timing.dt)
         self.followers = list(scenario.follower_ids)
         self.leaders = set(scenario.leader_ids)
         self.nodes = set(self.followers) | self.leaders
+        self.network = build_network(scenario.network, seed=self.seed, dt=self.dt)
         self.forced: str | None = None
         self.groups: list[set[int]] | None = None
-        self.default_link = LinkModel()
-        self.links: dict[tuple[int, int], LinkModel] = {}
-        self._defaults: dict[tuple[int, int], LinkModel] = {}
+        self.command_link: LinkModel | None = None  # a loss command on every link
+        self.links: dict[tuple[int, int], LinkModel] = {}  # loss commands per link
         self.delivered: dict[str, int] = {}
         self.dropped: dict[str, int] = {}
         self.history: dict[int, History] = {}
         self._edges_cache: dict[str, list[tuple[int, int, float]]] = {}
+        self._effects: dict[Link, LinkEffect] = {}
+        self._cut = False
+
+    @property
+    def default_link(self) -> LinkModel:
+        """What a ``loss`` command on every link set (no impairment when none did)."""
+        return self.command_link if self.command_link is not None else LinkModel()
 
     # ---- topology ------------------------------------------------------------------------------
     def topology_name(self, tick: int) -> str:
@@ -136,7 +178,7 @@ class NetemLogic:
 
     @property
     def mode(self) -> str:
-        if self.groups is not None:
+        if self.groups is not None or self._cut:
             return "partition"
         return "forced" if self.forced is not None else "schedule"
 
@@ -150,11 +192,15 @@ class NetemLogic:
         return hit
 
     def active_edges(self, tick: int) -> tuple[str, list[tuple[int, int, float]]]:
+        """The topology in force and its links that are not cut (a command's partition, or one of
+        the scenario's in force at ``tick``)."""
         name = self.topology_name(tick)
         edges = self.graph_edges(name)
         if self.groups is not None:
             edges = [e for e in edges if self._same_group(e[0], e[1])]
-        return name, edges
+        kept = [e for e in edges if not self.effect(e[0], e[1], tick)[0]]
+        self._cut = len(kept) < len(edges)
+        return name, kept
 
     def _same_group(self, j: int, i: int) -> bool:
         assert self.groups is not None
@@ -162,14 +208,31 @@ class NetemLogic:
         gi = next((n for n, g in enumerate(self.groups) if i in g), -1)
         return gj == gi
 
-    def link(self, j: int, i: int) -> LinkModel:
-        """The link's model; a link under the default gets its own copy (its own G-E state)."""
-        lm = self.links.get((j, i))
+    def effect(self, j: int, i: int, tick: int) -> tuple[bool, bool, int]:
+        """(cut, lost, delay in ticks) of link j→i at ``tick``: the scenario's impairments, with a
+        loss command's in place of its ``loss`` and ``delay`` on the links the command names."""
+        link = (j, i)
+        win = self._effects.get(link)
+        if win is None or not (win.k0 <= tick < win.k0 + len(win)):
+            win = self._effects[link] = self._effect(link, tick, tick + WINDOW)
+        return win.at(tick)
+
+    def _effect(self, link: Link, k0: int, k1: int) -> LinkEffect:
+        lm = self.links.get(link, self.command_link)
         if lm is None:
-            lm = self._defaults.get((j, i))
-            if lm is None:
-                lm = self._defaults[(j, i)] = LinkModel(**{**self.default_link.__dict__})
-        return lm
+            return self.network.effect(link, k0, k1)
+        eff = self.network.effect(link, k0, k1, without=("loss", "delay"))
+        for b in lm.network(seed=self.seed, dt=self.dt).bound:
+            b.impairment.apply(link, k0, k1, eff)
+        return eff
+
+    def max_delay_s(self) -> float:
+        """The longest delay any link may have now (the history netem keeps)."""
+        nets = [self.network] + [lm.network(seed=self.seed, dt=self.dt) for lm in self._commands()]
+        return max(n.max_delay_ticks for n in nets) * self.dt
+
+    def _commands(self) -> list[LinkModel]:
+        return ([self.command_link] if self.command_link is not None else []) + list(self.links.values())
 
     # ---- data ----------------------------------------------------------------------------------
     def observe(self, src: int, stamp: float, state: list[float]) -> None:
@@ -187,24 +250,24 @@ class NetemLogic:
     ) -> tuple[str, list[tuple[int, int, float]], dict[int, list[dict[str, Any]]]]:
         """(topology, active edges, inputs per follower) at ``now`` for tick ``tick``.
 
-        A link delivers the newest state of its source stamped at or before now − delay, unless
-        that state is more than ``max_age`` older than now − delay (a dead or silent source; in
-        lockstep just under one tick, so only the state of the tick itself goes through), or the
-        link loses it.
+        A link delivers the newest state of its source stamped at or before now − delay·dt, unless
+        the network loses it at this tick, or that state is more than ``max_age`` older than
+        now − delay·dt (a dead or silent source; in lockstep just under one tick, so only the state
+        of the tick itself goes through).
         """
         name, edges = self.active_edges(tick)
         out: dict[int, list[dict[str, Any]]] = {i: [] for i in self.followers}
         for j, i, w in edges:
             ek = f"{j}->{i}"
-            lm = self.link(j, i)
+            _, lost, delay = self.effect(j, i, tick)
             h = self.history.get(j)
             got = None
-            if h is not None:
-                target = now - lm.delay_s(self.rng) if lm.impaired() else now
+            if h is not None and not lost:
+                target = now - delay * self.dt
                 got = h.at_or_before(target)
                 if got is not None and max_age is not None and target - got[0] > max_age + EPS_T:
                     got = None
-            if got is None or (lm.impaired() and lm.lost(self.rng)):
+            if got is None:
                 self.dropped[ek] = self.dropped.get(ek, 0) + 1
                 continue
             self.delivered[ek] = self.delivered.get(ek, 0) + 1
@@ -221,6 +284,7 @@ class NetemLogic:
             data = self._apply(cmd)
         except NetemError as err:
             return CommandReply(ok=False, error=str(err))
+        self._effects.clear()
         return CommandReply(ok=True, data=data)
 
     def state(self) -> dict[str, Any]:
@@ -230,14 +294,31 @@ class NetemLogic:
             "groups": [sorted(g) for g in self.groups] if self.groups is not None else None,
             "default_link": self.default_link.describe(),
             "links": {f"{j}->{i}": lm.describe() for (j, i), lm in sorted(self.links.items())},
+            "network": self.sc.network.model_dump(mode="json"),
             "delivered": dict(self.delivered),
             "dropped": dict(self.dropped),
         }
 
     def loss_map(self) -> dict[str, float]:
-        out = {f"{j}->{i}": lm.p for (j, i), lm in self.links.items() if lm.p > 0}
-        if self.default_link.p > 0:
-            out["*"] = self.default_link.p
+        """The loss probability in force per link ("*": every link not listed); a Gilbert–Elliott
+        link shows its bad state's."""
+        out: dict[str, float] = {}
+        if self.command_link is not None:
+            if self.command_link.p > 0:
+                out["*"] = self.command_link.p
+        else:
+            loss = self.sc.network.loss
+            p = float(loss.params.get("p", 0.0) or 0.0)
+            if p > 0:
+                if loss.edges == "all":
+                    out["*"] = p
+                else:
+                    out.update({f"{int(e[0])}->{int(e[1])}": p for e in loss.edges})
+        for (j, i), lm in self.links.items():
+            if lm.p > 0:
+                out[f"{j}->{i}"] = lm.p
+            else:
+                out.pop(f"{j}->{i}", None)
         return out
 
     def _apply(self, cmd: NetemCommand) -> dict[str, Any]:
@@ -262,11 +343,10 @@ class NetemLogic:
                         raise NetemError(f"partition: agent {a} is in two groups")
                     seen.add(a)
             self.groups = [set(g) for g in cmd.groups]
-        elif op == "heal":
+        elif op == "heal":  # back to the scenario's network
             self.groups = None
             self.links.clear()
-            self._defaults.clear()
-            self.default_link = LinkModel()
+            self.command_link = None
         elif op == "loss":
             if cmd.edges is None:
                 raise NetemError("loss: give edges ('all' or [[j, i], ...])")
@@ -279,9 +359,8 @@ class NetemLogic:
                 jitter_ms=cmd.jitter_ms or 0.0,
             )
             if cmd.edges == "all":
-                self.default_link = lm
+                self.command_link = lm
                 self.links.clear()
-                self._defaults.clear()
             else:
                 for e in cmd.edges:
                     if len(e) != 2:
@@ -293,7 +372,7 @@ class NetemLogic:
                     if i in self.leaders:
                         raise NetemError(f"loss: edge {j}->{i}: leaders have no incoming links")
                 for e in cmd.edges:
-                    self.links[(int(e[0]), int(e[1]))] = LinkModel(**{**lm.__dict__})
+                    self.links[(int(e[0]), int(e[1]))] = lm.copy()
         elif op == "state":
             pass
         return self.state()

@@ -19,7 +19,8 @@ Realtime: on its own clock, at the start of slot k, netem delivers the newest st
 each in-neighbour stamped at or before t_k (agents and leaders send the state of tick k + 1 as
 soon as tick k is computed, so on time it is the state of tick k itself; a state older than the
 hold time counts as dropped; a delay impairment shifts the stamp looked for).
-The rules (σ, partitions, loss, delay) are in :mod:`netem.logic`.
+The rules (σ, partitions, loss, delay) are in :mod:`netem.logic`, on top of the scenario's
+``network`` impairments (:mod:`phalanx.core.network`, the same functions ``phalanx simulate`` runs).
 """
 
 from __future__ import annotations
@@ -28,8 +29,6 @@ import argparse
 import threading
 import time
 from collections.abc import Sequence
-
-import numpy as np
 
 from netem.logic import NetemLogic
 from phalanx.core import wire
@@ -53,7 +52,7 @@ class Netem:
         self.leaders = list(sc.leader_ids)
         self.sources = self.followers + self.leaders
         self.r = len(sc.leader_dynamics.A0)
-        self.logic = NetemLogic(sc, build_schedule(sc, horizon_s), np.random.default_rng(seed))
+        self.logic = NetemLogic(sc, build_schedule(sc, horizon_s), seed, dt=dt)
         self.lock = threading.Lock()
         run = node.run
         self.pub_net: dict[int, CountedPublisher]
@@ -279,8 +278,7 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
 
 
 def _max_delay_s(net: Netem) -> float:
-    lms = [net.logic.default_link, *net.logic.links.values()]
-    return max((lm.delay_ms + lm.jitter_ms) * 1e-3 for lm in lms)
+    return net.logic.max_delay_s()
 
 
 def _realtime(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext, epoch: float) -> None:
