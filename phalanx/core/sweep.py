@@ -2,7 +2,8 @@
 
 A sweep names a base scenario (a preset or a file), the methods, a duration, fixed overrides and
 the parameters to vary, each by its dotted path in the scenario (``attacks.0.signal.slope``,
-``schedule.generate.pi``, ``controller.K0_design.kappa0``, ``timing.dt``, ``seed``; ``*`` stands
+``schedule.generate.pi``, ``controller.K0_design.kappa0``, ``timing.dt``, ``network.loss.p``,
+``network.delay.ticks``, ``seed``; ``*`` stands
 for every element of a list, ``attacks.*.start_s``):
 
 .. code-block:: yaml
@@ -25,8 +26,9 @@ file's schema, every method, every path and value (each resolved scenario is val
 scenario), and a mistake is one :class:`SweepError` naming the file, the parameter and the value.
 
 Each run is keyed by :func:`run_hash`, a hash of its resolved scenario, its method and the runner;
-designs are keyed by :func:`design_key`, the resolved scenario without its attacks and netem's
-seed (which no design reads), so a sweep over attack signals designs once. This module is pure:
+designs are keyed by :func:`design_key`, the resolved scenario without its attacks, its network
+impairments and netem's seed (which no design reads), so a sweep over attack signals or
+``network.loss.p`` designs once. This module is pure:
 engines, the result store and the command line live in :mod:`phalanx.shell.commands.sweep`.
 """
 
@@ -48,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from phalanx.core.components import ComponentError
 from phalanx.core.errors import PhalanxError, ScenarioError
 from phalanx.core.method import get_method
+from phalanx.core.network import Network
 from phalanx.core.scenario import Scenario, format_validation_error, load_scenario, scenario_from_dict
 from phalanx.core.simulate import SimResult, fit_rate
 
@@ -220,8 +223,8 @@ def run_hash(sc: Scenario, method: str, runner: str) -> str:
 
 
 def design_input(sc: Scenario) -> Scenario:
-    """What a design reads: the scenario without its attacks and without netem's seed."""
-    return sc.model_copy(update={"attacks": [], "seed": 0})
+    """What a design reads: the scenario without its attacks, its network impairments and netem's seed."""
+    return sc.model_copy(update={"attacks": [], "seed": 0, "network": Network()})
 
 
 def design_key(sc: Scenario) -> str:

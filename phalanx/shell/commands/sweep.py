@@ -116,7 +116,7 @@ def run_one(design: Any, task: Task, runner: str) -> dict[str, Any]:
         from phalanx.core.mcapio import recorded_sensor_series
 
         loader = recorded_sensor_series
-    # the design ignores attacks and netem's seed: the run's own scenario carries them
+    # the design ignores attacks, the network and netem's seed: the run's own scenario carries them
     d = dataclasses.replace(design, scenario=sc)
     return result_metrics(simulate(d, task.method, replay_loader=loader))
 
