@@ -40,6 +40,10 @@ def _base(kind: str) -> type | None:
         from phalanx.core.method import Method
 
         return Method
+    if kind == "impairments":
+        from phalanx.core.network import Impairment
+
+        return Impairment
     return None
 
 
