@@ -26,19 +26,11 @@ from phalanx.core.attacks import AttackSchedule
 from phalanx.core.components import names
 from phalanx.core.dynamics import LeaderExosystem
 from phalanx.core.errors import ScenarioError
-from phalanx.core.network import (
-    LinkEffect,
-    NetworkModel,
-    bind,
-    build_network,
-    gilbert_elliott_chain,
-)
-from phalanx.core.network import (
-    LossSpec as Loss,
-)
+from phalanx.core.metrics import swarm_metrics
+from phalanx.core.network import LinkEffect, LossSpec, NetworkModel, bind, build_network, gilbert_elliott_chain
 from phalanx.core.scenario import scenario_from_dict
 from phalanx.core.schedule import build_schedule
-from phalanx.core.simulate import metrics, simulate
+from phalanx.core.simulate import simulate
 from phalanx.core.wire import NetemCommand
 
 BASE = yaml.safe_load(resources.files("phalanx.core.presets").joinpath("paper-case1.yaml").read_text())
@@ -54,7 +46,7 @@ def scenario(network, **extra):
 
 def one(slot, spec, seed=5, dt=0.001):
     """One built-in impairment bound as the scenario binds it."""
-    return bind(slot, Loss.model_validate(spec), seed=seed, dt=dt).impairment
+    return bind(slot, LossSpec.model_validate(spec), seed=seed, dt=dt).impairment
 
 
 def effect(imp, link, k0, k1):
@@ -290,7 +282,7 @@ def _lockstep_in_process(d, n_ticks, every):
             y = np.array([agents[i].output() for i in ids])
             yh = np.array([sw[i].formation_output(agents[i].z)[0] for i in ids])
             zeta = np.array([sw[i].zeta(agents[i].z)[0] for i in ids])
-            _, e_, s_, _ = metrics(y, yh, xl, zeta, sc.gammas(), C0)
+            _, e_, s_, _ = swarm_metrics(y, yh, xl, zeta, sc.gammas(), C0)
             E.append(e_)
             est.append(s_)
         if k == n_ticks:
@@ -538,8 +530,8 @@ def test_an_impairment_of_ones_own_is_a_module_class(tmp_path, monkeypatch, case
 
 
 def test_network_model_effect_combines_in_any_order():
-    a = bind("loss", Loss.model_validate({"p": 0.4}), seed=3, dt=0.001)
-    b = bind("delay", Loss.model_validate({"model": "delay", "ticks": 1, "jitter_ticks": 4}), seed=3, dt=0.001)
+    a = bind("loss", LossSpec.model_validate({"p": 0.4}), seed=3, dt=0.001)
+    b = bind("delay", LossSpec.model_validate({"model": "delay", "ticks": 1, "jitter_ticks": 4}), seed=3, dt=0.001)
     e1 = NetworkModel([a, b]).effect((0, 1), 0, 500)
     e2 = NetworkModel([b, a]).effect((0, 1), 0, 500)
     assert np.array_equal(e1.lost, e2.lost) and np.array_equal(e1.delay, e2.delay)
