@@ -491,6 +491,12 @@ class UpSettings(NodeSettings):
         "./phalanx-design-<run>.json) — it holds each agent's per-tick law (docs/protocol.md)",
         metavar="FILE",
     )
+    native: str = setting(
+        "",
+        "'agents': every follower runs as the native agent (native/agent, phalanx-agent: the design file's "
+        "per-tick law in Rust; built by scripts/setup.sh --native; linear methods only)",
+        metavar="agents",
+    )
     on_failure: Literal["stop", "continue", "restart"] = setting(
         "stop",
         "a process that dies by itself: stop the swarm (the run is not valid), let it continue without it, or "
@@ -501,6 +507,13 @@ class UpSettings(NodeSettings):
         "realtime: what a process's overrun alarm does to the run: continue (the run ends invalid, exit 3) or "
         "stop it at once (exit 3; no invalid data recorded past the first overrun)",
     )
+
+    @field_validator("native")
+    @classmethod
+    def _native(cls, v: str) -> str:
+        if v not in ("", "agents"):
+            raise ValueError(f"must be 'agents' (the followers as native/agent's phalanx-agent), got {v!r}")
+        return v
 
 
 class DashboardSettings(RunSettings):

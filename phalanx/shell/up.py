@@ -293,10 +293,13 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     py = [sys.executable, "-m"]
     children: list[Child] = []
     externals = _check_externals(s, sc)
+    native = native_agent(ctx.method) if s.native == "agents" else None
 
     def add(role: str, ident: Any, pkg: str, cls: type[NodeSettings], **extra: Any) -> None:
         child = cls.build(**{k: v for k, v in {**node_common, **extra}.items() if k in cls.model_fields})
-        c = Child(role, ident, py + [pkg, *child.argv()])
+        # --native agents: the same argv, the program swapped
+        prog = [str(native)] if native is not None and role == "agent" else py + [pkg]
+        c = Child(role, ident, prog + child.argv())
         if (role, str(ident if ident is not None else 0)) in externals:
             c.external = True
         children.append(c)
@@ -340,6 +343,35 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
         )
         children.append(Child("foxglove", None, py + ["bridge", *fox.argv()]))
     return Plan(s, ctx, children, own, seed_ep, design_file)
+
+
+def native_binary(name: str) -> Path | None:
+    """A program of the Rust workspace native/ (built by ``scripts/setup.sh --native`` or
+    native/ci.sh), or None. Looked for in cargo's target dir: ``$PHALANX_CARGO_TARGET_DIR``, then
+    ``$CARGO_TARGET_DIR``, then the clone's ``native/target``, then native/ci.sh's default
+    ``~/.cache/phalanx-cargo-target``; the first that holds ``release/<name>`` wins."""
+    dirs = [os.environ.get("PHALANX_CARGO_TARGET_DIR"), os.environ.get("CARGO_TARGET_DIR")]
+    dirs += [str(ROOT / "native" / "target"), str(Path.home() / ".cache" / "phalanx-cargo-target")]
+    for d in dirs:
+        if d and (exe := Path(d) / "release" / name).is_file() and os.access(exe, os.X_OK):
+            return exe
+    return None
+
+
+def native_agent(method: str) -> Path:
+    """``--native agents``: the native agent's binary (native/agent), which executes the design
+    file's per-tick law; a nonlinear method has none (its agents stay Python)."""
+    from phalanx.core.method import get_method
+
+    if not get_method(method).linear:
+        raise PhalanxError(
+            f"--native agents: method '{method}' is nonlinear (it has no per-tick law): its agents stay Python; "
+            "drop --native"
+        )
+    exe = native_binary("phalanx-agent")
+    if exe is None:
+        raise PhalanxError("--native: phalanx-agent is not built (scripts/setup.sh --native)")
+    return exe
 
 
 def write_design(p: Plan) -> None:
@@ -449,7 +481,8 @@ def _run(p: Plan) -> int:
                     continue
                 proc = c.start(env)
                 extra = f"  http{'s' if s.https else ''}://{s.host}:{s.port}/" if c.role == "dashboard" else ""
-                print(f"  {c.name:<12} pid {proc.pid:<8} {' '.join(c.argv[2:4])}{extra}", file=sys.stderr)
+                what = c.argv[2:4] if c.argv[1:2] == ["-m"] else [Path(c.argv[0]).name, *c.argv[1:2]]
+                print(f"  {c.name:<12} pid {proc.pid:<8} {' '.join(what)}{extra}", file=sys.stderr)
             rc = sup.supervise()
         except SystemExit:
             stopped_by_signal = True
