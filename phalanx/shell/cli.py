@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("phalanx.shell.commands.sweep", "run a campaign of simulations (local pool or Ray), resumable"),
     "sweep-report": ("phalanx.shell.commands.sweep_report", "figures and a summary of a sweep's results"),
     "schema": ("phalanx.shell.commands.schema", "print the scenario JSON Schema (with the installed components)"),
+    "conformance": (
+        "phalanx.shell.commands.conformance",
+        "check a program in an agent's place against the reference, tick by tick",
+    ),
     "protocol": (
         "phalanx.shell.commands.protocol",
         "write the protocol as files (schemas, keys, policy cases) for other languages",
@@ -80,12 +84,22 @@ def build_parser(command: str | None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # `-- CMD ARGS...` (phalanx conformance): everything after the first -- is the command's own,
+    # never parsed as Phalanx options
+    rest: list[str] | None = None
+    if "--" in argv:
+        cut = argv.index("--")
+        argv, rest = argv[:cut], argv[cut + 1 :]
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if rest is not None:
+        if not hasattr(args, "command_line"):
+            return fail(f"'{command}' takes nothing after --")
+        args.command_line = rest
     try:
         return int(args.func(args) or 0)
     except PhalanxError as err:

@@ -776,7 +776,7 @@ def realtime_health(
     cores = os.cpu_count() or 1
     cpu_bound = cores * 1e3 / cpu_total if cpu_total > 0 else math.inf
     agents = [r for n, r in procs.items() if n.startswith("agent/")]
-    overrun = any(r["miss_ratio"] > OVERRUN_EXIT_RATIO for r in agents)
+    overrun = any(r.get("miss_ratio", 0.0) > OVERRUN_EXIT_RATIO for r in agents)  # (a row of CPU only: no status)
     return {
         "rate_hz": rate_hz,
         "overrun": overrun,
