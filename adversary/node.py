@@ -26,7 +26,7 @@ import time
 
 from adversary.logic import AttackBook
 from phalanx.core import wire
-from phalanx.shell.context import SwarmContext, realtime_start, run_node
+from phalanx.shell.context import SwarmContext, load_design, realtime_start, run_node
 from phalanx.shell.node import Item, Node, log
 from phalanx.shell.settings import AdversarySettings, add_arguments
 
@@ -43,7 +43,11 @@ class Adversary:
         sc = ctx.scenario
         self.p = len(sc.leader_dynamics.C0)
         self.ids = list(sc.follower_ids)
-        self.book = AttackBook(sc, self.p)
+        # attacks are prepared for this run: its dt, the method in force, the design `phalanx up`
+        # hands over (read only when an attack asks for it: worst-case)
+        self.book = AttackBook(
+            sc, self.p, dt=ctx.dt, method=ctx.method, design=lambda: load_design(sc, settings.design)
+        )
         self.lock = threading.Lock()
         self.now_s = 0.0
         self.seen_sensor = False
@@ -136,6 +140,8 @@ def serve(node: Node, ctx: SwarmContext, settings: AdversarySettings, *, realtim
     node.ready()
     if realtime:
         adv.epoch, adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)
+        with adv.lock:
+            adv.book.retime(adv.ctx.dt)  # attacks prepared at the run's dt (worst-case's frequency)
     _loop(node, adv, adv.ctx, settings, realtime=realtime)
     adv.status(force=True)  # the final one: `phalanx up` prints the last status of every process
 

@@ -36,7 +36,7 @@ from dashboard.deps import Dash, DesignCache
 from dashboard.models import RequestError
 from dashboard.routes import attacks, faults, network, page, read, replay, stream
 from dashboard.store import Source
-from phalanx.core.scenario import SIGNAL_KINDS, Scenario
+from phalanx.core.scenario import Scenario
 
 MAX_BODY_BYTES = 16 * 1024
 STATIC = page.STATIC
@@ -112,15 +112,10 @@ def _loc(loc: tuple[Any, ...]) -> str:
     if parts and parts[0] in ("body", "query", "path", "header"):
         parts = parts[1:]
     out = ""
-    prev = None
     for p in parts:
-        if prev == "signal" and p in SIGNAL_KINDS:  # the discriminated union's tag, not a field
-            prev = p
-            continue
         if isinstance(p, str) and _UNION_BRANCH.match(p):  # "literal['all']", "list[...]": a union branch
             continue
         out += f"[{p}]" if isinstance(p, int) else (("." if out else "") + str(p))
-        prev = p
     return out
 
 
@@ -137,12 +132,7 @@ def _validation_message(err: RequestValidationError) -> tuple[str, str]:
     kind = first.get("type", "")
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
-    if kind in ("union_tag_invalid", "union_tag_not_found"):
-        field = f"{field}.kind" if field else "kind"
-        got = (first.get("ctx") or {}).get("tag")
-        kinds = ", ".join(page.FORM_KINDS)
-        msg = f"unknown kind {got!r} (kinds: {kinds})" if got else f"missing (kinds: {kinds})"
-    elif kind == "extra_forbidden":
+    if kind == "extra_forbidden":
         msg = "unknown field"
     elif kind == "missing":
         msg = "field required"

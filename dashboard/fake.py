@@ -25,7 +25,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from phalanx.core.attacks import SignalEval
+from phalanx.core.attack import AttackContext, component
+from phalanx.core.attacks import parse_signal
+from phalanx.core.errors import ScenarioError
 from phalanx.core.scenario import Scenario, load_scenario
 from phalanx.core.schedule import build_schedule
 from phalanx.core.wire import (
@@ -133,11 +135,13 @@ class FakeSwarm:
             self.commands.append({"role": "adversary", **cmd.model_dump()})
             if cmd.op == "start":
                 a: AttackSpec = cmd.attack  # type: ignore[assignment]
-                from pydantic import TypeAdapter
-
-                from phalanx.core.scenario import AttackSignal
-
-                sig = TypeAdapter(AttackSignal).validate_python(a.signal)
+                try:  # validated and prepared as the adversary does (no design, no recordings here)
+                    sig = parse_signal(a.signal, self.p, remote=True)
+                    comp = component(sig, self.p)
+                    if not comp.reads_sensor:
+                        comp.prepare(AttackContext(p=self.p, dt=self.dt, method=self.sc.controller.method))
+                except ScenarioError as err:
+                    return self._reply(query, CommandReply(ok=False, error=str(err)))
                 ident = f"a{next(self._ids)}"
                 start = a.start_s if a.start_s is not None else t
                 stop = start + a.duration_s if a.duration_s is not None else None
@@ -147,7 +151,7 @@ class FakeSwarm:
                     "signal": a.signal,
                     "start_s": start,
                     "stop_s": stop,
-                    "_eval": SignalEval(sig, self.p),
+                    "_eval": (lambda tau, c=comp: np.zeros(c.p) if c.reads_sensor else c.value(tau)),
                 }
                 return self._reply(query, CommandReply(ok=True, data={"id": ident}))
             if cmd.op == "stop":

@@ -1,7 +1,8 @@
 """Request and response models of the dashboard's REST API (what /docs shows).
 
-Requests are strict: unknown fields, NaN and inf are refused, the attack signal is one of the
-scenario's signal models (:mod:`phalanx.core.scenario`), and :func:`check_attack` /
+Requests are strict: unknown fields, NaN and inf are refused, the attack signal is validated by
+the attack component its kind names (:mod:`phalanx.core.attack`, as in the scenario; ``random
+walk`` and ``random-walk`` name ``random_walk``), and :func:`check_attack` /
 :func:`check_network` check what needs the running scenario (agent ids, vector length p, topology
 names). Every refusal names the field: ``signal.slope: expected length 2, got 3``.
 """
@@ -13,17 +14,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from phalanx.core.attack import RemoteAttackSignal, check_signal
 from phalanx.core.errors import ScenarioError
-from phalanx.core.scenario import (
-    BiasSignal,
-    PolynomialSignal,
-    RampSignal,
-    RandomWalkSignal,
-    ReplaySignal,
-    Scenario,
-    SineSignal,
-    check_signal,
-)
+from phalanx.core.scenario import Scenario
 from phalanx.core.wire import ReplayCommand
 
 
@@ -61,9 +54,10 @@ class _Request(BaseModel):
         return data
 
 
+# an attack as in the scenario, validated by the component its kind names (installed ones only:
+# a request does not name modules to import); vectors have length p (check_attack)
 AttackSignalIn = Annotated[
-    RampSignal | BiasSignal | SineSignal | PolynomialSignal | RandomWalkSignal | ReplaySignal,
-    Field(discriminator="kind", description="an attack signal as in the scenario; vectors have length p"),
+    RemoteAttackSignal, Field(description="an attack as in the scenario: {kind, ...its parameters}")
 ]
 
 
@@ -79,16 +73,6 @@ class AttackRequest(_Request):
             ]
         },
     )
-
-    @model_validator(mode="before")
-    @classmethod
-    def _kind_alias(cls, data: Any) -> Any:
-        # "random walk" / "random-walk" as the issue spells it; the scenario's name is random_walk
-        if isinstance(data, dict) and isinstance(data.get("signal"), dict):
-            kind = data["signal"].get("kind")
-            if isinstance(kind, str) and kind.replace("-", " ").strip().lower() == "random walk":
-                data = {**data, "signal": {**data["signal"], "kind": "random_walk"}}
-        return data
 
     agents: list[int] = Field(min_length=1, max_length=4096, description="follower ids")
     signal: AttackSignalIn

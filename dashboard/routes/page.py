@@ -10,11 +10,16 @@ from fastapi import APIRouter
 from fastapi.responses import FileResponse, Response
 
 from dashboard.deps import DashDep
-from phalanx.core.scenario import SIGNAL_KIND_ORDER
+from phalanx.core.attack import attack_class, form_fields, kinds
 
 STATIC = Path(__file__).resolve().parent.parent / "static"
-# the attack kinds the page's form offers (replay needs a recording file, none is nothing to start)
-FORM_KINDS = tuple(k for k in SIGNAL_KIND_ORDER if k not in ("none", "replay"))
+
+
+def form_kinds() -> list[str]:
+    """The attacks the page's form offers: every installed one that says it belongs in a form
+    (``in_form``: not replay, which needs a recording file, nor none, which is nothing to start)."""
+    return [k for k in kinds() if attack_class(k).in_form]
+
 
 router = APIRouter(include_in_schema=False)
 
@@ -40,6 +45,7 @@ async def plotly_js() -> FileResponse:
 async def page_config(dash: DashDep) -> dict[str, Any]:
     """What the page needs to draw the scenario (ids, topologies, p)."""
     sc = dash.sc
+    kinds_ = form_kinds()
     return {
         "run": dash.run,
         "scenario": sc.name,
@@ -47,7 +53,9 @@ async def page_config(dash: DashDep) -> dict[str, Any]:
         "leaders": sc.leader_ids,
         "p": len(sc.leader_dynamics.C0),
         "topologies": {k: v.edges for k, v in sc.topologies.items()},
-        "kinds": list(FORM_KINDS),
+        "kinds": kinds_,
+        # per kind, the form's inputs from the component's parameter model: [name, type, example]
+        "attack_fields": {k: form_fields(k, len(sc.leader_dynamics.C0)) for k in kinds_},
     }
 
 

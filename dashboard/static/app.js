@@ -349,17 +349,13 @@ setInterval(() => { // the page's update rate, shown in the header
 }, 1000);
 
 // ---- controls -----------------------------------------------------------------------------
-const PARAMS = {
-  ramp: [["slope", "vector", "0.1, 0.2"], ["offset", "vector", ""]],
-  bias: [["value", "vector", "1, -1"]],
-  sine: [["amplitude", "vector", "1, 1"], ["frequency_hz", "number", "0.5"], ["phase", "vector", ""]],
-  polynomial: [["coefficients", "vectors", "0, 0 | 0.1, 0.1"]],
-  random_walk: [["max_rate", "vector", "0.5, 0.5"], ["hold_s", "number", "0.5"], ["seed", "integer", "0"]],
-};
+// the form's kinds and inputs come from the installed attack components' parameter models
+// (/api/config: kinds, attack_fields[kind] = [[name, type, initial text], ...])
+let PARAMS = {};
 
 function paramFields() {
   const kind = $("att-form").kind.value;
-  $("att-params").innerHTML = PARAMS[kind].map(([n, t, v]) =>
+  $("att-params").innerHTML = (PARAMS[kind] || []).map(([n, t, v]) =>
     `<label>${n} <input data-param="${n}" data-type="${t}" value="${v}" size="12" title="${t === "vectors" ? "vectors separated by |" : t}"></label>`).join("");
 }
 
@@ -371,13 +367,16 @@ function attackBody() {
   for (const inp of $("att-params").querySelectorAll("input")) {
     const v = inp.value.trim(); if (v === "") continue;
     const t = inp.dataset.type, n = inp.dataset.param;
-    signal[n] = t === "vector" ? parseVector(v) : t === "vectors" ? v.split("|").map(parseVector) : Number(v);
+    signal[n] = t === "vector" ? parseVector(v) : t === "vectors" ? v.split("|").map(parseVector)
+      : t === "boolean" ? v.toLowerCase() === "true" : t === "text" ? v : Number(v);
   }
   const num = (s) => (s.trim() === "" ? null : Number(s));
   return { agents: parseVector(f.agents.value), signal, start_s: num(f.start_s.value), duration_s: num(f.duration_s.value) };
 }
 
 function initControls() {
+  PARAMS = cfg.attack_fields || {};
+  $("att-form").kind.innerHTML = (cfg.kinds || []).map((k) => `<option value="${k}">${k.replace(/_/g, " ")}</option>`).join("");
   $("att-form").kind.addEventListener("change", paramFields);
   paramFields();
   $("att-form").addEventListener("submit", async (ev) => {

@@ -45,7 +45,16 @@ BUILTIN: dict[str, dict[str, str]] = {
         "no-compensation": "phalanx.core.methods.no_compensation:NoCompensation",
         "standard": "phalanx.core.methods.standard:Standard",
     },
-    "attacks": {},
+    "attacks": {
+        "ramp": "phalanx.core.attack_kinds.ramp:Ramp",
+        "bias": "phalanx.core.attack_kinds.bias:Bias",
+        "sine": "phalanx.core.attack_kinds.sine:Sine",
+        "polynomial": "phalanx.core.attack_kinds.polynomial:Polynomial",
+        "random_walk": "phalanx.core.attack_kinds.random_walk:RandomWalk",
+        "none": "phalanx.core.attack_kinds.none:NoAttack",
+        "replay": "phalanx.core.attack_kinds.replay:Replay",
+        "worst-case": "phalanx.core.attack_kinds.worst_case:WorstCase",
+    },
     "impairments": {
         "bernoulli": "phalanx.core.impairments.bernoulli:Bernoulli",
         "gilbert-elliott": "phalanx.core.impairments.gilbert_elliott:GilbertElliott",

@@ -448,12 +448,14 @@ def check_method(sc: Scenario, method: str | None = None) -> Method:
     return comp
 
 
-def scenario_schema(methods: Sequence[str] | None = None) -> dict[str, Any]:
+def scenario_schema(methods: Sequence[str] | None = None, attacks: Sequence[str] | None = None) -> dict[str, Any]:
     """The scenario JSON Schema with each method's parameter model: ``controller.params`` must
-    follow the ``Params`` of the ``controller.method`` named (JSON Schema ``if``/``then``).
-    ``methods``: the installed ones by default (the committed docs/scenario.schema.json holds
-    the built-ins)."""
-    from phalanx.core.components import names
+    follow the ``Params`` of the ``controller.method`` named (JSON Schema ``if``/``then``), and
+    each attack's: ``attacks[n].signal`` must follow the ``Params`` of the ``kind`` it names.
+    ``methods``: the installed ones by default (the committed docs/scenario.schema.json holds the
+    built-ins); ``attacks``: the installed ones too, or the built-ins when ``methods`` is given."""
+    from phalanx.core.attack import signal_schema_rules
+    from phalanx.core.components import BUILTIN, names
     from phalanx.core.scenario import scenario_json_schema
 
     schema = scenario_json_schema()
@@ -468,6 +470,10 @@ def scenario_schema(methods: Sequence[str] | None = None) -> dict[str, Any]:
         ps.setdefault("description", f"the parameters of method '{m}'")
         rules.append({"if": {"properties": {"method": {"const": m}}}, "then": {"properties": {"params": ps}}})
     ctrl["allOf"] = rules
+    signal = defs["Attack"]["properties"]["signal"]
+    if attacks is None and methods is not None:
+        attacks = list(BUILTIN["attacks"])
+    signal["allOf"] = signal_schema_rules(defs, None if attacks is None else list(attacks))
     # the network impairments' parameters likewise (the built-ins when the methods are the built-ins)
     from phalanx.core.network import BUILTIN_IMPAIRMENTS, add_schema_rules
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phalanx.core.attack import attack_class
 from phalanx.core.attacks import AttackSchedule
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
@@ -120,9 +121,11 @@ def simulate_arrivals(
     by_agent: dict[int, list[Attack]] = {i: [] for i in ids}
     for a in sc.attacks:
         by_agent[a.agent].append(a)
-    if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
-        raise ValueError("simulate_arrivals: replay attacks are not modelled here (use simulate)")
-    attacks = [AttackSchedule.from_attacks(by_agent[i], p, None, []) for i in ids]
+    if any(attack_class(a.signal.kind).reads_sensor for a in sc.attacks):
+        raise ValueError(
+            "simulate_arrivals: attacks that read the live sensor (replay) are not modelled here (use simulate)"
+        )
+    attacks = [AttackSchedule.from_attacks(by_agent[i], p, None, [], dt=dt, method=method, design=design) for i in ids]
     cfg = policy or PolicyConfig(dt)
     counters: dict[str, int] = defaultdict(int)
     policies = [InputPolicy(cfg, start_s=0.0) for _ in ids]

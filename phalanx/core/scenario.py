@@ -15,12 +15,13 @@ import json
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import Any, Literal
 
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from phalanx.core.attack import AttackSignal, check_signal
 from phalanx.core.errors import ScenarioError
 from phalanx.core.network import Network, check_network, network_nodes
 
@@ -112,68 +113,10 @@ class Schedule(_Model):
     generate: GeneratedSchedule | None = None
 
 
-class RampSignal(_Model):
-    kind: Literal["ramp"]
-    slope: Vector
-    offset: Vector | None = None
-
-
-class BiasSignal(_Model):
-    kind: Literal["bias"]
-    value: Vector
-
-
-class SineSignal(_Model):
-    kind: Literal["sine"]
-    amplitude: Vector
-    frequency_hz: float = Field(gt=0)
-    phase: Vector | None = None
-
-
-class PolynomialSignal(_Model):
-    kind: Literal["polynomial"]
-    coefficients: list[Vector] = Field(description="c0, c1, c2, ...: y = c0 + c1 t + c2 t^2 ...")
-
-
-class RandomWalkSignal(_Model):
-    kind: Literal["random_walk"]
-    max_rate: Vector = Field(description="bound on |dy/dt| per output")
-    hold_s: float = Field(0.5, gt=0, description="the rate is redrawn every hold_s")
-    seed: int = 0
-
-
-class NoSignal(_Model):
-    kind: Literal["none"]
-
-
-class ReplaySignal(_Model):
-    """The replay attack: y^c_i becomes a sensor stream recorded in an MCAP file, i.e.
-    y^a = y_recorded − y (it depends on the live y_i, so it is not a function of t alone).
-    In a scenario, a relative ``file`` is taken relative to the scenario file; the adversary and
-    ``phalanx simulate`` both read the recording once, at start."""
-
-    kind: Literal["replay"]
-    file: str = Field(description="an MCAP recording holding phalanx/<run>/sensor/<source_agent>")
-    source_agent: int | None = Field(None, description="whose recorded sensor stream (default: the attacked agent)")
-    offset_s: float = Field(0.0, ge=0, description="start this far into the recorded stream")
-    loop: bool = True
-
-
-AttackSignal = Annotated[
-    RampSignal | BiasSignal | SineSignal | PolynomialSignal | RandomWalkSignal | NoSignal | ReplaySignal,
-    Field(discriminator="kind"),
-]
-
-
-# every attack kind, in the union's order (one definition: the dashboard's forms and error paths derive from it)
-SIGNAL_KIND_ORDER: tuple[str, ...] = tuple(
-    get_args(m.model_fields["kind"].annotation)[0] for m in get_args(get_args(AttackSignal)[0])
-)
-SIGNAL_KINDS = frozenset(SIGNAL_KIND_ORDER)
-
-
 class Attack(_Model):
-    """y^a_i(t) injected into agent i's sensor between start_s and stop_s (SensorFDIModel)."""
+    """y^a_i(t) injected into agent i's sensor between start_s and stop_s (SensorFDIModel); the
+    signal is ``{kind, ...params}``, validated by the attack component ``kind`` names
+    (:mod:`phalanx.core.attack`)."""
 
     agent: int
     signal: AttackSignal
@@ -527,22 +470,6 @@ def check_scenario(sc: Scenario) -> None:
     check_network(sc.network, network_nodes(follower_ids, sc.leader_ids, topologies), dt=t.dt)
 
 
-def check_signal(path: str, sig: Any, p: int) -> None:
-    """Check an attack signal's vectors against the output size p."""
-    for name in ("slope", "offset", "value", "amplitude", "phase", "max_rate"):
-        v = getattr(sig, name, None)
-        if v is not None:
-            _vec(f"{path}.{name}", v, p)
-    if getattr(sig, "kind", None) == "polynomial":
-        if not sig.coefficients:
-            raise ScenarioError(f"{path}.coefficients", "is empty")
-        for k, cf in enumerate(sig.coefficients):
-            _vec(f"{path}.coefficients[{k}]", cf, p)
-    if getattr(sig, "kind", None) == "random_walk":
-        if any(v < 0 for v in sig.max_rate):
-            raise ScenarioError(f"{path}.max_rate", "must be >= 0")
-
-
 # --------------------------------------------------------------------------------------------
 # Loading
 
@@ -560,8 +487,7 @@ def _loc(loc: tuple[Any, ...]) -> str:
 def format_validation_error(err: ValidationError) -> tuple[str, str]:
     """The first error of a pydantic ValidationError as (field path, message)."""
     first = err.errors()[0]
-    # a discriminated union puts the tag into the path (signal.ramp.slope): leave it out
-    loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p in SIGNAL_KINDS))
+    loc = tuple(first["loc"])
     msg = first["msg"]
     if first["type"] == "extra_forbidden":
         msg = "unknown field"
@@ -573,12 +499,14 @@ def format_validation_error(err: ValidationError) -> tuple[str, str]:
     return _loc(loc), msg
 
 
-def scenario_from_dict(data: Any, source: str | None = None) -> Scenario:
-    """Validate plain data as a scenario (schema, shapes, references)."""
+def scenario_from_dict(data: Any, source: str | None = None, *, base_dir: str | Path | None = None) -> Scenario:
+    """Validate plain data as a scenario (schema, shapes, references); a relative file an attack
+    names (the replay's recording) is taken relative to ``base_dir``, the scenario file's folder."""
     if not isinstance(data, dict):
         raise ScenarioError("", f"a scenario must be a mapping, got {type(data).__name__}", source)
     try:
-        sc = Scenario.model_validate(data)
+        ctx = {"scenario_dir": str(base_dir)} if base_dir is not None else None
+        sc = Scenario.model_validate(data, context=ctx)
     except ValidationError as err:
         path, msg = format_validation_error(err)
         raise ScenarioError(path, msg, source) from None
@@ -634,22 +562,31 @@ def load_scenario(ref: str | Path) -> Scenario:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
         raise ScenarioError("", f"YAML syntax error{where}: {problem}", source) from None
-    if path.suffix.lower() in {".yaml", ".yml", ".json"} or path.exists():
-        _resolve_replay_files(data, path.resolve().parent)
-    return scenario_from_dict(data, source)
+    # a file an attack names (the replay's recording) is relative to the scenario file, not the cwd
+    base = path.resolve().parent if path.suffix.lower() in {".yaml", ".yml", ".json"} or path.exists() else None
+    return scenario_from_dict(data, source, base_dir=base)
 
 
-def _resolve_replay_files(data: Any, base: Path) -> None:
-    """A replay attack's relative ``file`` is relative to the scenario file (not the cwd)."""
-    attacks = data.get("attacks") if isinstance(data, dict) else None
-    if not isinstance(attacks, list):
-        return
-    for att in attacks:
-        sig = att.get("signal") if isinstance(att, dict) else None
-        if isinstance(sig, dict) and sig.get("kind") == "replay" and isinstance(sig.get("file"), str):
-            f = Path(sig["file"])
-            if not f.is_absolute():
-                sig["file"] = str(base / f)
+# the signal models by their former names (``ReplaySignal``, ...): each is now its attack
+# component's Params (phalanx.core.attack_kinds), found through the registry like any other
+_FORMER_SIGNAL_MODELS = {
+    "RampSignal": "ramp",
+    "BiasSignal": "bias",
+    "SineSignal": "sine",
+    "PolynomialSignal": "polynomial",
+    "RandomWalkSignal": "random_walk",
+    "NoSignal": "none",
+    "ReplaySignal": "replay",
+}
+
+
+def __getattr__(name: str) -> Any:
+    kind = _FORMER_SIGNAL_MODELS.get(name)
+    if kind is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from phalanx.core.attack import attack_class
+
+    return attack_class(kind).Params
 
 
 def scenario_json_schema() -> dict[str, Any]:

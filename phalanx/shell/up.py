@@ -466,9 +466,10 @@ def _run(p: Plan) -> int:
         try:
             p.t_start = time.monotonic()
             # everything but the agents starts at once; the design is computed meanwhile (seconds of
-            # imports and solves that no longer come before every process), then the agents start
-            later = [c for c in p.children if c.role == "agent"]
-            for c in [c for c in p.children if c.role != "agent"] + [None] + later:
+            # imports and solves that no longer come before every process), then the agents start,
+            # and the adversary (an attack may need the design: worst-case)
+            later = [c for c in p.children if c.role in ("agent", "adversary")]
+            for c in [c for c in p.children if c not in later] + [None] + later:
                 if c is None:
                     write_design(p)
                     warn = None if s.rate == "auto" else stability_warning(ctx.method, dt, p.max_stable_dt)

@@ -30,8 +30,9 @@ def _describe(kind: str, name: str) -> dict[str, str]:
         return row
     row["summary"] = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().split("\n")[0]
     params = getattr(cls, "Params", None)
-    if params is not None and getattr(params, "model_fields", None):
-        row["params"] = ", ".join(params.model_fields)
+    fields = [f for f in getattr(params, "model_fields", {}) if not (kind == "attacks" and f == "kind")]
+    if fields:
+        row["params"] = ", ".join(fields)
     return row
 
 
@@ -44,6 +45,10 @@ def _base(kind: str) -> type | None:
         from phalanx.core.network import Impairment
 
         return Impairment
+    if kind == "attacks":
+        from phalanx.core.attack import AttackComponent
+
+        return AttackComponent
     return None
 
 

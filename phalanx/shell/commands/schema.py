@@ -12,7 +12,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--installed",
         action="store_true",
-        help="with the parameter models of every installed method (default: the built-ins, as docs/scenario.schema.json)",
+        help="with the parameter models of every installed method, attack and impairment (default: the built-ins, "
+        "as docs/scenario.schema.json)",
     )
 
 

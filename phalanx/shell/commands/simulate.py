@@ -7,7 +7,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from phalanx.core.errors import PhalanxError
 from phalanx.core.method import check_method
@@ -29,6 +29,14 @@ def _progress(desc: str, enabled: bool):
             bar.update(pct - bar.n)
 
     return cb, bar.close
+
+
+def replay_loader(file: str, agent: int, offset_s: float, loop: bool) -> Any:
+    """Reads the recording a replay attack names (:mod:`phalanx.core.mcapio`, imported only when
+    an attack asks for one)."""
+    from phalanx.core.mcapio import recorded_sensor_series
+
+    return recorded_sensor_series(file, agent, offset_s, loop)
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -110,9 +118,7 @@ def run(args: argparse.Namespace) -> int:
         methods = [args.method or sc.controller.method]
     for m in methods:
         check_method(sc, m)  # an unknown or broken method: one line, before anything runs
-    loader: ReplayLoader | None = None
-    if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
-        from phalanx.core.mcapio import recorded_sensor_series as loader  # the recording is read once, here
+    loader: ReplayLoader = replay_loader  # a recording an attack names is read once, as it is prepared
     arrivals = _arrivals(args)
     d = design(sc, method=methods[0] if len(methods) == 1 else None, dt=dt)  # the method's own design step too
     results = {}

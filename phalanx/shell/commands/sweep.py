@@ -110,12 +110,8 @@ def run_one(design: Any, task: Task, runner: str) -> dict[str, Any]:
     if runner == "lockstep":
         return json_metrics(run_lockstep(sc, task.method, task.run_hash))
     from phalanx.core.simulate import simulate
+    from phalanx.shell.commands.simulate import replay_loader as loader
 
-    loader: Any = None
-    if any(getattr(a.signal, "kind", "") == "replay" for a in sc.attacks):
-        from phalanx.core.mcapio import recorded_sensor_series
-
-        loader = recorded_sensor_series
     # the design ignores attacks, the network and netem's seed: the run's own scenario carries them
     d = dataclasses.replace(design, scenario=sc)
     return result_metrics(simulate(d, task.method, replay_loader=loader))
