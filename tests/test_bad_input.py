@@ -95,6 +95,70 @@ CASES = [
         "attacks[0].signal.slope: expected length 2, got 3",
     ),
     ("attack unknown kind", "attacks.0.signal", {"kind": "laser"}, "attacks[0].signal"),
+    # attacks are components (issue 20, item 3): the field, and what is wrong with it
+    (
+        "attack kind not installed",
+        "attacks.0.signal",
+        {"kind": "laser", "power": 3},
+        "attacks[0].signal.kind: unknown kind 'laser' (kinds: ramp, bias, sine, polynomial, random_walk, none, replay, "
+        "worst-case",
+    ),
+    (
+        "attack without kind",
+        "attacks.1.signal",
+        {"slope": [1, 2]},
+        "attacks[1].signal.kind: field required (kinds: ramp",
+    ),
+    (
+        "attack module missing",
+        "attacks.0.signal",
+        {"kind": "no_such_attack_module:Laser"},
+        "attacks[0].signal.kind: attack 'no_such_attack_module:Laser' cannot be imported: No module named "
+        "'no_such_attack_module'",
+    ),
+    (
+        "attack class missing",
+        "attacks.0.signal",
+        {"kind": "json:Laser"},
+        "attacks[0].signal.kind: attack 'json:Laser': module 'json' has no 'Laser'",
+    ),
+    (
+        "attack not a component",
+        "attacks.0.signal",
+        {"kind": "json:JSONDecoder"},
+        "attacks[0].signal.kind: attack 'json:JSONDecoder' is not an attack (a class deriving "
+        "phalanx.core.attack.AttackComponent)",
+    ),
+    (
+        "attack vector in a list",
+        "attacks.5.signal",
+        {"kind": "polynomial", "coefficients": [[1, 2], [3]]},
+        "attacks[5].signal.coefficients[1]: expected length 2, got 1",
+    ),
+    (
+        "attack optional vector",
+        "attacks.2.signal",
+        {"kind": "sine", "amplitude": [1, 1], "frequency_hz": 0.5, "phase": [0.0]},
+        "attacks[2].signal.phase: expected length 2, got 1",
+    ),
+    (
+        "attack bad parameter",
+        "attacks.0.signal",
+        {"kind": "worst-case", "amplitude": -0.1},
+        "attacks[0].signal.amplitude: Input should be greater than 0",
+    ),
+    (
+        "attack unknown parameter",
+        "attacks.3.signal",
+        {"kind": "worst-case", "amplitude": 0.1, "frequency_hz": 2},
+        "attacks[3].signal.frequency_hz: unknown field",
+    ),
+    (
+        "attack rate below 0",
+        "attacks.0.signal",
+        {"kind": "random_walk", "max_rate": [1, -1]},
+        "attacks[0].signal.max_rate: must be >= 0",
+    ),
     ("attack stop before start", "attacks.0.stop_s", -1.0, "attacks[0].stop_s: must be after start_s"),
     ("negative dt", "timing.dt", -0.001, "timing.dt: Input should be greater than 0"),
     ("sample below dt", "timing.sample_s", 0.0001, "timing.sample_s: must be >= dt"),
@@ -129,6 +193,47 @@ def test_bad_scenario_gives_one_clear_error(tmp_path, capsys, case_id, path, val
 
 def test_at_least_thirty_malformed_cases():
     assert len(CASES) >= 30
+
+
+def test_an_attack_module_that_fails_to_import_is_one_line(tmp_path, monkeypatch, capsys):
+    """A user's attack module that raises as it imports: one line naming the field, exit 2."""
+    (tmp_path / "broken_attack.py").write_text("raise RuntimeError('the laser is not plugged in')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(mutate("attacks.0.signal", {"kind": "broken_attack:Laser"})))
+    assert main(["simulate", str(f), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert (
+        "attacks[0].signal.kind: attack 'broken_attack:Laser' failed to import: RuntimeError: the laser is not plugged in"
+        in err
+    )
+
+
+@pytest.mark.parametrize(
+    "signal, method, fragment",
+    [
+        # found when the attack is prepared for the run (the design, the method in force)
+        (
+            {"kind": "worst-case", "amplitude": 0.1},
+            "paper",
+            "attacks[0].signal: a worst-case attack: the sampled loop of agent 1 under method 'paper' is unstable",
+        ),
+        # what a component returns is checked against the output size
+        (
+            {"kind": "attack_examples:BadShape"},
+            "resilient",
+            "attacks[0].signal: attack 'attack_examples:BadShape': value",
+        ),
+    ],
+)
+def test_attacks_that_fail_as_the_run_starts_are_one_line(tmp_path, capsys, signal, method, fragment):
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(mutate("attacks.0.signal", signal)))
+    assert main(["simulate", str(f), "--duration", "0.1", "--method", method]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("phalanx: error: ") and fragment in err, err
 
 
 @pytest.mark.parametrize(

@@ -175,7 +175,9 @@ def load(kind: str, ref: str, *, field: str, base: type, source: str | None = No
         ) from None
     if not (isinstance(obj, type) and issubclass(obj, base)):
         raise ComponentError(
-            field, f"{where} is not a {what} (a class deriving {base.__module__}.{base.__name__})", source
+            field,
+            f"{where} is not {'an' if what[0] in 'aeiou' else 'a'} {what} (a class deriving {base.__module__}.{base.__name__})",
+            source,
         )
     _loaded[key] = obj
     return obj
