@@ -517,7 +517,15 @@ def describe_attack(a: dict[str, Any]) -> str:
     if isinstance(stop, (int, float)) and isinstance(start, (int, float)):
         when += f" for {stop - start:g} s"
     src = a.get("source")
-    return f"{kind}" + (f" {params}" if params else "") + (f", {when}" if when else "") + (f" ({src})" if src else "")
+    # what a strategy resolved for the run (worst-case: its frequency, H∞ and direction)
+    got = ", ".join(f"{k}={_short(v)}" for k, v in dict(a.get("resolved") or {}).items() if v is not None)
+    return (
+        f"{kind}"
+        + (f" {params}" if params else "")
+        + (f" -> {got}" if got else "")
+        + (f", {when}" if when else "")
+        + (f" ({src})" if src else "")
+    )
 
 
 def _short(v: Any) -> str:
