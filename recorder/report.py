@@ -42,6 +42,7 @@ class RunMessages:
     leaders: list[wire.LeaderMsg] = field(default_factory=list)
     attacks: list[wire.AttackMsg] = field(default_factory=list)
     topologies: list[wire.TopologyMsg] = field(default_factory=list)
+    faults: list[wire.FaultMsg] = field(default_factory=list)
     bad: Counter[str] = field(default_factory=Counter)
     read: int = 0
 
@@ -51,6 +52,7 @@ _KINDS: dict[str, tuple[str, type[wire.Message]]] = {
     "leader": ("leaders", wire.LeaderMsg),
     "attack": ("attacks", wire.AttackMsg),
     "netem": ("topologies", wire.TopologyMsg),
+    "faults": ("faults", wire.FaultMsg),
 }
 
 
@@ -175,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
             if len(results) == 1
             else {m: result_json(r) for m, r in results.items()}
         )
+        # the faults of the run, as `phalanx up --json` has them (phalanx up published each)
+        out["faults"] = [f.model_dump(mode="json") for f in msgs.faults]
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out))
         print(f"wrote {args.json}", file=sys.stderr)
