@@ -242,7 +242,8 @@ def test_report_equals_telemetry_of_the_same_messages(recording, tmp_path):
         file=str(path), out=None, json=str(out), scenario=None, dt=None, sample=None, last_tick=None
     )
     assert report.run(args) == 0
-    assert json.loads(out.read_text()) == json.loads(json.dumps(expected))
+    # (and the faults of the run: none were recorded)
+    assert json.loads(out.read_text()) == {**json.loads(json.dumps(expected)), "faults": []}
 
 
 def test_report_without_scenario_says_so(tmp_path):
