@@ -630,21 +630,32 @@ impl<'a> Loop<'a> {
                 break;
             }
             let deadline = self.ticker().due(k) + wait_s;
+            // what arrives, one message at a time, until both inputs of tick k are in or the
+            // wait is over; asleep meanwhile, woken once both may be in (node::Gate)
+            self.node.gate.wait_for(Some(k));
             while !self.policy().complete(k) {
                 let left = deadline - clock::now();
                 if left <= 0.0 || self.stopped() {
                     break;
                 }
-                if let Some(item) = self.node.inbox.get(left) {
-                    self.absorb(vec![item], k);
+                match self.node.inbox.get(0.0) {
+                    Some(item) => self.absorb(vec![item], k),
+                    None => std::thread::park_timeout(std::time::Duration::from_secs_f64(
+                        left.min(0.05),
+                    )),
                 }
             }
-            self.tick(k);
+            self.node.gate.wait_for(None);
+            let tel = self.tick(k);
             // ζ(k + 1) is known now: send it at once, stamped k + 1, so netem holds it when
-            // tick k + 1 begins (a time-triggered network)
+            // tick k + 1 begins (a time-triggered network); then tick k's telemetry, which is on
+            // nobody's critical path
             let e = self.agent.estimate(k + 1, t + dt);
             self.node.put(&self.pub_est, e);
             estimate_sent = k + 1;
+            if let Some(b) = tel {
+                self.node.put(&self.pub_tel, b);
+            }
             if let Some(tk) = self.ticker.as_mut() {
                 tk.finished(k);
             }
@@ -698,8 +709,9 @@ impl<'a> Loop<'a> {
         }
     }
 
-    /// Decide tick k's inputs, publish its telemetry on the grid, step.
-    fn tick(&mut self, k: i64) {
+    /// Decide tick k's inputs, step; tick k's telemetry when k is on the grid (the state *at*
+    /// tick k, for the caller to publish).
+    fn tick(&mut self, k: i64) -> Option<Vec<u8>> {
         let now = clock::now();
         let y_pred = self.agent.predicted_output();
         let y_raw = self.agent.output();
@@ -724,10 +736,13 @@ impl<'a> Loop<'a> {
         }
         self.agent
             .set_inputs_seen(inp.delivery.as_ref(), inp.fallback());
-        if self.ctx.on_grid(k) {
-            self.put_telemetry(k, k as f64 * self.ctx.dt);
-        }
+        let t = k as f64 * self.ctx.dt;
+        let tel = self
+            .ctx
+            .on_grid(k)
+            .then(|| self.agent.telemetry(k, t, &self.node.counters));
         self.agent.step(&inp.yc, inp.delivery.as_ref());
+        tel
     }
 
     /// The next tick to work on: k, or the current one when the wall clock is past k (the ticks
@@ -751,7 +766,9 @@ impl<'a> Loop<'a> {
         let backlog = self.node.inbox.newest();
         self.absorb(backlog, now);
         for j in k..now {
-            self.tick(j);
+            if let Some(b) = self.tick(j) {
+                self.node.put(&self.pub_tel, b);
+            }
         }
         now
     }

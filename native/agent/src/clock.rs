@@ -253,26 +253,29 @@ impl Latency {
         if self.values.is_empty() {
             return Vec::new();
         }
+        // by selection, O(n): a full sort of 20000 samples, three times a second, was a tenth
+        // of the agent's own CPU at 100 Hz
         let mut a: Vec<f64> = self.values.iter().copied().collect();
-        a.sort_by(f64::total_cmp);
         vec![
-            (format!("{name}_p50_ms"), percentile(&a, 50.0) * 1e3),
-            (format!("{name}_p99_ms"), percentile(&a, 99.0) * 1e3),
+            (format!("{name}_p50_ms"), percentile(&mut a, 50.0) * 1e3),
+            (format!("{name}_p99_ms"), percentile(&mut a, 99.0) * 1e3),
         ]
     }
 }
 
-/// numpy's default (linear) percentile of sorted values.
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let n = sorted.len();
-    if n == 1 {
-        return sorted[0];
-    }
+/// numpy's default (linear) percentile of `values` (reordered, not sorted).
+pub fn percentile(values: &mut [f64], q: f64) -> f64 {
+    let n = values.len();
     let pos = q / 100.0 * (n - 1) as f64;
     let lo = pos.floor() as usize;
-    let hi = (lo + 1).min(n - 1);
     let f = pos - lo as f64;
-    sorted[lo] + (sorted[hi] - sorted[lo]) * f
+    let (_, x, right) = values.select_nth_unstable_by(lo, f64::total_cmp);
+    let x = *x;
+    if f == 0.0 || right.is_empty() {
+        return x;
+    }
+    let next = right.iter().copied().fold(f64::INFINITY, f64::min);
+    x + (next - x) * f
 }
 
 #[cfg(test)]
@@ -282,10 +285,15 @@ mod tests {
     #[test]
     fn percentiles_as_numpy() {
         // np.percentile([1, 2, 3, 4], [50, 99]) = [2.5, 3.97]
-        let a = [1.0, 2.0, 3.0, 4.0];
-        assert_eq!(percentile(&a, 50.0), 2.5);
-        assert!((percentile(&a, 99.0) - 3.97).abs() < 1e-12);
-        assert_eq!(percentile(&[7.0], 99.0), 7.0);
+        let mut a = [4.0, 1.0, 3.0, 2.0];
+        assert_eq!(percentile(&mut a, 50.0), 2.5);
+        assert!((percentile(&mut a, 99.0) - 3.97).abs() < 1e-12);
+        assert_eq!(percentile(&mut [7.0], 99.0), 7.0);
+        let mut b: Vec<f64> = (0..1001).rev().map(f64::from).collect();
+        assert_eq!(
+            (percentile(&mut b, 50.0), percentile(&mut b, 99.0)),
+            (500.0, 990.0)
+        );
         let mut l = Latency::default();
         assert!(l.stats("x").is_empty());
         l.add(0.001);

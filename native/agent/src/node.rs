@@ -6,7 +6,7 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -211,6 +211,63 @@ pub struct Item {
     pub recv_ns: u64,
 }
 
+/// When a waiting loop is worth waking: the receive callback notes the newest tick of each input
+/// kind and wakes the loop waiting for tick k only once both kinds have reached k (a realtime
+/// tick then costs one wake-up for its two inputs instead of one per message). A hint only: the
+/// loop still validates every message and decides with the policy, in arrival order.
+pub struct Gate {
+    /// the tick the loop waits for, -1 when it does not wait
+    waiting: AtomicI64,
+    newest_m: AtomicI64,
+    newest_d: AtomicI64,
+    thread: std::thread::Thread,
+}
+
+impl Gate {
+    fn new() -> Gate {
+        Gate {
+            waiting: AtomicI64::new(-1),
+            newest_m: AtomicI64::new(-1),
+            newest_d: AtomicI64::new(-1),
+            thread: std::thread::current(),
+        }
+    }
+
+    /// On the receive thread, before the item is queued: the newest tick of its kind.
+    fn note(&self, tag: Tag, payload: &[u8]) {
+        #[derive(serde::Deserialize)]
+        struct Tick {
+            tick: i64,
+        }
+        let Ok(Tick { tick }) = serde_json::from_slice::<Tick>(payload) else {
+            return; // the loop drops it (and counts it) when it reads it
+        };
+        let newest = match tag {
+            Tag::Measured => &self.newest_m,
+            Tag::Delivery => &self.newest_d,
+        };
+        newest.fetch_max(tick, Ordering::SeqCst);
+    }
+
+    /// On the receive thread, after the item is queued: wake the loop when both inputs of the
+    /// tick it waits for may be in.
+    fn wake_if_complete(&self) {
+        let k = self.waiting.load(Ordering::SeqCst);
+        let both = self
+            .newest_m
+            .load(Ordering::SeqCst)
+            .min(self.newest_d.load(Ordering::SeqCst));
+        if k >= 0 && both >= k {
+            self.thread.unpark();
+        }
+    }
+
+    /// The loop waits for tick k's inputs (`None`: no longer).
+    pub fn wait_for(&self, k: Option<i64>) {
+        self.waiting.store(k.unwrap_or(-1), Ordering::SeqCst);
+    }
+}
+
 /// Every subscription of a run feeds one channel from Zenoh's receive thread (the callback only
 /// sends); the loop takes one item waiting, or the newest per key of all there are.
 pub struct Inbox {
@@ -328,6 +385,7 @@ pub struct Node {
     pub drops: DropLog,
     pub published: BTreeMap<String, u64>,
     tx: mpsc::Sender<Item>,
+    pub gate: Arc<Gate>,
     subs: Vec<Subscriber<()>>,
     _live: Subscriber<()>,
     token: Option<LivelinessToken>,
@@ -384,6 +442,7 @@ impl Node {
             },
             published: BTreeMap::new(),
             tx,
+            gate: Arc::new(Gate::new()),
             subs: Vec::new(),
             _live: live,
             token: None,
@@ -399,16 +458,24 @@ impl Node {
     /// Subscribe `key` into the inbox with `tag` (a callback on Zenoh's receive thread).
     pub fn subscribe(&mut self, key: String, tag: Tag) -> Result<(), String> {
         let tx = self.tx.clone();
+        let gate = self.gate.clone();
         let sub = self
             .session
             .declare_subscriber(key)
             .callback(move |smp: Sample| {
-                let _ = tx.send(Item {
+                let payload = smp.payload().to_bytes().into_owned();
+                // the tick is noted before the item is queued and the waiting loop looked at
+                // after: a loop that starts waiting meanwhile finds the item in the queue
+                gate.note(tag, &payload);
+                let item = Item {
                     tag,
                     key: smp.key_expr().as_str().to_owned(),
-                    payload: smp.payload().to_bytes().into_owned(),
+                    payload,
                     recv_ns: clock::now_ns(),
-                });
+                };
+                if tx.send(item).is_ok() {
+                    gate.wake_if_complete();
+                }
             })
             .wait()
             .map_err(zerr)?;

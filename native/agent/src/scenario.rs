@@ -111,10 +111,12 @@ pub fn load(reference: &str) -> Result<ScenarioInfo, String> {
         match found {
             Some(p) => std::fs::read_to_string(&p)
                 .map_err(|e| format!("scenario {reference}: cannot read {} ({e})", p.display()))?,
-            None => return Err(format!(
+            None => {
+                return Err(format!(
                 "scenario {reference}: no such preset in {} (give the scenario's .yaml/.json file)",
                 dirs[0].display()
-            )),
+            ))
+            }
         }
     };
     let raw: Raw = if ext == "json" {
