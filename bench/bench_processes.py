@@ -9,13 +9,16 @@
    twice, interleaved. The Rust rows need ``scripts/setup.sh --native`` (else they say so).
 2. realtime: `phalanx up` at each rate for 20 s: the worst agent's miss ratio, latencies, E(20)
    against `phalanx simulate --dt 1/rate`; the sustained rate (the highest with < 1 % misses per
-   agent and E(20) within 5 %) against the raw chain; and what --rate auto picks.
-3. cost: the swarm's CPU at 100 Hz (every process, /proc), start-up to the first tick.
+   agent and E(20) within 5 %) against the raw chain; and what --rate auto picks; the same with
+   native agents (``--native agents``: native/agent, when built) and the ratio of the two rates.
+3. cost: the swarm's CPU at 100 Hz (every process, /proc), start-up to the first tick; CPU per tick
+   of each process at 100 Hz with Python agents and with native agents, beside the same role in
+   the Python and the Rust raw chains (paced at 100 ticks/s): what bounds the rate, against its floor.
 4. scale: lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario), beside
    the Python (``direct`` path) and the Rust raw chains at the same sizes.
 5. profile (--profile): py-spy of every process of a 100 Hz run, the top functions (GIL held).
 
-    python bench/bench_processes.py [--quick] [--skip floor,realtime,cost,scale] [--profile]
+    python bench/bench_processes.py [--quick] [--skip floor,realtime,cost,scale] [--profile] [--native-rates HZ,..]
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from procs import Harness  # noqa: E402
 
 from phalanx.core import wire  # noqa: E402
 from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE  # noqa: E402
+from phalanx.shell.up import native_binary  # noqa: E402
 
 
 def _rate_from(times: list[tuple[int, float]], skip: int) -> float:
@@ -91,16 +95,13 @@ NOT_BUILT = "not built: run scripts/setup.sh --native"
 
 
 def rawchain_binary() -> Path | None:
-    """The Rust raw chain's binary (native/rawchain, built by ``scripts/setup.sh --native`` or
-    native/ci.sh), or None. Looked for in cargo's target dir: ``$PHALANX_CARGO_TARGET_DIR``, then
-    ``$CARGO_TARGET_DIR``, then the clone's ``native/target``, then native/ci.sh's default
-    ``~/.cache/phalanx-cargo-target``; the first that holds ``release/phalanx-rawchain`` wins."""
-    dirs = [os.environ.get("PHALANX_CARGO_TARGET_DIR"), os.environ.get("CARGO_TARGET_DIR")]
-    dirs += [str(ROOT / "native" / "target"), str(Path.home() / ".cache" / "phalanx-cargo-target")]
-    for d in dirs:
-        if d and (exe := Path(d) / "release" / "phalanx-rawchain").is_file() and os.access(exe, os.X_OK):
-            return exe
-    return None
+    """The Rust raw chain's binary (native/rawchain), or None: found as ``phalanx up --native``
+    finds the native agent (:func:`phalanx.shell.up.native_binary`)."""
+    return native_binary("phalanx-rawchain")
+
+
+def native_agent_built() -> bool:
+    return native_binary("phalanx-agent") is not None
 
 
 def raw_rate(n_agents: int, ticks: int, path: str = "old", impl: str = "python") -> float:
@@ -109,12 +110,18 @@ def raw_rate(n_agents: int, ticks: int, path: str = "old", impl: str = "python")
 
 
 def raw_chain(
-    n_agents: int, ticks: int, path: str = "old", pace: float = 0.0, impl: str = "python"
+    n_agents: int,
+    ticks: int,
+    path: str = "old",
+    pace: float = 0.0,
+    impl: str = "python",
+    cores_by_role: dict[str, list[float]] | None = None,
 ) -> tuple[float, float]:
     """Run the raw chain: (its ticks/s, the CPU of all its processes in cores over the measured
     ticks). ``pace`` > 0 paces the leader at that many ticks/s. ``impl`` is ``"python"``
     (bench/raw_chain.py, receiving by ``path``) or ``"rust"`` (native/rawchain's binary, one
-    receive path; :func:`rawchain_binary`, FileNotFoundError if it is not built)."""
+    receive path; :func:`rawchain_binary`, FileNotFoundError if it is not built). With
+    ``cores_by_role``, each process's own cores over the same ticks go in it, by role."""
     from procs import free_port
 
     if impl == "rust":
@@ -150,8 +157,9 @@ def raw_chain(
         common = ["--n", str(n_agents), "--run", run, "--connect", ep, "--ticks", str(ticks), *common_path]
         common += ["--pace", str(pace)]
         skip = min(200, ticks // 5)
-        cpu0: tuple[float, float] | None = None
-        cpu1 = (float("nan"), float("nan"))
+        cpu0: tuple[float, float, list[float]] | None = None
+        cpu1: tuple[float, float, list[float]] = (float("nan"), float("nan"), [])
+        roles = ["agent"] * n_agents + ["leader", "netem", "adversary"]
         try:
             for i in range(1, n_agents + 1):
                 procs.append(subprocess.Popen(base + ["agent", "--id", str(i), *common]))
@@ -164,7 +172,8 @@ def raw_chain(
                     break
                 if arrivals and arrivals[-1][0] >= skip and all(p.poll() is None for p in procs):
                     try:  # the CPU from the skip-th tick to the last sample taken while all live
-                        sample = (time.perf_counter(), sum(_cpu_s(p.pid) for p in procs))
+                        each = [_cpu_s(p.pid) for p in procs]
+                        sample = (time.perf_counter(), sum(each), each)
                     except (FileNotFoundError, ProcessLookupError):
                         pass
                     else:
@@ -181,7 +190,11 @@ def raw_chain(
                     p.kill()
             sub.undeclare()
             token.undeclare()
-    cores = (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if cpu0 is not None and cpu1[0] > cpu0[0] else float("nan")
+    measured = cpu0 is not None and cpu1[0] > cpu0[0]
+    cores = (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if cpu0 is not None and measured else float("nan")
+    if cores_by_role is not None and cpu0 is not None and measured:
+        for role, c0, c1 in zip(roles, cpu0[2], cpu1[2], strict=True):
+            cores_by_role.setdefault(role, []).append((c1 - c0) / (cpu1[0] - cpu0[0]))
     return _rate_from(arrivals, skip=skip), cores
 
 
@@ -247,12 +260,14 @@ def _hog() -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", code])
 
 
-def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0) -> dict:
+def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0, native: bool = False) -> dict:
+    """One realtime run of Case 1 at ``rate`` (Hz or "auto"), with Python agents or native ones."""
     from phalanx.core.design import design
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
 
-    j = up_json(tmp, "--mode", "realtime", "--rate", str(rate), "--duration", str(seconds))
+    agents_flag = ["--native", "agents"] if native else []
+    j = up_json(tmp, "--mode", "realtime", "--rate", str(rate), "--duration", str(seconds), *agents_flag)
     h = j.get("realtime", {})
     r = h.get("rate_hz", float("nan"))
     agents = {k: v for k, v in h.get("processes", {}).items() if k.startswith("agent/")}
@@ -272,7 +287,21 @@ def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0) -> dict:
         "age_p50": med("input_age_ms", "p50"),
         "age_p99": med("input_age_ms", "p99"),
         "startup_s": j.get("run", {}).get("startup_s"),
+        "agent_cpu_ms": float(np.median([a["cpu_per_tick_ms"] for a in agents.values() if a.get("cpu_per_tick_ms")]))
+        if agents
+        else float("nan"),
+        "per_process_ms": {k: process_ms(v, r) for k, v in h.get("processes", {}).items()},
     }
+
+
+def process_ms(row: dict, rate_hz: float) -> float:
+    """A process's CPU per tick, ms: its own report (a ticking process), else its /proc load over
+    the rate (the adversary, up)."""
+    if row.get("cpu_per_tick_ms") is not None:
+        return float(row["cpu_per_tick_ms"])
+    if row.get("cpu_load") is not None and rate_hz > 0:
+        return 1e3 * float(row["cpu_load"]) / rate_hz
+    return float("nan")
 
 
 def _thread_cpu(pid: str) -> dict[str, float]:
@@ -396,6 +425,7 @@ def main() -> int:
     p.add_argument("--quick", action="store_true", help="fewer ticks and rates")
     p.add_argument("--sizes", default="6,12,24,48")
     p.add_argument("--rates", default="50,100,150,200,300,500")
+    p.add_argument("--native-rates", default="100,200,300,400,500", help="realtime rates of the native agents' rows")
     p.add_argument("--skip", default="", help="comma list of sections to skip: floor,realtime,cost,scale")
     p.add_argument("--profile", action="store_true", help="also py-spy every process of a 100 Hz run")
     p.add_argument("--hog", action="store_true", help="a busy loop on one core through the realtime section")
@@ -462,53 +492,74 @@ def main() -> int:
         if rust:
             ratio = float(np.mean(paced_cpu["direct"])) / float(np.mean(paced_cpu["rust"]))
             print(f"\nPython raw / Rust raw CPU at 100 ticks/s = {ratio:.2f}", flush=True)
+    native = native_agent_built()  # the native agents' rows, or "not built" in their place
     if "realtime" not in skip:
         rates = [float(x) for x in a.rates.split(",") if x] if not a.quick else [100.0, 200.0]
+        native_rates = [float(x) for x in a.native_rates.split(",") if x] if not a.quick else [200.0, 400.0]
         print(
             f"\n## Realtime, Case 1, 20 s per rate (worst agent's misses; medians over agents), load {os.getloadavg()[0]:.1f}"
         )
         print(
-            "| rate Hz | exit | worst miss | E(20)/simulate | s→c p50/p99 ms | input age p50/p99 ms | swarm CPU (cores) |"
+            "| agents | rate Hz | exit | worst miss | E(20)/simulate | s→c p50/p99 ms | input age p50/p99 ms "
+            "| agent CPU ms/tick | swarm CPU (cores) |"
         )
-        print("|---|---|---|---|---|---|---|")
-        sustained, probe = 0.0, float("nan")
+        print("|---|---|---|---|---|---|---|---|---|")
+        kinds = [("python", rates)] + ([("native", native_rates)] if native else [])
+        sustained = {kind: 0.0 for kind, _ in kinds}
+        probe = {kind: float("nan") for kind, _ in kinds}
         hog = _hog() if a.hog else None
         try:
-            targets: list[float | str] = ["auto", *rates]
-            rows = [(r, realtime_row(tmp, r)) for r in targets]
+            rows = [
+                (kind, r, realtime_row(tmp, r, native=kind == "native")) for kind, rs in kinds for r in ["auto", *rs]
+            ]
         finally:
             if hog is not None:
                 hog.kill()
                 hog.wait()
-        for r, row in rows:
+        for kind, r, row in rows:
             if r == "auto" and row["auto"]:
-                probe = float(row["auto"]["probe_ticks_per_s"])
+                probe[kind] = float(row["auto"]["probe_ticks_per_s"])
             label = f"auto → {row['rate']:g}" if r == "auto" else f"{row['rate']:g}"
             print(
-                f"| {label} | {row['rc']} | {row['miss']:.3f} | {row['E_ratio']:.3f} | {row['s2c_p50']:.1f} / {row['s2c_p99']:.1f} "
-                f"| {row['age_p50']:.1f} / {row['age_p99']:.1f} | {row['cpu']:.2f} |",
+                f"| {kind} | {label} | {row['rc']} | {row['miss']:.3f} | {row['E_ratio']:.3f} "
+                f"| {row['s2c_p50']:.1f} / {row['s2c_p99']:.1f} | {row['age_p50']:.1f} / {row['age_p99']:.1f} "
+                f"| {row['agent_cpu_ms']:.3f} | {row['cpu']:.2f} |",
                 flush=True,
             )
             if r != "auto" and row["miss"] < 0.01 and abs(row["E_ratio"] - 1) < 0.05:
-                sustained = max(sustained, row["rate"])
-        print(
-            f"\nsustained rate (< 1 % misses, E(20) within 5 %): {sustained:g} Hz"
-            + (f"; / raw chain (new path) = {sustained / raw_new:.2f} (target >= 0.5)" if raw_new == raw_new else "")
-        )
-        print(
-            f"--rate auto's lockstep probe: {probe:.0f} ticks/s; sustained / probe = {sustained / probe:.2f} "
-            f"(auto assumes {REALTIME_SHARE:g} and runs {HEADROOM:g}x below it)"
-            + (" [with a CPU hog on one core]" if a.hog else "")
-        )
+                sustained[kind] = max(sustained[kind], row["rate"])
+        if not native:
+            print(f"| native | {NOT_BUILT} (native/agent) | | | | | | | |")
+        for kind, _ in kinds:
+            print(
+                f"\n{kind} agents: sustained rate (< 1 % misses, E(20) within 5 %): {sustained[kind]:g} Hz"
+                + (
+                    f"; / raw chain (new path) = {sustained[kind] / raw_new:.2f} (target >= 0.5)"
+                    if raw_new == raw_new
+                    else ""
+                )
+            )
+            print(
+                f"--rate auto's lockstep probe: {probe[kind]:.0f} ticks/s; sustained / probe = "
+                f"{sustained[kind] / probe[kind]:.2f} (auto assumes {REALTIME_SHARE:g} and runs {HEADROOM:g}x below it)"
+                + (" [with a CPU hog on one core]" if a.hog else "")
+            )
+        if native:
+            ratio = sustained["native"] / sustained["python"] if sustained["python"] else float("inf")
+            print(f"\nsustained rate, native agents / Python agents = {ratio:.2f} (target >= 2)", flush=True)
     if "cost" not in skip:
         row = realtime_row(tmp, 100.0, seconds=10.0)
+        row_native = realtime_row(tmp, 100.0, seconds=10.0, native=True) if native else None
         lock = up_json(tmp, "--duration", "1")
-        paced = {path: raw_chain(6, 1200, path, pace=100.0) for path in ("direct", "fifo")}
-        paced_rust = raw_chain(6, 1200, pace=100.0, impl="rust") if rust else None
+        by_role: dict[str, dict[str, list[float]]] = {"direct": {}, "fifo": {}, "rust": {}}
+        paced = {path: raw_chain(6, 1200, path, pace=100.0, cores_by_role=by_role[path]) for path in ("direct", "fifo")}
+        paced_rust = raw_chain(6, 1200, pace=100.0, impl="rust", cores_by_role=by_role["rust"]) if rust else None
         print(f"\n## Cost, load {os.getloadavg()[0]:.1f}")
         print(
             f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)"
         )
+        if row_native is not None:
+            print(f"  with native agents: {100 * row_native['cpu']:.0f} % of one core")
         for path, (r, cores) in paced.items():
             print(
                 f"  floor: the raw chain ({path} path, no control code) paced at 100 ticks/s ({r:.0f} reached): "
@@ -522,6 +573,45 @@ def main() -> int:
             )
         else:
             print(f"  floor: the Rust raw chain paced at 100 ticks/s: {NOT_BUILT}")
+        # CPU per tick of each role: Phalanx with Python agents, with native agents, and the same role
+        # in the raw chains (no control code) paced at the same 100 ticks/s: what bounds the rate
+        raw_ms = {
+            path: {role: 1e3 * float(np.mean(v)) / rr for role, v in by_role[path].items()}
+            for path, rr in [("direct", paced["direct"][0]), ("fifo", paced["fifo"][0])]
+            + ([("rust", paced_rust[0])] if paced_rust is not None else [])
+        }
+
+        def role_ms(r: dict | None, role: str) -> str:
+            if r is None:
+                return "not built"
+            vals = [v for k, v in r["per_process_ms"].items() if k.split("/")[0] == role and v == v]
+            return f"{float(np.median(vals)):.3f}" if vals else "-"
+
+        print(
+            "\n| process (median per role), CPU ms per tick at 100 Hz | Phalanx, Python agents | Phalanx, native agents "
+            "| raw chain, Python (direct) | raw chain, Rust |\n|---|---|---|---|---|"
+        )
+        for role in ("agent", "leader", "netem", "adversary", "up"):
+            raw_py = raw_ms["direct"].get(role)
+            raw_rs = raw_ms.get("rust", {}).get(role)
+            print(
+                f"| {role} | {role_ms(row, role)} | {role_ms(row_native, role)} "
+                f"| {'-' if raw_py is None else f'{raw_py:.3f}'} "
+                f"| {NOT_BUILT if not rust else '-' if raw_rs is None else f'{raw_rs:.3f}'} |"
+            )
+        if row_native is not None:
+            nat = row_native["agent_cpu_ms"]
+            print(
+                f"\nagent CPU per tick at 100 Hz: Python {row['agent_cpu_ms']:.3f} ms, native {nat:.3f} ms "
+                f"(Python / native = {row['agent_cpu_ms'] / nat:.2f})"
+                + (
+                    f"; native / the Rust raw agent ({raw_ms['rust']['agent']:.3f} ms) = "
+                    f"{nat / raw_ms['rust']['agent']:.2f} (target <= 1.5)"
+                    if "agent" in raw_ms.get("rust", {})
+                    else ""
+                ),
+                flush=True,
+            )
         print(
             f"start-up to the first tick (lockstep, from starting the processes): {lock['run']['startup_s']:.2f} s (target <= 5 s)"
         )
