@@ -34,6 +34,8 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from dashboard.deps import Dash, DesignCache
 from dashboard.models import RequestError
+from dashboard.openapi import AllowHeader
+from dashboard.openapi import schema as openapi_schema
 from dashboard.routes import attacks, faults, network, page, read, replay, stream
 from dashboard.store import Source
 from phalanx.core.scenario import Scenario
@@ -186,7 +188,7 @@ def create_app(
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)
     app.add_exception_handler(RequestValidationError, _on_validation)  # type: ignore[arg-type]
     app.add_exception_handler(RequestError, _on_request_error)  # type: ignore[arg-type]
-    for router in (
+    routers = (
         read.router,
         attacks.router,
         network.router,
@@ -194,9 +196,26 @@ def create_app(
         replay.router,
         stream.router,
         page.router,
-    ):
+    )
+    for router in routers:
         app.include_router(router)
     app.mount("/static", StaticFiles(directory=page.STATIC), name="static")
+    allowed: dict[str, list[str]] = {}
+    for router in routers:  # (their routes: the app holds them wrapped)
+        for route in router.routes:
+            for m in sorted(getattr(route, "methods", None) or ()):
+                allowed.setdefault(getattr(route, "path", ""), []).append(m)
+    app.add_middleware(AllowHeader, allowed=allowed)
+
+    def openapi() -> dict[str, Any]:  # the error model and the static rules (dashboard.openapi)
+        if app.openapi_schema is None:
+            from fastapi.openapi.utils import get_openapi
+
+            base = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+            app.openapi_schema = openapi_schema(base, sc=sc)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 

@@ -27,6 +27,7 @@ ERR_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorResponse, "description": "no bearer token"},
     403: {"model": ErrorResponse, "description": "wrong token"},
     413: {"model": ErrorResponse, "description": "body too large"},
+    409: {"model": ErrorResponse, "description": "the process that executes it refused, or is not there"},
     422: {"model": ErrorResponse, "description": "invalid body; detail names the field"},
     503: {"model": ErrorResponse, "description": "the process that executes the command did not answer"},
 }

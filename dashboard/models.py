@@ -14,10 +14,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from phalanx.core.attack import RemoteAttackSignal, check_signal
+from phalanx.core.attack import RemoteAttackSignal, _is_int, check_signal
 from phalanx.core.errors import ScenarioError
 from phalanx.core.scenario import Scenario
-from phalanx.core.wire import ReplayCommand
+from phalanx.core.wire import FaultCommand, ReplayCommand
 
 
 class RequestError(ValueError):
@@ -43,7 +43,9 @@ def _walk_finite(path: str, v: Any) -> None:
 
 
 class _Request(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    # strict: a JSON true is not the number 1 (a schema-valid client never sends it; one that does
+    # is told) — the schema and the server agree on every type
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
     @model_validator(mode="before")
     @classmethod
@@ -51,6 +53,11 @@ class _Request(BaseModel):
         # Python's json accepts NaN/Infinity literals; nested scenario models would take them.
         if isinstance(data, dict):
             _walk_finite("", data)
+            data = dict(data)
+            for name, f in cls.model_fields.items():
+                v = data.get(name)
+                if isinstance(v, float) and v.is_integer() and _is_int(f.annotation):
+                    data[name] = int(v)  # JSON Schema's integer: 3.0 is one (strict mode would refuse it)
         return data
 
 
@@ -82,7 +89,20 @@ class AttackRequest(_Request):
     )
 
 
-class LossRequest(_Request):
+class _NoNulls(_Request):
+    """A body whose optional fields are left out, never sent as null (the schema says so too)."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_nulls(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for k, v in data.items():
+                if v is None:
+                    raise ValueError(f"{k}: null is no value here (leave the field out)")
+        return data
+
+
+class LossRequest(_NoNulls):
     edges: Literal["all"] | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
         "all", description="'all' or a list of [from, to] edges"
     )
@@ -94,20 +114,22 @@ class LossRequest(_Request):
     jitter_ms: float | None = Field(None, ge=0)
 
 
-class NetworkRequest(_Request):
+class NetworkRequest(_NoNulls):
     """POST /api/network: exactly one of the fields."""
 
     model_config = ConfigDict(
         extra="forbid",
         allow_inf_nan=False,
         json_schema_extra={
+            "minProperties": 1,  # exactly one field: a rule the schema states, not only the server
+            "maxProperties": 1,
             "examples": [
                 {"topology": "G2"},
                 {"schedule": "resume"},
                 {"partition": [[1, 2, 3], [4, 5, 6]]},
                 {"loss": {"edges": "all", "p": 0.2}},
                 {"heal": True},
-            ]
+            ],
         },
     )
 
@@ -127,15 +149,71 @@ class NetworkRequest(_Request):
         return self
 
 
-class ReplayRequest(_Request, ReplayCommand):
+def _branches(schema: dict[str, Any], cases: list[tuple[list[str], list[str], list[str]]]) -> None:
+    """A command's schema as ``oneOf`` its ops: each (ops, its fields, which of them required), so
+    the rule "op X needs field F" is in the schema a client reads, not only in the server."""
+    props = schema["properties"]
+
+    def field(name: str, required: bool) -> Any:
+        f = dict(props[name])
+        if "anyOf" in f:  # Optional in the model means "may be left out", never null (_NoNulls)
+            f = {
+                **{k: v for k, v in f.items() if k != "anyOf"},
+                **next(x for x in f["anyOf"] if x.get("type") != "null"),
+            }
+        return f
+
+    schema["oneOf"] = [
+        {
+            "type": "object",
+            "additionalProperties": False,
+            "properties": {"op": {"enum": ops}, **{f: field(f, f in req) for f in fields}},
+            "required": ["op", *req],
+        }
+        for ops, fields, req in cases
+    ]
+
+
+def _replay_schema(schema: dict[str, Any]) -> None:
+    _branches(
+        schema,
+        [
+            (["pause", "resume", "status"], [], []),
+            (["step"], ["n"], []),
+            (["seek"], ["t"], ["t"]),
+            (["rate"], ["rate"], ["rate"]),
+        ],
+    )
+    schema["examples"] = [{"op": "pause"}, {"op": "seek", "t": 2.5}]
+
+
+class ReplayRequest(_NoNulls, ReplayCommand):
     """POST /api/replay: forwarded to the replayer's queryable ctl/replay (``phalanx replay``);
     the wire model :class:`phalanx.core.wire.ReplayCommand` with the REST bodies' range checks."""
 
     model_config = ConfigDict(
-        extra="forbid",
-        frozen=True,
-        allow_inf_nan=False,
-        json_schema_extra={"examples": [{"op": "pause"}, {"op": "seek", "t": 2.5}]},
+        extra="forbid", frozen=True, allow_inf_nan=False, strict=True, json_schema_extra=_replay_schema
+    )
+
+
+def _fault_schema(schema: dict[str, Any]) -> None:
+    _branches(
+        schema,
+        [
+            (["kill", "pause"], ["target", "duration_s"], ["target"]),
+            (["resume", "restart"], ["target"], ["target"]),
+            (["list"], [], []),
+        ],
+    )
+    schema["examples"] = [{"op": "kill", "target": "agent/3", "duration_s": 5}, {"op": "pause", "target": "netem/0"}]
+
+
+class FaultRequest(_NoNulls, FaultCommand):
+    """POST /api/faults: forwarded to ``phalanx up``'s queryable ctl/up; the wire model
+    :class:`phalanx.core.wire.FaultCommand` (one definition), its op rules in the schema."""
+
+    model_config = ConfigDict(
+        extra="forbid", frozen=True, allow_inf_nan=False, strict=True, json_schema_extra=_fault_schema
     )
 
 

@@ -8,7 +8,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException
 
 from dashboard.deps import AUTH, ERR_RESPONSES, DashDep
-from dashboard.models import CommandResponse, RequestError
+from dashboard.models import CommandResponse, FaultRequest, RequestError
 from phalanx.core.wire import FaultCommand, encode
 
 router = APIRouter(tags=["faults"])
@@ -25,7 +25,7 @@ async def _ask(dash: DashDep, cmd: FaultCommand) -> dict[str, Any]:
         raise
 
 
-@router.get("/api/faults", response_model=CommandResponse, responses=ERR_RESPONSES)
+@router.get("/api/faults", response_model=CommandResponse, responses={409: ERR_RESPONSES[409]})
 async def list_faults(dash: DashDep) -> CommandResponse:
     """The faults of the run so far, and the --on-failure policy (409 without a `phalanx up`)."""
     reply = await _ask(dash, FaultCommand(op="list"))
@@ -33,7 +33,7 @@ async def list_faults(dash: DashDep) -> CommandResponse:
 
 
 @router.post("/api/faults", status_code=201, response_model=CommandResponse, dependencies=AUTH, responses=ERR_RESPONSES)
-async def inject_fault(req: FaultCommand, dash: DashDep) -> CommandResponse:
+async def inject_fault(req: FaultRequest, dash: DashDep) -> CommandResponse:
     """Kill, pause (SIGSTOP), resume (SIGCONT) or restart a process now; with duration_s a kill is
     undone by a restart and a pause by a resume after that long."""
     if req.op == "list":
@@ -44,7 +44,7 @@ async def inject_fault(req: FaultCommand, dash: DashDep) -> CommandResponse:
     )
     if req.target not in known:
         raise RequestError("target", f"no process '{req.target}' in this run (processes: {', '.join(known)})")
-    reply = await _ask(dash, req)
+    reply = await _ask(dash, FaultCommand(**req.model_dump()))
     if not reply.get("ok"):
         raise HTTPException(409, f"phalanx up refused: {reply.get('error')}")
     return CommandResponse(ok=True, data=reply.get("data", {}))

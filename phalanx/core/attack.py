@@ -38,7 +38,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, get_args, get_origin
+from types import UnionType
+from typing import Annotated, Any, ClassVar, Union, get_args, get_origin
 
 import numpy as np
 from pydantic import (
@@ -284,7 +285,24 @@ def _error(loc: tuple[str | int, ...], message: str, value: Any) -> ValidationEr
     )
 
 
-def resolve_signal(data: Any, *, allow_modules: bool = True, base_dir: str | None = None) -> AttackParams:
+def _is_int(annotation: Any) -> bool:
+    return annotation is int or (get_origin(annotation) in (Union, UnionType) and int in get_args(annotation))
+
+
+def strict_json(model: type[BaseModel], data: dict[str, Any]) -> BaseModel:
+    """``model`` from JSON data as JSON Schema reads it: strict types (true is no number, 0 no
+    boolean) but a whole number written 3.0 is an integer. For what comes over the network."""
+    fixed = dict(data)
+    for name, f in model.model_fields.items():
+        v = fixed.get(name)
+        if isinstance(v, float) and v.is_integer() and _is_int(f.annotation):
+            fixed[name] = int(v)
+    return model.model_validate(fixed, strict=True)
+
+
+def resolve_signal(
+    data: Any, *, allow_modules: bool = True, base_dir: str | None = None, strict: bool = False
+) -> AttackParams:
     """Validate ``{kind, ...params}`` with the component ``kind`` names: its ``Params`` instance,
     ``kind`` set to the installed name. Raises a pydantic ValidationError located at the field
     (``kind``, ``slope``, ...): unknown kind, a module that fails to import, bad parameters.
@@ -314,7 +332,9 @@ def resolve_signal(data: Any, *, allow_modules: bool = True, base_dir: str | Non
         cls = attack_class(name, field="kind")
     except ComponentError as err:
         raise _error(("kind",), err.message, ref) from None
-    params = cls.Params.model_validate({**data, "kind": name})
+    payload = {**data, "kind": name}
+    params = strict_json(cls.Params, payload) if strict else cls.Params.model_validate(payload)
+    assert isinstance(params, AttackParams)
     if base_dir is not None:
         update = {}
         for f in _fields_marked(cls.Params, _ScenarioFile):
@@ -333,7 +353,8 @@ def _validate(data: Any, info: ValidationInfo) -> AttackParams:
 
 
 def _validate_remote(data: Any) -> AttackParams:
-    return resolve_signal(data, allow_modules=False)
+    # a command from the network: installed attacks only, its JSON typed as its schema says
+    return resolve_signal(data, allow_modules=False, strict=True)
 
 
 _SIGNAL_SCHEMA: dict[str, Any] = {

@@ -480,6 +480,9 @@ class ReplayCommand(Message):
             raise ValueError("t: required for op 'seek'")
         if self.op == "rate" and self.rate is None:
             raise ValueError("rate: required for op 'rate'")
+        for name, op in (("t", "seek"), ("n", "step"), ("rate", "rate")):
+            if getattr(self, name) is not None and self.op != op:
+                raise ValueError(f"{name}: only for op '{op}', not '{self.op}'")
         return self
 
 
@@ -499,6 +502,8 @@ class FaultCommand(Message):
     def _args(self) -> FaultCommand:
         if self.op != "list" and self.target is None:
             raise ValueError(f"target: required for op '{self.op}'")
+        if self.op == "list" and self.target is not None:
+            raise ValueError("target: not for op 'list'")
         if self.duration_s is not None and self.op not in ("kill", "pause"):
             raise ValueError(f"duration_s: only for kill and pause, not '{self.op}'")
         return self

@@ -21,7 +21,11 @@ STREAM = "attack/random_walk"
 
 
 class RandomWalkParams(AttackParams):
-    max_rate: OutputVector = Field(description="bound on |dy/dt| per output", examples=[[0.5, 0.5]])
+    max_rate: OutputVector = Field(
+        description="bound on |dy/dt| per output (each >= 0)",
+        examples=[[0.5, 0.5]],
+        json_schema_extra={"items": {"type": "number", "minimum": 0}},  # (check() enforces it)
+    )
     hold_s: float = Field(0.5, gt=0, description="the rate is redrawn every hold_s")
     seed: int = 0
 
