@@ -61,7 +61,10 @@ BUILTIN: dict[str, dict[str, str]] = {
         "delay": "phalanx.core.impairments.delay:Delay",
         "partition": "phalanx.core.impairments.partition:Partition",
     },
-    "detectors": {},
+    "detectors": {
+        "chi2": "phalanx.core.detectors.chi2:Chi2",
+        "cusum": "phalanx.core.detectors.cusum:Cusum",
+    },
 }
 DISTRIBUTION = "phalanx"
 

@@ -216,6 +216,43 @@ class Controller(_Model):
         return InternalModel(degree=self.internal_model_degree)
 
 
+class NoiseLevel(_Model):
+    """Gaussian sensor noise v_k ~ N(0, R) added to y_i(t_k) at every tick: give ``std`` (R =
+    diag(std²)) or the covariance ``R`` (p×p, positive definite)."""
+
+    std: Vector | None = Field(None, description="per-output standard deviation (R = diag(std^2))")
+    R: Matrix | None = Field(None, description="the p×p covariance (positive definite)")
+
+
+class SensorNoise(NoiseLevel):
+    """Measurement noise on the followers' sensors (the paper has none): y^c_i(t_k) = y_i(t_k) + v_ik
+    + y^a_i(t_k), v_ik ~ N(0, R_i), drawn per tick as a pure function of (seed, ``noise/<i>``, k)
+    (:mod:`phalanx.core.draws`), so the simulator and an agent process add the same numbers. The
+    level at the top applies to every follower; ``agents`` overrides it per follower id (a
+    follower in neither has no noise)."""
+
+    seed: int | None = Field(None, description="the draws' seed (default: the scenario's seed)")
+    agents: dict[int, NoiseLevel] = Field(default_factory=dict, description="follower id -> its own level")
+
+
+class DetectorSpec(_Model):
+    """A residual detector run by every follower on its innovation ỹ_k (:mod:`phalanx.core.detector`)."""
+
+    kind: str = Field(
+        description="an installed detector (`phalanx components detectors`: chi2, cusum, and any a package "
+        "registers) or module:Class"
+    )
+    params: dict[str, Any] = Field(default_factory=dict, description="the detector's own parameters (its Params model)")
+    start_s: float = Field(
+        0.0, ge=0, description="armed from this time on (the initial estimation transient is not an attack)"
+    )
+    covariance: Matrix | None = Field(
+        None,
+        description="the innovation covariance Σ (p×p, every follower); default: each follower's own, "
+        "computed from its sampled loop and its sensor noise",
+    )
+
+
 class Timing(_Model):
     dt: float = Field(0.001, gt=0)
     duration_s: float = Field(20.0, gt=0)
@@ -246,6 +283,8 @@ class Scenario(_Model):
         default_factory=Network, description="network impairments (loss, delay, partitions), drawn with `seed`"
     )
     seed: int = 0
+    sensor_noise: SensorNoise | None = Field(None, description="Gaussian measurement noise (none by default)")
+    detector: DetectorSpec | None = Field(None, description="a residual detector on every follower (none by default)")
     # the file or preset it was read from (not a field: errors found later name it too)
     _source: str | None = PrivateAttr(None)
 
@@ -468,6 +507,49 @@ def check_scenario(sc: Scenario) -> None:
         raise ScenarioError("timing.sample_s", f"must be >= dt = {t.dt}")
     topologies = {name: topo.edges for name, topo in sc.topologies.items()}
     check_network(sc.network, network_nodes(follower_ids, sc.leader_ids, topologies), dt=t.dt)
+    check_sensing(sc, p)
+
+
+def _covariance(path: str, level: NoiseLevel, p: int) -> None:
+    if level.std is not None and level.R is not None:
+        raise ScenarioError(path, "give one of 'std' or 'R'")
+    if level.std is not None:
+        std = _vec(f"{path}.std", level.std, p)
+        if np.any(std < 0):
+            raise ScenarioError(f"{path}.std", "must be >= 0")
+    if level.R is not None:
+        check_covariance(f"{path}.R", level.R, p)
+
+
+def check_covariance(path: str, value: Any, p: int) -> np.ndarray:
+    """A p×p symmetric positive definite matrix, or a ScenarioError naming ``path``."""
+    R = _shape(path, value, p, p)
+    if not np.allclose(R, R.T, rtol=1e-9, atol=1e-12):
+        raise ScenarioError(path, "is not symmetric")
+    if np.linalg.eigvalsh(0.5 * (R + R.T)).min() <= 0:
+        raise ScenarioError(path, f"is not positive definite (smallest eigenvalue {np.linalg.eigvalsh(R).min():.3g})")
+    return R
+
+
+def check_sensing(sc: Scenario, p: int) -> None:
+    """The sensor noise's levels (sizes, signs, positive definiteness) and the detector: found,
+    its parameters valid (:func:`phalanx.core.detector.check_spec`), its covariance p×p and
+    positive definite."""
+    sn = sc.sensor_noise
+    if sn is not None:
+        _covariance("sensor_noise", sn, p)
+        follower_ids = set(sc.follower_ids)
+        for i, level in sn.agents.items():
+            if i not in follower_ids:
+                raise ScenarioError(f"sensor_noise.agents.{i}", f"no follower with id {i}")
+            _covariance(f"sensor_noise.agents.{i}", level, p)
+    det = sc.detector
+    if det is not None:
+        from phalanx.core.detector import check_spec
+
+        check_spec(det.kind, det.params)
+        if det.covariance is not None:
+            check_covariance("detector.covariance", det.covariance, p)
 
 
 # --------------------------------------------------------------------------------------------
