@@ -4,7 +4,9 @@
 :meth:`phalanx.core.dynamics.Swarm.step` — the control law of ``phalanx simulate``, as a batch of
 one. It validates what the agent receives (y^c from the adversary, netem's deliveries) against the
 scenario and builds what it sends (sensor, estimate, telemetry) as wire messages. No Zenoh, no
-clock: :mod:`agents.node` feeds it.
+clock: :mod:`agents.node` feeds it. With ``sensor_noise`` its sensor message carries the noisy
+reading (:mod:`phalanx.core.noise`, drawn by tick as the simulator draws it); with ``detector`` it
+runs the detector on every tick's innovation and reports the alarms in its telemetry.
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ from typing import Any
 import numpy as np
 
 from phalanx.core import wire
+from phalanx.core.detection import DetectorBank
 from phalanx.core.dynamics import Swarm
 from phalanx.core.gains import Design
+from phalanx.core.noise import SensorNoise
 from phalanx.core.scenario import Scenario
 
 
@@ -35,6 +39,16 @@ class AgentLogic:
         self.topology = ""
         self.fallback = False
         self.diverged = 0
+        # the sensor's noise (drawn by tick, as the simulator draws it) and the residual detector
+        self.noise = SensorNoise.of(sc)
+        self.detector = DetectorBank.of(sc, self.swarm, self.noise)
+        th = self.detector.threshold() if self.detector is not None else float("nan")
+        self.threshold = th if np.isfinite(th) else None
+        self.k = 0  # the tick of the state z (advanced by step)
+        self.statistic: float | None = None
+        self.alarm = False
+        self.alarms = 0
+        self._alarm_ticks: list[int] = []
 
     # ---- messages in: a validated message addressed to this agent, or the reason it is not ----
     def parse_measured(self, payload: bytes) -> wire.MeasuredMsg | str:
@@ -78,8 +92,13 @@ class AgentLogic:
         return self.swarm.Y[0] @ self.z[0]
 
     def output(self) -> np.ndarray:
-        """The plant's true y_i (the sensor)."""
-        return self.swarm.output(self.z)[0]
+        """What the sensor reads at the state's tick: y_i, plus its noise when there is any."""
+        return self.sensed(self.k)
+
+    def sensed(self, k: int) -> np.ndarray:
+        """The sensor's reading of tick k (the state must be at tick k): y_i(t_k) + v_ik."""
+        y = self.swarm.output(self.z)[0]
+        return y if self.noise is None else y + self.noise.at(self.i, k)
 
     def set_inputs_seen(self, delivery: wire.DeliveryMsg | None, *, fallback: bool) -> None:
         """What the telemetry of this tick reports: the topology heard and whether y^c was missing."""
@@ -89,14 +108,30 @@ class AgentLogic:
     def step(self, t: float, yc: np.ndarray, delivery: wire.DeliveryMsg | None) -> None:
         """Advance one tick from t with held y^c and the delivered neighbour states."""
         s, d = self.neighbour_sum(delivery)
+        k = int(round(t / self.dt))
+        if self.detector is not None:
+            self.detect(k, np.asarray(yc, float) - self.predicted_output())
         with np.errstate(over="ignore", invalid="ignore"):
             self.z = self.swarm.step(t, self.z, np.asarray(yc, float)[None], s[None], np.array([d]))
+        self.k = k + 1
         if not np.all(np.isfinite(self.z)):
             self.diverged += 1
 
+    def detect(self, k: int, y_tilde: np.ndarray) -> None:
+        """Tick k's innovation ỹ_k through the detector (the simulator's step, a batch of one)."""
+        assert self.detector is not None
+        with np.errstate(over="ignore", invalid="ignore"):
+            st = self.detector.step(k, y_tilde[None])
+        g = float(st.statistic[0])
+        self.statistic = g if np.isfinite(g) else None
+        self.alarm = bool(st.alarm[0])
+        if self.alarm:
+            self.alarms += 1
+            self._alarm_ticks.append(k)
+
     # ---- messages out --------------------------------------------------------------------------
     def sensor(self, k: int, t: float) -> bytes:
-        return wire.encode_fields(wire.SensorMsg, agent=self.i, tick=k, t=t, y=self.output().tolist())
+        return wire.encode_fields(wire.SensorMsg, agent=self.i, tick=k, t=t, y=self.sensed(k).tolist())
 
     def estimate(self, k: int, t: float) -> bytes:
         return wire.encode_fields(wire.EstimateMsg, agent=self.i, tick=k, t=t, zeta=self.swarm.zeta(self.z)[0].tolist())
@@ -120,4 +155,20 @@ class AgentLogic:
             topology=self.topology,
             fallback=self.fallback,
             counters=dict(counters),
+            **self._detector_fields(),
         )
+
+    def _detector_fields(self) -> dict[str, Any]:
+        """The detector's part of a telemetry record (none without a detector); the alarm ticks
+        it lists are not listed again."""
+        if self.detector is None:
+            return {}
+        ticks, self._alarm_ticks = self._alarm_ticks, []
+        return {
+            "detector": self.detector.kind,
+            "statistic": self.statistic,
+            "alarm": self.alarm,
+            "threshold": self.threshold,
+            "alarms": self.alarms,
+            "alarm_ticks": ticks,
+        }

@@ -19,10 +19,12 @@ import numpy as np
 
 from phalanx.core.attack import AttackContext, Exosystem
 from phalanx.core.attacks import Armed, AttackSchedule, ReplayLoader, arm_all
+from phalanx.core.detection import Detection, DetectorBank, TickNoise, attack_windows, per_tick_reason
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
 from phalanx.core.metrics import estimator_error, performance_index, reference, swarm_metrics, tracking_error
 from phalanx.core.network import NeighbourSums, NetworkModel, build_network
+from phalanx.core.noise import SensorNoise
 from phalanx.core.scenario import Attack
 from phalanx.core.schedule import TickSchedule, build_schedule
 from phalanx.core.wire import jsonable
@@ -53,6 +55,7 @@ class SimResult:
     topology: list[str]
     diverged_at: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    detection: Detection | None = None  # the detectors' alarms (a scenario with a detector)
 
     def to_json(self) -> dict[str, Any]:
         return result_json(self)
@@ -78,6 +81,7 @@ def result_json(r: SimResult) -> dict[str, Any]:
         },
         "topology": list(r.topology),
         "diverged_at": r.diverged_at,
+        **({"detection": r.detection.to_json()} if r.detection is not None else {}),
     }
 
 
@@ -136,8 +140,9 @@ def simulate(
         event to event by batched per-agent powers driven by the neighbour sums it heard.
         Both need a linear method, the exact integrator and attacks whose component declares a
         linear exosystem (:meth:`phalanx.core.attack.AttackComponent.exosystem`: every built-in
-        but random_walk and replay). ``auto`` (default) takes ``events`` up
-        to ``EVENTS_MAX_STATES`` states, else ``blocks``, else ``ticks``.
+        but random_walk and replay), and no sensor noise or detector (those need every tick's y^c
+        and innovation: :func:`phalanx.core.detection.per_tick_reason`). ``auto`` (default) takes
+        ``events`` up to ``EVENTS_MAX_STATES`` states, else ``blocks``, else ``ticks``.
     observe
         Called as ``observe(k, swarm, z)`` with every agent's local state at each tick k (before
         its step): what an agent publishes at that tick is read from it (``phalanx conformance``
@@ -167,9 +172,10 @@ def simulate(
     attacks = [AttackSchedule(p, [e for e in armed if e.agent == i]) for i in ids]
     gens = [e.exosystem(dt) for e in armed]  # None: no linear exosystem generates it
     net = build_network(sc.network, seed=sc.seed, dt=dt, source=sc.source)
+    per_tick = per_tick_reason(sc)  # sensor noise and detectors: every tick's y^c and innovation
     why_not = {
-        "events": _events_unavailable(swarm, armed, gens, len(sc.leaders), network=net),
-        "blocks": _blocks_unavailable(swarm, armed, gens, network=net),
+        "events": per_tick or _events_unavailable(swarm, armed, gens, len(sc.leaders), network=net),
+        "blocks": per_tick or _blocks_unavailable(swarm, armed, gens, network=net),
         "ticks": "",
     }
     if stepper != "auto" and why_not[stepper]:
@@ -390,6 +396,13 @@ def _run_ticks(
     S = n_ticks // every + 1
     out = _empty_outputs(N, S, p, swarm.layout.r, len(xl))
     topo_names: list[str] = []
+    # sensor noise (drawn per tick, as the agents' sensors add it) and the detectors on ỹ_k
+    sensor_noise = SensorNoise.of(sc)
+    noise = TickNoise(sensor_noise, ids, n_ticks) if sensor_noise is not None else None
+    bank = DetectorBank.of(sc, swarm, sensor_noise)
+    alarms: list[list[int]] = [[] for _ in ids]
+    stat_samples = np.full((N, S), np.nan)
+    last_stat = np.full(N, np.nan)
     z = swarm.z0.copy()
     diverged_at = None
     report_every = max(1, n_ticks // 200)
@@ -398,14 +411,16 @@ def _run_ticks(
             t = k * dt
             name = sched.names[seg_of_tick[k]]
             y = swarm.output(z)
+            y_sensor = y if noise is None else y + noise.at(k)  # what the sensor reads (and sends)
             ya = attack_at(k)
             if replayed:
                 ya = ya.copy()
                 for n in replayed:  # e.g. replay, y^a = y_recorded − y: a function of the live output
-                    ya[n] += attacks[n].sensor_value(t, y[n])
+                    ya[n] += attacks[n].sensor_value(t, y_sensor[n])
             if k % every == 0:
                 _record(out, k // every, swarm, exo, z, y, ya, xl, gammas)
                 topo_names.append(name)
+                stat_samples[:, k // every] = last_stat
             if observe is not None:
                 observe(k, swarm, z)
             if k == n_ticks:
@@ -417,7 +432,12 @@ def _run_ticks(
                 z = np.full_like(z, np.nan)
                 xl = exo.step(xl)
                 continue
-            yc = y + ya
+            yc = y_sensor + ya
+            if bank is not None:
+                st = bank.step(k, yc - np.matmul(swarm.Y, z[..., None])[..., 0])
+                last_stat = st.statistic
+                for g in np.flatnonzero(st.alarm):
+                    alarms[g].append(k)
             zeta = swarm.zeta(z)
             if heard is None:
                 s, d = W[name] @ zeta + Bl[name] @ xl, D[name]
@@ -429,7 +449,20 @@ def _run_ticks(
                 progress(k, n_ticks)
     if progress is not None:
         progress(n_ticks, n_ticks)
-    return _result(design, swarm, out, S, every, dt, topo_names, diverged_at)
+    res = _result(design, swarm, out, S, every, dt, topo_names, diverged_at)
+    if bank is not None:
+        res.detection = Detection(
+            bank.kind,
+            list(ids),
+            dt,
+            bank.armed_tick,
+            n_ticks,
+            {i: np.asarray(alarms[g], np.int64) for g, i in enumerate(ids)},
+            stat_samples,
+            bank.threshold(),
+            attack_windows(sc),
+        )
+    return res
 
 
 def _neighbour_sums(design: Design, network: NetworkModel | None, r: int) -> NeighbourSums | None:

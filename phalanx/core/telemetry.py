@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
+from phalanx.core.detection import detection_from_telemetry
 from phalanx.core.metrics import reference, swarm_metrics
 from phalanx.core.scenario import Scenario
 from phalanx.core.simulate import DIVERGED, SimResult, result_json
@@ -144,7 +145,7 @@ def sim_result_from_messages(
         yah[idx, s] = np.array([m.ya_hat[:p] for _, m in have], float)
         if diverged_at is None and not (math.isfinite(E_s) and abs(E_s) < DIVERGED):
             diverged_at = k * dt
-    return SimResult(
+    out = SimResult(
         scenario=sc.name,
         method=method,
         dt=dt,
@@ -164,6 +165,9 @@ def sim_result_from_messages(
         topology=topo_names,
         diverged_at=diverged_at,
     )
+    # the detectors' alarms: every record lists the alarm ticks since the previous one
+    out.detection = detection_from_telemetry(sc, telemetry, dt=dt, every=every, last_tick=last_tick)
+    return out
 
 
 def results_from_messages(

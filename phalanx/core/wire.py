@@ -115,7 +115,8 @@ class Message(BaseModel):
 
 
 class SensorMsg(Message):
-    """The plant's true output y_i(t_k), published by agent i (the "hardware")."""
+    """The plant's output y_i(t_k) as its sensor reads it, published by agent i (the "hardware"):
+    the true output, plus the sensor noise v_ik when the scenario has ``sensor_noise``."""
 
     kind: Literal["sensor"] = "sensor"
     agent: int
@@ -219,6 +220,14 @@ class TelemetryMsg(Message):
     topology: str = ""
     fallback: bool = False
     counters: dict[str, int] = Field(default_factory=dict)
+    # the residual detector (a scenario with ``detector``; absent in older recordings): its
+    # steps through tick k − 1 (tick k's innovation is tested in tick k's step, after this record)
+    detector: str | None = Field(None, description="the detector's kind")
+    statistic: float | None = Field(None, description="its statistic at tick k − 1 (none while unarmed)")
+    alarm: bool | None = Field(None, description="tick k − 1 alarmed")
+    threshold: float | None = Field(None, description="what the statistic is compared with")
+    alarms: int | None = Field(None, ge=0, description="alarm ticks so far")
+    alarm_ticks: list[int] | None = Field(None, description="the ticks that alarmed since the previous telemetry")
 
 
 class StatusMsg(Message):
