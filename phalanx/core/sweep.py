@@ -48,6 +48,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from phalanx.core.components import ComponentError
+from phalanx.core.detection import DETECTION_COLUMNS, Detection, no_detection
 from phalanx.core.errors import PhalanxError, ScenarioError
 from phalanx.core.method import get_method
 from phalanx.core.network import Network
@@ -214,7 +215,11 @@ def _hash(obj: Any) -> str:
 
 
 def scenario_data(sc: Scenario) -> dict[str, Any]:
-    return sc.model_dump(mode="json")
+    data = sc.model_dump(mode="json")
+    for k in ("sensor_noise", "detector"):  # unset, they leave a run's hash what it was before them
+        if data.get(k) is None:
+            data.pop(k, None)
+    return data
 
 
 def run_hash(sc: Scenario, method: str, runner: str) -> str:
@@ -223,8 +228,12 @@ def run_hash(sc: Scenario, method: str, runner: str) -> str:
 
 
 def design_input(sc: Scenario) -> Scenario:
-    """What a design reads: the scenario without its attacks, its network impairments and netem's seed."""
-    return sc.model_copy(update={"attacks": [], "seed": 0, "network": Network()})
+    """What a design reads: the scenario without its attacks, its network impairments, netem's
+    seed, the sensor noise and the detector (a run computes its detector's covariance from the
+    design it is given)."""
+    return sc.model_copy(
+        update={"attacks": [], "seed": 0, "network": Network(), "sensor_noise": None, "detector": None}
+    )
 
 
 def design_key(sc: Scenario) -> str:
@@ -559,9 +568,11 @@ def series_metrics(
 
 
 def result_metrics(r: SimResult) -> dict[str, Any]:
-    """:func:`series_metrics` of a reference run."""
+    """:func:`series_metrics` of a reference run, and its detection columns."""
     att = float(np.max(np.linalg.norm(r.attack_est[:, -1] - r.attack_true[:, -1], axis=1)))
-    return series_metrics(r.times, r.E, r.estimator_error, att, r.diverged_at)
+    out = series_metrics(r.times, r.E, r.estimator_error, att, r.diverged_at)
+    out.update(r.detection.metrics() if r.detection is not None else no_detection())
+    return out
 
 
 def json_metrics(j: dict[str, Any]) -> dict[str, Any]:
@@ -577,7 +588,10 @@ def json_metrics(j: dict[str, Any]) -> dict[str, Any]:
             att = math.nan
             break
         att = max(att, float(np.linalg.norm(np.asarray(e, float) - np.asarray(t, float))))
-    return series_metrics(arr(j["times"]), arr(j["E"]), arr(j["estimator_error"]), att, j.get("diverged_at"))
+    out = series_metrics(arr(j["times"]), arr(j["E"]), arr(j["estimator_error"]), att, j.get("diverged_at"))
+    det = j.get("detection")
+    out.update(Detection.from_json(det).metrics() if det else no_detection())
+    return out
 
 
 def row(run: Run, metrics: dict[str, Any], cert_cols: dict[str, Any]) -> dict[str, Any]:
@@ -587,13 +601,15 @@ def row(run: Run, metrics: dict[str, Any], cert_cols: dict[str, Any]) -> dict[st
     out["run_hash"] = run.run_hash
     for k in METRIC_COLUMNS:
         out[k] = metrics[k]
+    for k in DETECTION_COLUMNS:  # a result stored before detectors has none
+        out[k] = metrics.get(k)
     for k in CERTIFICATE_COLUMNS:
         out[k] = cert_cols[k]
     return out
 
 
 def table_columns(param_names: tuple[str, ...], rows: list[dict[str, Any]]) -> list[str]:
-    return [*param_names, "method", "run_hash", *METRIC_COLUMNS, *CERTIFICATE_COLUMNS]
+    return [*param_names, "method", "run_hash", *METRIC_COLUMNS, *DETECTION_COLUMNS, *CERTIFICATE_COLUMNS]
 
 
 def why(r: dict[str, Any]) -> str:

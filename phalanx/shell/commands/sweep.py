@@ -415,8 +415,10 @@ def _metric_type(name: str, vals: list[Any]) -> Any:
         return pa.string()
     if name in ("outcome", "certificate_fails", "sampled_data", "run_hash", "method"):
         return pa.string()
-    if name == "sampled_data_holds":
+    if name in ("sampled_data_holds", "detected"):
         return pa.bool_()
+    if name == "detector":
+        return pa.string()
     return pa.float64()
 
 
