@@ -225,6 +225,9 @@ class AgentState(BaseModel):
     ya_hat: list[float | None] = Field(description="the controller's estimate ŷ^a_i")
     attacked: bool
     fallback: bool
+    statistic: float | None = Field(None, description="the detector's latest statistic (a scenario with a detector)")
+    alarm: bool | None = Field(None, description="the detector alarmed since the agent's previous telemetry")
+    alarms: int | None = Field(None, description="the detector's alarm ticks so far")
 
 
 class TopologyState(BaseModel):
@@ -252,6 +255,8 @@ class StateResponse(BaseModel):
     attacks: list[dict[str, Any]] = Field(description="attacks in force (the adversary's list)")
     processes: dict[str, bool]
     counters: dict[str, int]
+    detector: str | None = Field(None, description="the residual detector every agent runs (none without one)")
+    threshold: float | None = Field(None, description="what its statistic is compared with")
 
 
 class AttackSeries(BaseModel):

@@ -95,6 +95,12 @@ class Store:
         self.agent_t = np.full(N, -np.inf)
         self.agent_recv_ns = np.zeros(N, dtype=np.int64)
         self.fallback = np.zeros(N, dtype=bool)
+        # the residual detector, per agent: its latest statistic, whether it alarmed, alarms so far
+        self.detector: str | None = None
+        self.threshold: float | None = None
+        self.statistic = np.full(N, np.nan)
+        self.alarm = np.zeros(N, dtype=bool)
+        self.alarms = np.zeros(N, dtype=np.int64)
         self.method = ""
         self.attack_active: dict[int, list[str]] = {}
         self.leader_x = np.full((M, shape.r), np.nan)
@@ -139,6 +145,11 @@ class Store:
             self.agent_t[k] = msg.t
             self.agent_recv_ns[k] = recv_ns if recv_ns is not None else time.time_ns()
             self.method = msg.method
+            if msg.detector is not None:
+                self.detector, self.threshold = msg.detector, msg.threshold
+                self.statistic[k] = msg.statistic if msg.statistic is not None else np.nan
+                self.alarm[k] = bool(msg.alarm) or bool(msg.alarm_ticks)  # an alarm since the last record
+                self.alarms[k] = msg.alarms or 0
             if msg.tick > self.last_tick:
                 self.last_tick, self.last_t = msg.tick, msg.t
             b = self.bucket(msg.t)
@@ -361,6 +372,11 @@ class Store:
                 "ya_hat": _clean(self.latest_yah),
                 "fallback": self.fallback.tolist(),
                 "attacked": [bool(self.attack_active.get(a)) for a in sh.ids],
+                "detector": self.detector,
+                "threshold": self.threshold,
+                "statistic": _clean(self.statistic),
+                "alarm": self.alarm.tolist(),
+                "alarms": self.alarms.tolist(),
                 "leader_ids": list(sh.leader_ids),
                 "leader_y": _clean(self.leader_y),
                 "reference_y": _clean(np.asarray(y_ref)),

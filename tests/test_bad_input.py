@@ -177,6 +177,119 @@ CASES = [
     ),
 ]
 
+NOISE = {"std": [0.05, 0.05]}
+# sensor noise and detectors (issue 20, item 5): each mutation sets the whole field
+SENSING_CASES = [
+    ("noise std length", "sensor_noise", {"std": [0.1, 0.1, 0.1]}, "sensor_noise.std: expected length 2, got 3"),
+    ("noise std negative", "sensor_noise", {"std": [0.1, -0.1]}, "sensor_noise.std: must be >= 0"),
+    ("noise R wrong size", "sensor_noise", {"R": [[1.0]]}, "sensor_noise.R: expected 2x2, got 1x1"),
+    (
+        "noise R not positive definite",
+        "sensor_noise",
+        {"R": [[1.0, 2.0], [2.0, 1.0]]},
+        "sensor_noise.R: is not positive definite",
+    ),
+    ("noise R not symmetric", "sensor_noise", {"R": [[1.0, 0.5], [0.0, 1.0]]}, "sensor_noise.R: is not symmetric"),
+    (
+        "noise std and R",
+        "sensor_noise",
+        {"std": [1, 1], "R": [[1, 0], [0, 1]]},
+        "sensor_noise: give one of 'std' or 'R'",
+    ),
+    (
+        "noise of a missing agent",
+        "sensor_noise",
+        {"std": [0.1, 0.1], "agents": {"42": {"std": [0.1, 0.1]}}},
+        "sensor_noise.agents.42: no follower with id 42",
+    ),
+    (
+        "unknown detector",
+        "detector",
+        {"kind": "magic"},
+        "detector.kind: unknown detector 'magic' (installed: chi2, cusum",
+    ),
+    (
+        "false-alarm rate above 1",
+        "detector",
+        {"kind": "chi2", "params": {"false_alarm_rate": 1.5}},
+        "detector.params.false_alarm_rate: Input should be less than 1",
+    ),
+    (
+        "false-alarm rate of 0",
+        "detector",
+        {"kind": "chi2", "params": {"false_alarm_rate": 0}},
+        "detector.params.false_alarm_rate: Input should be greater than 0",
+    ),
+    (
+        "unknown detector parameter",
+        "detector",
+        {"kind": "chi2", "params": {"alpha": 0.1}},
+        "detector.params.alpha: unknown field",
+    ),
+    (
+        "cusum threshold negative",
+        "detector",
+        {"kind": "cusum", "params": {"threshold": -1}},
+        "detector.params.threshold: Input should be greater than 0",
+    ),
+    (
+        "detector covariance wrong size",
+        "detector",
+        {"kind": "chi2", "covariance": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
+        "detector.covariance: expected 2x2, got 3x3",
+    ),
+    (
+        "detector covariance not positive definite",
+        "detector",
+        {"kind": "chi2", "covariance": [[0, 0], [0, 1]]},
+        "detector.covariance: is not positive definite",
+    ),
+    (
+        "detector negative start",
+        "detector",
+        {"kind": "chi2", "start_s": -1},
+        "detector.start_s: Input should be greater than or equal to 0",
+    ),
+]
+
+
+@pytest.mark.parametrize("case_id, path, value, fragment", SENSING_CASES, ids=[c[0] for c in SENSING_CASES])
+def test_bad_sensor_noise_or_detector_gives_one_clear_error(tmp_path, capsys, case_id, path, value, fragment):
+    data = mutate(path, value)
+    if path == "detector":
+        data["sensor_noise"] = NOISE
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(data))
+    rc = main(["design", str(f)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("phalanx: error: ")
+    assert str(f) in err
+    assert fragment in err, err
+
+
+def test_a_detector_needs_noise_or_a_covariance(tmp_path, capsys):
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(mutate("detector", {"kind": "chi2"})))
+    assert main(["simulate", str(f), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "detector: follower 1 has no sensor noise on every output: its innovation covariance is singular" in err
+
+
+def test_a_detector_on_a_method_without_a_linear_loop_needs_a_covariance(tmp_path, capsys):
+    data = mutate("detector", {"kind": "cusum"})
+    data["sensor_noise"] = NOISE
+    data["controller"]["method"] = "components.broken:NonlinearOnly"
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(data))
+    assert main(["simulate", str(f), "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "detector: method 'components.broken:NonlinearOnly' offers no linear loop" in err
+    assert "give detector.covariance" in err
+
 
 @pytest.mark.parametrize("case_id, path, value, fragment", CASES, ids=[c[0] for c in CASES])
 def test_bad_scenario_gives_one_clear_error(tmp_path, capsys, case_id, path, value, fragment):

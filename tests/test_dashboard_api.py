@@ -412,6 +412,40 @@ def test_series_and_state_carry_the_papers_metrics(client, src, sc):
     assert st["E"] == pytest.approx(want[-1][1], rel=1e-9)
 
 
+def test_state_carries_the_detectors_alarms(client, src, sc):
+    """With a detector every agent's telemetry carries its statistic and alarms (issue 20, item 5);
+    without one /api/state says so (null), and old telemetry still decodes."""
+    assert client.get("/api/state").json()["detector"] is None
+    for k, a in enumerate(sc.follower_ids):
+        src.store.add_telemetry(
+            TelemetryMsg(
+                agent=a,
+                tick=10,
+                t=0.01,
+                method="resilient",
+                y=[0, 0],
+                yh=[0, 0],
+                zeta=[0, 0],
+                xhat=[0, 0],
+                ya_hat=[0, 0],
+                eps_hat=[],
+                u=[0],
+                detector="chi2",
+                statistic=float(k),
+                alarm=False,
+                threshold=13.8,
+                alarms=k,
+                alarm_ticks=[9] if a == 3 else [],
+            )
+        )
+    st = client.get("/api/state").json()
+    assert st["detector"] == "chi2" and st["threshold"] == pytest.approx(13.8)
+    by_id = {ag["id"]: ag for ag in st["agents"]}
+    assert by_id[3]["alarm"] is True and by_id[2]["alarm"] is False  # alarmed since the previous record
+    assert [by_id[a]["alarms"] for a in sc.follower_ids] == list(range(len(sc.follower_ids)))
+    assert by_id[5]["statistic"] == pytest.approx(4.0)
+
+
 def test_series_since_and_downsampling(client, src, sc):
     _fill(src.store, sc, n_ticks=200)
     s = client.get("/api/series", params={"since": 1.0}).json()

@@ -506,3 +506,28 @@ def test_a_fault_is_one_event():
     entry = orjson.loads(outs[0].data)
     assert entry["message"] == "fault f1: kill agent/3 applied for 2 s at t = 2.500 s"
     assert entry["level"] == fx.WARNING and entry["name"] == "phalanx up"
+
+
+def test_detector_alarms_are_events_at_most_one_per_agent_per_second(case1):
+    """An agent's first alarm is logged at once, later ones at most once per second of run time
+    (with the count in between), from the alarm ticks its telemetry lists (issue 20, item 5)."""
+    tap = fx.FoxgloveTap(RUN, fx.Shape.of(case1))
+    logs = []
+    for k, alarms in ((10, [3, 7]), (20, [15]), (1200, [1100]), (1210, [1201])):
+        m = telemetry(2, k, k * DT).model_copy(
+            update={
+                "detector": "chi2",
+                "statistic": 31.5,
+                "alarm": True,
+                "threshold": 13.8,
+                "alarms": k,
+                "alarm_ticks": alarms,
+            }
+        )
+        for out in tap.feed(wire.telemetry_key(RUN, 2), wire.encode(m), T0 + k * 1_000_000):
+            if out.topic == tap.topics[1]:
+                logs.append(validate(out, tap))
+    assert [entry["level"] for entry in logs] == [fx.WARNING, fx.WARNING]
+    assert "chi2 first alarm on agent 2's innovation at t = 0.003 s (statistic 31.5 > 13.8" in logs[0]["message"]
+    assert "alarm on agent 2's innovation at t = 1.100 s" in logs[1]["message"] and "2 more since" in logs[1]["message"]
+    assert logs[0]["name"] == "agent 2"

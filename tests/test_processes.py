@@ -94,6 +94,51 @@ def test_lockstep_up_equals_simulate(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(400)
+def test_lockstep_alarms_equal_simulate_with_sensor_noise_and_a_detector(tmp_path):
+    """With sensor noise and a χ² detector (issue 20, item 5): the noise the agents' sensors add is
+    the simulator's (drawn by tick), and the alarms the agents publish in their telemetry are the
+    simulator's, tick by tick; the statistic at every sample and E(t) agree to round-off."""
+    from phalanx.core.design import design
+    from phalanx.core.scenario import load_scenario, scenario_from_dict
+    from phalanx.core.simulate import simulate
+
+    data = load_scenario("paper-case1").model_dump(mode="json")
+    data["sensor_noise"] = {"std": [0.05, 0.05], "seed": 11}
+    data["detector"] = {"kind": "chi2", "params": {"false_alarm_rate": 0.02}, "start_s": 0.3}
+    scen = tmp_path / "noisy.json"
+    scen.write_text(json.dumps(data))
+    out = tmp_path / "a.json"
+    r = _phalanx(
+        "up",
+        str(scen),
+        "--mode",
+        "lockstep",
+        "--duration",
+        "1.5",
+        "--json",
+        str(out),
+        "--no-dashboard",
+        "--quiet",
+        "--run",
+        "det" + str(os.getpid()),
+        timeout=380,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    a = json.loads(out.read_text())
+    b = simulate(design(scenario_from_dict(data)), duration_s=1.5, sample_s=0.01).to_json()
+    da, db = a["detection"], b["detection"]
+    assert sum(len(v) for v in db["alarm_ticks"].values()) > 50  # the attack from t = 0 and chance
+    assert da["alarm_ticks"] == db["alarm_ticks"]
+    assert da["summary"] == db["summary"] and da["threshold"] == pytest.approx(db["threshold"])
+    for i in db["statistic"]:
+        sa, sb = _arr(da["statistic"][i]), _arr(db["statistic"][i])
+        assert np.array_equal(np.isnan(sa), np.isnan(sb))
+        assert np.nanmax(np.abs(sa - sb) / np.maximum(1.0, np.abs(sb))) < 1e-9
+    assert np.max(np.abs(_arr(a["E"]) - _arr(b["E"]))) < 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize("method", ["paper", "no-compensation", "standard"])
 def test_lockstep_equals_simulate_for_the_other_methods(tmp_path, method):
     """The processes step every method's law (the paper's nonlinear compensation included) as the

@@ -29,7 +29,8 @@ async def health(dash: DashDep) -> HealthResponse:
 
 @router.get("/api/state", response_model=StateResponse)
 async def state(dash: DashDep) -> StateResponse:
-    """The latest time, tick, topology, E, per-agent errors and the attacks in force."""
+    """The latest time, tick, topology, E, per-agent errors, the attacks in force and, with a
+    detector, each agent's statistic and alarms."""
     store, sc = dash.store, dash.sc
     v = store.agents_view()
     last = store.latest_sample() or {}
@@ -49,6 +50,11 @@ async def state(dash: DashDep) -> StateResponse:
             ya_hat=v["ya_hat"][k],
             attacked=v["attacked"][k],
             fallback=v["fallback"][k],
+            **(
+                {"statistic": v["statistic"][k], "alarm": v["alarm"][k], "alarms": v["alarms"][k]}
+                if v["detector"] is not None
+                else {}
+            ),
         )
         for k, a in enumerate(v["ids"])
     ]
@@ -67,6 +73,8 @@ async def state(dash: DashDep) -> StateResponse:
         attacks=attacks,
         processes=dash.processes(),
         counters=counters,
+        detector=v["detector"],
+        threshold=v["threshold"],
     )
 
 

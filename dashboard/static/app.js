@@ -256,12 +256,21 @@ function describeSignal(sg) {
     .map(([k, v]) => k === "kind" ? v : `${k}=${JSON.stringify(v)}`).join(" ");
 }
 
+function detectorCell(ag, k) {
+  // the residual detector (a scenario with one): alarms so far, red while it alarms
+  if (!ag.detector) return "<td>–</td>";
+  const on = ag.alarm && ag.alarm[k];
+  const stat = ag.statistic ? ag.statistic[k] : null;
+  return `<td${on ? ' class="alarm" style="color:#d73027;font-weight:bold"' : ""} title="${ag.detector}: statistic ${fmt(stat)} / threshold ${fmt(ag.threshold)}">${ag.alarms ? ag.alarms[k] : 0}${on ? " ⚠" : ""}</td>`;
+}
+
 function drawTables(f) {
   const ag = f.agents;
+  $("det-head").textContent = ag.detector ? `alarms (${ag.detector})` : "alarms";
   $("att-table").querySelector("tbody").innerHTML = ag.ids.map((a, k) => {
     const ya = ag.ya[k], yh = ag.ya_hat[k];
     const d = ya && yh ? Math.hypot(...ya.map((v, c) => (v ?? 0) - (yh[c] ?? 0))) : null;
-    return `<tr${ag.attacked[k] ? ' style="font-weight:bold"' : ""}><td>${a}</td><td>${vec(ya)}</td><td>${vec(yh)}</td><td>${fmt(d)}</td></tr>`;
+    return `<tr${ag.attacked[k] ? ' style="font-weight:bold"' : ""}><td>${a}</td><td>${vec(ya)}</td><td>${vec(yh)}</td><td>${fmt(d)}</td>${detectorCell(ag, k)}</tr>`;
   }).join("");
   $("attacks").querySelector("tbody").innerHTML = (f.attacks || []).map((x) => {
     const id = String(x.id ?? "");

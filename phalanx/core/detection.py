@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.special import bdtrc
 
 from phalanx.core.components import ComponentError
 from phalanx.core.detector import Detector, DetectorStep, DetectorSystem, detector_class, detector_params
@@ -47,11 +48,13 @@ DETECTION_COLUMNS: tuple[str, ...] = (
     "detector",
     "detected",
     "time_to_detect_s",
+    "first_alarm_delay_s",
     "false_alarms",
     "false_alarm_rate",
     "detection_rate",
     "alarms",
 )
+SIGNIFICANCE = 1e-3  # an attack's alarms are more than chance when chance gives them less often than this
 _DOUBLINGS = 80  # Smith's doubling: P after 2^80 ticks (converged long before, or not stable)
 
 
@@ -168,6 +171,10 @@ class DetectorBank:
     def threshold(self) -> float:
         return self.detector.threshold()
 
+    @property
+    def nominal_rate(self) -> float | None:
+        return type(self.detector).nominal_rate(self.detector.params)
+
     def step(self, k: int, y_tilde: np.ndarray) -> DetectorStep:
         """Tick k's innovations (G, p) through the detector (idle before the arming tick)."""
         if k < self.armed_tick:
@@ -207,7 +214,17 @@ class Detection:
     """A run's alarms: per follower the ticks its detector alarmed (it ran on ticks [0, ``ticks``),
     armed from ``armed_tick``), the statistic at the sample ticks (sample s: the statistic of the
     tick before it, as an agent's telemetry of that tick carries it; NaN at tick 0 and while
-    unarmed), the threshold and the scenario's attack windows."""
+    unarmed), the threshold, the detector's nominal false-alarm rate (None when it declares none)
+    and the scenario's attack windows.
+
+    What counts as a detection: a detector with a false-alarm rate p0 alarms by chance, and with
+    many followers at 1 kHz a chance alarm follows an attack's start within milliseconds. So an
+    attack is *detected* at the first alarm after its start by which the alarms since the start are
+    more than chance explains: j alarms in the n armed ticks since the start with
+    P(Binomial(n, p0) ≥ j) < :data:`SIGNIFICANCE`, where p0 is the larger of the detector's nominal
+    rate and the run's own rate on its armed attack-free ticks ((false alarms + 1) / (ticks + 1)).
+    The first alarm after the start, chance or not, is reported beside it (``first_alarm_delay_s``).
+    """
 
     detector: str
     ids: list[int]
@@ -218,32 +235,27 @@ class Detection:
     statistic: np.ndarray  # (N, S)
     threshold: float
     windows: dict[int, list[tuple[float, float | None]]] = field(default_factory=dict)
+    nominal_rate: float | None = None
 
-    def _attacked(self, agent: int) -> np.ndarray:
+    def _mask(self, windows: Sequence[tuple[float, float | None]]) -> np.ndarray:
         t = np.arange(self.ticks) * self.dt
         m = np.zeros(self.ticks, bool)
-        for start, stop in self.windows.get(agent, []):
+        for start, stop in windows:
             m |= (t >= start - 1e-12) & (t < (math.inf if stop is None else stop) - 1e-12)
         return m
 
-    def per_agent(self) -> dict[int, dict[str, Any]]:
-        """Per follower: its alarms, false alarms (no attack on it in force), alarms while attacked,
-        the first alarm and the time to detect (first alarm in an attack window − its start)."""
+    def _alarms(self, agent: int) -> np.ndarray:
+        ticks = np.asarray(self.alarm_ticks.get(agent, np.zeros(0, np.int64)), np.int64)
+        return ticks[(ticks >= 0) & (ticks < self.ticks)]
+
+    def _counts(self) -> dict[int, dict[str, Any]]:
         armed = np.arange(self.ticks) >= self.armed_tick
         out: dict[int, dict[str, Any]] = {}
         for i in self.ids:
-            ticks = np.asarray(self.alarm_ticks.get(i, np.zeros(0, np.int64)), np.int64)
-            ticks = ticks[(ticks >= 0) & (ticks < self.ticks)]
+            ticks = self._alarms(i)
             alarm = np.zeros(self.ticks, bool)
             alarm[ticks] = True
-            att = self._attacked(i)
-            t = np.arange(self.ticks) * self.dt
-            delays = []
-            for start, stop in self.windows.get(i, []):
-                inside = alarm & armed & (t >= start - 1e-12) & (t < (math.inf if stop is None else stop) - 1e-12)
-                hit = np.flatnonzero(inside)
-                if hit.size:
-                    delays.append(float(hit[0] * self.dt - start))
+            att = self._mask(self.windows.get(i, []))
             out[i] = {
                 "alarms": int(ticks.size),
                 "false_alarms": int(np.count_nonzero(alarm & armed & ~att)),
@@ -251,27 +263,72 @@ class Detection:
                 "attacked_alarms": int(np.count_nonzero(alarm & armed & att)),
                 "attacked_ticks": int(np.count_nonzero(armed & att)),
                 "first_alarm_s": float(ticks[0] * self.dt) if ticks.size else None,
-                "time_to_detect_s": min(delays) if delays else None,
             }
         return out
 
+    def baseline(self, counts: Mapping[int, Mapping[str, Any]] | None = None) -> float | None:
+        """p0: the chance rate an attack's alarms are judged against (see the class docstring)."""
+        c = counts if counts is not None else self._counts()
+        fa = sum(a["false_alarms"] for a in c.values())
+        quiet = sum(a["quiet_ticks"] for a in c.values())
+        rates = [r for r in ((fa + 1) / (quiet + 1) if quiet else None, self.nominal_rate) if r is not None]
+        return max(rates) if rates else None
+
+    def _delays(self, agent: int, p0: float | None) -> tuple[float | None, float | None]:
+        """(first alarm, detection) delay after the start of each of the agent's attacks: the
+        smallest over its windows (None: none)."""
+        ticks = self._alarms(agent)
+        ticks = ticks[ticks >= self.armed_tick]
+        first: list[float] = []
+        detect: list[float] = []
+        for start, stop in self.windows.get(agent, []):
+            k0 = arm_tick(start, self.dt)
+            inside = ticks[self._mask([(start, stop)])[ticks]] if ticks.size else ticks
+            if not inside.size:
+                continue
+            first.append(float(inside[0] * self.dt - start))
+            if p0 is None:
+                continue
+            j = np.arange(1, inside.size + 1)
+            n = inside - max(k0, self.armed_tick) + 1  # armed ticks since the start, at each alarm
+            chance = bdtrc(j - 1, n, min(p0, 1.0))  # P(Binomial(n, p0) >= j)
+            hit = np.flatnonzero(chance < SIGNIFICANCE)
+            if hit.size:
+                detect.append(float(inside[hit[0]] * self.dt - start))
+        return (min(first) if first else None), (min(detect) if detect else None)
+
+    def per_agent(self) -> dict[int, dict[str, Any]]:
+        """Per follower: its alarms, false alarms (no attack on it in force) and the armed ticks
+        they are out of, alarms while attacked and their ticks, the first alarm, the delay to the
+        first alarm after an attack's start and the time to detect (the class docstring)."""
+        counts = self._counts()
+        p0 = self.baseline(counts)
+        for i in self.ids:
+            first, detect = self._delays(i, p0)
+            counts[i]["first_alarm_delay_s"] = first
+            counts[i]["time_to_detect_s"] = detect
+        return counts
+
     def metrics(self) -> dict[str, Any]:
-        """The sweep columns: ``detected`` (an attacked follower alarmed while attacked),
-        ``time_to_detect_s`` (the earliest, over attacked followers, from its attack's start),
-        ``false_alarms`` (alarm ticks without an attack on that follower), ``false_alarm_rate``
-        (per armed follower-tick without attack), ``detection_rate`` (the share of armed attacked
-        follower-ticks that alarmed: an attack is stealthy when it is no higher than the false-alarm
-        rate) and ``alarms`` (all)."""
+        """The sweep columns: ``detected`` (an attack was detected, as the class docstring says;
+        None without an attack), ``time_to_detect_s`` (the earliest over the attacked followers,
+        from its attack's start), ``first_alarm_delay_s`` (the first alarm after a start, chance or
+        not), ``false_alarms`` (alarm ticks without an attack on that follower),
+        ``false_alarm_rate`` (per armed follower-tick without attack), ``detection_rate`` (the
+        share of armed attacked follower-ticks that alarmed: an attack is stealthy when it is no
+        higher than the false-alarm rate) and ``alarms`` (all)."""
         per = self.per_agent()
         fa = sum(a["false_alarms"] for a in per.values())
         quiet = sum(a["quiet_ticks"] for a in per.values())
         hits = sum(a["attacked_alarms"] for a in per.values())
         attacked = sum(a["attacked_ticks"] for a in per.values())
         ttd = [a["time_to_detect_s"] for a in per.values() if a["time_to_detect_s"] is not None]
+        first = [a["first_alarm_delay_s"] for a in per.values() if a["first_alarm_delay_s"] is not None]
         return {
             "detector": self.detector,
             "detected": bool(ttd) if attacked else None,
             "time_to_detect_s": min(ttd) if ttd else math.nan,
+            "first_alarm_delay_s": min(first) if first else math.nan,
             "false_alarms": fa,
             "false_alarm_rate": fa / quiet if quiet else math.nan,
             "detection_rate": hits / attacked if attacked else math.nan,
@@ -285,10 +342,11 @@ class Detection:
             "armed_tick": self.armed_tick,
             "ticks": self.ticks,
             "threshold": self.threshold,
+            "nominal_rate": self.nominal_rate,
             "alarm_ticks": {str(i): [int(k) for k in self.alarm_ticks.get(i, [])] for i in self.ids},
             "statistic": {str(i): jsonable(self.statistic[n]) for n, i in enumerate(self.ids)},
             "windows": {str(i): [list(w) for w in self.windows.get(i, [])] for i in self.ids},
-            "summary": self.metrics(),
+            "summary": {k: _finite_or_none(v) for k, v in self.metrics().items()},
             "agents": {str(i): v for i, v in self.per_agent().items()},
         }
 
@@ -310,7 +368,12 @@ class Detection:
                 i: [(float(a), None if b is None else float(b)) for a, b in j.get("windows", {}).get(str(i), [])]
                 for i in ids
             },
+            nominal_rate=None if j.get("nominal_rate") is None else float(j["nominal_rate"]),
         )
+
+
+def _finite_or_none(v: Any) -> Any:
+    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
 def no_detection() -> dict[str, Any]:
@@ -351,4 +414,12 @@ def detection_from_telemetry(
         stat,
         threshold,
         attack_windows(sc),
+        _nominal(sc),
     )
+
+
+def _nominal(sc: Scenario) -> float | None:
+    spec = sc.detector
+    assert spec is not None
+    cls = detector_class(spec.kind, source=sc.source)
+    return cls.nominal_rate(detector_params(cls, spec.params, source=sc.source))

@@ -117,6 +117,12 @@ class Detector:
         """What its statistic is compared with (for reports and the dashboard)."""
         return float("nan")
 
+    @classmethod
+    def nominal_rate(cls, params: BaseModel) -> float | None:
+        """The share of ticks without attack it alarms on by design, when it declares one (what a
+        run's alarms under attack are judged against; :class:`phalanx.core.detection.Detection`)."""
+        return None
+
     def describe(self) -> dict[str, Any]:
         """Its parameters in force, for reports: the threshold and the Params as given."""
         return {"detector": self.name, "threshold": self.threshold(), **self.params.model_dump(mode="json")}

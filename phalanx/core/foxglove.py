@@ -21,7 +21,8 @@ attack listing, and returns the derived messages, each as JSON bytes:
 ``/phalanx/<run>/events`` — ``foxglove.Log``: attacks starting (with their parameters), stopped or
     expired; topology switches, forced topologies, partitions and loss; processes joining and
     leaving (gracefully, after their ``published`` message, or not); realtime overruns starting
-    and ending (a status's ``overrun`` flips); bad messages dropped (from the processes' status
+    and ending (a status's ``overrun`` flips); a residual detector's alarms (an agent's first one,
+    then at most one line per agent per second of run time, with the count in between); bad messages dropped (from the processes' status
     counters, and those this tap could not read, at most one line per key per second).
 ``/phalanx/<run>/metrics`` — ``phalanx.Metrics``, flat numbers per sample: ``E``,
     ``estimator_error``, ``e_<i>`` = ‖e_i‖, ``zeta_error_<i>`` = ‖ζ_i − Σγ_k x_k‖, ``ya_<i>_<c>``
@@ -63,6 +64,7 @@ DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 NS = 1_000_000_000
 LISTING_WAIT_S = 1.0  # run time to wait for an attack's parameters before logging its start without them
 BAD_LOG_EVERY_NS = NS  # at most one "bad message" line per key per second (of receive time)
+ALARM_LOG_EVERY_S = 1.0  # at most one detector-alarm line per agent per second of run time
 # a sample waits this long (receive time) for a follower's telemetry before it is drawn without it:
 # lockstep followers drift tens of ticks apart (they are coupled only through their neighbours)
 LATE_NS = 2 * NS
@@ -608,6 +610,8 @@ class FoxgloveTap:
         self._graceful: set[str] = set()
         self._bad_last: dict[str, int] = {}
         self._bad_more: dict[str, int] = {}
+        self._alarm_last: dict[int, float] = {}  # agent -> run time of its latest logged alarm
+        self._alarm_more: dict[int, int] = {}
         self.samples = 0
         self.events = 0
 
@@ -687,9 +691,10 @@ class FoxgloveTap:
 
     def _telemetry(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
         ts = _ts(obj)
-        if ts is not None:  # off the sample grid (or already drawn): nothing to decode
+        alarmed = isinstance(obj, dict) and bool(obj.get("alarm_ticks"))
+        if ts is not None:  # off the sample grid (or already drawn), and no alarm: nothing to decode
             self._learn_dt(*ts)
-            if not self._on_grid(ts[0]) or ts[0] <= self._done_upto:
+            if (not self._on_grid(ts[0]) or ts[0] <= self._done_upto) and not alarmed:
                 return []
         try:
             m = wire.decode(payload, wire.TelemetryMsg)
@@ -698,14 +703,35 @@ class FoxgloveTap:
         if self.shape.followers is not None and m.agent not in self.followers:
             return self._bad(topic, f"agent {m.agent} is not a follower of the scenario", log_ns)
         self._learn_dt(m.tick, m.t)
+        events = self._alarm_events(m, log_ns) if m.alarm_ticks else []
         if not self._on_grid(m.tick) or m.tick <= self._done_upto:
-            return []
+            return events
         if self.shape.followers is None:
             self.followers.add(m.agent)
         self._pending.setdefault(m.tick, {})[m.agent] = m
         self._pending_t[m.tick] = m.t
         self._pending_ns.setdefault(m.tick, log_ns)  # when its first report arrived
-        return self._drain(log_ns)
+        return events + self._drain(log_ns)
+
+    def _alarm_events(self, m: wire.TelemetryMsg, log_ns: int) -> list[Out]:
+        """A detector's alarms as log lines: the first at once, then at most one per agent per
+        ALARM_LOG_EVERY_S of run time (with the count of those in between)."""
+        ticks = m.alarm_ticks or []
+        first = int(ticks[0])
+        t_first = first * self.dt if self.dt else m.t
+        last = self._alarm_last.get(m.agent)
+        if last is not None and t_first - last < ALARM_LOG_EVERY_S:
+            self._alarm_more[m.agent] = self._alarm_more.get(m.agent, 0) + len(ticks)
+            return []
+        more = self._alarm_more.pop(m.agent, 0)  # those after the previous line's, before this one
+        self._alarm_more[m.agent] = len(ticks) - 1
+        self._alarm_last[m.agent] = t_first
+        stat = f"statistic {m.statistic:.4g}" if m.statistic is not None else "statistic –"
+        thr = f" > {m.threshold:.4g}" if m.threshold is not None else ""
+        what = "first alarm" if last is None else "alarm"
+        tail = f"; {more} more since the previous line" if more else ""
+        msg = f"{m.detector} {what} on agent {m.agent}'s innovation at t = {t_first:.3f} s ({stat}{thr}; {m.alarms} so far{tail})"
+        return self._event(log_ns, WARNING, _who("agent", m.agent), msg, first, t_first)
 
     def _drain(self, log_ns: int) -> list[Out]:
         out: list[Out] = []

@@ -448,14 +448,20 @@ def check_method(sc: Scenario, method: str | None = None) -> Method:
     return comp
 
 
-def scenario_schema(methods: Sequence[str] | None = None, attacks: Sequence[str] | None = None) -> dict[str, Any]:
+def scenario_schema(
+    methods: Sequence[str] | None = None,
+    attacks: Sequence[str] | None = None,
+    detectors: Sequence[str] | None = None,
+) -> dict[str, Any]:
     """The scenario JSON Schema with each method's parameter model: ``controller.params`` must
-    follow the ``Params`` of the ``controller.method`` named (JSON Schema ``if``/``then``), and
-    each attack's: ``attacks[n].signal`` must follow the ``Params`` of the ``kind`` it names.
-    ``methods``: the installed ones by default (the committed docs/scenario.schema.json holds the
-    built-ins); ``attacks``: the installed ones too, or the built-ins when ``methods`` is given."""
+    follow the ``Params`` of the ``controller.method`` named (JSON Schema ``if``/``then``), each
+    attack's: ``attacks[n].signal`` must follow the ``Params`` of the ``kind`` it names, and
+    ``detector.params`` the ``Params`` of the ``detector.kind``. ``methods``: the installed ones by
+    default (the committed docs/scenario.schema.json holds the built-ins); ``attacks`` and
+    ``detectors``: the installed ones too, or the built-ins when ``methods`` is given."""
     from phalanx.core.attack import signal_schema_rules
     from phalanx.core.components import BUILTIN, names
+    from phalanx.core.detector import detector_schema_rules
     from phalanx.core.scenario import scenario_json_schema
 
     schema = scenario_json_schema()
@@ -478,4 +484,7 @@ def scenario_schema(methods: Sequence[str] | None = None, attacks: Sequence[str]
     from phalanx.core.network import BUILTIN_IMPAIRMENTS, add_schema_rules
 
     add_schema_rules(schema, None if methods is None else BUILTIN_IMPAIRMENTS)
+    if detectors is None:
+        detectors = names("detectors") if methods is None else list(BUILTIN["detectors"])
+    defs["DetectorSpec"]["allOf"] = detector_schema_rules(defs, detectors)
     return schema

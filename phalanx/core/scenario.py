@@ -550,6 +550,17 @@ def check_sensing(sc: Scenario, p: int) -> None:
         check_spec(det.kind, det.params)
         if det.covariance is not None:
             check_covariance("detector.covariance", det.covariance, p)
+        else:
+            for i in sc.follower_ids:  # Σ ⪰ R_i: a follower without noise on every output has no Σ⁻¹
+                mine: NoiseLevel | None = sn.agents.get(i, sn) if sn is not None else None
+                std = None if mine is None else mine.std
+                noisy = mine is not None and (mine.R is not None or (std is not None and min(std) > 0))
+                if not noisy:
+                    raise ScenarioError(
+                        "detector",
+                        f"follower {i} has no sensor noise on every output: its innovation covariance is singular "
+                        "(give sensor_noise for it, or detector.covariance)",
+                    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -461,6 +461,7 @@ def _run_ticks(
             stat_samples,
             bank.threshold(),
             attack_windows(sc),
+            bank.nominal_rate,
         )
     return res
 

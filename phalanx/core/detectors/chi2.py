@@ -39,6 +39,11 @@ class Chi2(Detector):
     def threshold(self) -> float:
         return self._threshold
 
+    @classmethod
+    def nominal_rate(cls, params: BaseModel) -> float | None:
+        assert isinstance(params, Chi2Params)
+        return float(params.false_alarm_rate)
+
     def step(self, state: np.ndarray, y_tilde: np.ndarray) -> DetectorStep:
         g = self.normalised(y_tilde)
         return DetectorStep(state, g, g > self._threshold)

@@ -49,6 +49,10 @@ def _base(kind: str) -> type | None:
         from phalanx.core.attack import AttackComponent
 
         return AttackComponent
+    if kind == "detectors":
+        from phalanx.core.detector import Detector
+
+        return Detector
     return None
 
 
