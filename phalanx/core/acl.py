@@ -168,7 +168,7 @@ CHANNELS: tuple[Channel, ...] = (
         lambda r, role, i: wire.sensor_key(r, i),
         writers=(("agent", OWN),),
         readers=(("adversary", ALL),),
-        message="`SensorMsg` true y_i(t_k)",
+        message="`SensorMsg` y_i(t_k) as its sensor reads it (+ noise with `sensor_noise`)",
         writer_note=' (its plant: the "hardware")',
     ),
     Channel(
@@ -227,7 +227,7 @@ CHANNELS: tuple[Channel, ...] = (
         lambda r, role, i: wire.telemetry_key(r, i),
         writers=(("agent", OWN),),
         readers=(("dashboard", ALL), ("up", ALL), ("foxglove", ALL)),
-        message="`TelemetryMsg` y, y_h, e, ζ error, x̂, ŷ^a, ε̂, u, counters, fallback",
+        message="`TelemetryMsg` y, y_h, e, ζ error, x̂, ŷ^a, ε̂, u, counters, fallback, the detector's alarms",
         writer_note=", on the `--sample` grid",
         reader_note=" (`--json`)",
     ),

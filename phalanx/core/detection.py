@@ -14,7 +14,7 @@ modes it never excites — the paper method's adaptive gain under its linear par
 The leader estimate and the formation reference enter x and x̂ alike and never ỹ, so they leave Σ
 alone. For a nonlinear method this is its linear part's Σ (the paper's: f^a = 0), an
 approximation; a method that offers no linear loop at all needs ``detector.covariance``.
-At dt = 1 ms Σ is within about 1 % of R (the observer barely reacts within a tick); at coarser
+At dt = 1 ms Σ is within 1.5 % of R on Case 1 (the observer barely reacts within a tick); at coarser
 ticks the observer's own correction shows and using R alone would miss the configured rate.
 
 **The bank.** :class:`DetectorBank` holds a detector component over a batch of followers and its

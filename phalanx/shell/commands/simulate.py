@@ -120,6 +120,11 @@ def run(args: argparse.Namespace) -> int:
         check_method(sc, m)  # an unknown or broken method: one line, before anything runs
     loader: ReplayLoader = replay_loader  # a recording an attack names is read once, as it is prepared
     arrivals = _arrivals(args)
+    if arrivals is not None and (sc.sensor_noise is not None or sc.detector is not None):
+        raise PhalanxError(
+            "--late/--lost/--net-late/--net-lost: the lossy-network simulator adds no sensor noise and runs no "
+            "detector (leave sensor_noise and detector out of the scenario, or these flags)"
+        )
     d = design(sc, method=methods[0] if len(methods) == 1 else None, dt=dt)  # the method's own design step too
     results = {}
     show = sys.stderr.isatty() and not args.quiet
@@ -150,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
         tail = f", diverged at t = {r.diverged_at:.3g} s" if r.diverged_at is not None else ""
         summary = "  ".join(f"E({t:g})={r.E_at(t):.3g}" for t in (5, 10, 20, 60) if t <= r.times[-1] + 1e-9)
         print(f"{sc.name} [{m}] {summary}{tail}", file=sys.stderr)
+        if r.detection is not None:
+            print(f"{sc.name} [{m}] {_detection_line(r.detection.metrics())}", file=sys.stderr)
         if arrivals is not None:
             c = r.extra["counters"]
             print(
@@ -203,3 +210,24 @@ def run(args: argparse.Namespace) -> int:
             files.append(paper_divergence_figure(d, Path(args.plots)))
         print(f"wrote {len(files)} figures to {args.plots}", file=sys.stderr)
     return 0
+
+
+def _detection_line(m: dict[str, Any]) -> str:
+    """One line of a run's detection metrics (phalanx.core.detection.Detection.metrics)."""
+    rate = m["false_alarm_rate"]
+    fa = (
+        f"false alarms {m['false_alarms']} ({rate:.3g} per tick)"
+        if math.isfinite(rate)
+        else "no attack-free armed tick"
+    )
+    if m["detected"] is None:
+        return f"{m['detector']}: no attack; {fa}"
+    if not m["detected"]:
+        return (
+            f"{m['detector']}: not detected (alarms on {m['detection_rate']:.3g} of the attacked ticks, "
+            f"no more than chance); {fa}"
+        )
+    return (
+        f"{m['detector']}: detected {m['time_to_detect_s']:.3g} s after the attack's start (first alarm after "
+        f"{m['first_alarm_delay_s']:.3g} s), alarms on {m['detection_rate']:.3g} of the attacked ticks; {fa}"
+    )
