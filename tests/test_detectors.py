@@ -341,3 +341,48 @@ def test_the_bank_is_idle_before_it_is_armed(case1_design):
     big = np.full((6, 2), 10.0)
     assert not bank.step(10, big).alarm.any() and np.isnan(bank.step(10, big).statistic).all()
     assert bank.step(11, big).alarm.all()
+
+
+# ---- sweeps --------------------------------------------------------------------------------------
+
+
+def test_a_sweep_over_detectors_designs_once_and_has_the_columns(tmp_path):
+    from phalanx.core.sweep import (
+        CERTIFICATE_COLUMNS,
+        DETECTION_COLUMNS,
+        load_sweep,
+        plan_sweep,
+        row,
+        scenario_data,
+        table_columns,
+    )
+    from phalanx.shell.commands.sweep import Task, run_one
+
+    f = tmp_path / "s.yaml"
+    f.write_text(
+        "base: paper-case1\n"
+        "methods: [resilient, standard]\n"
+        "duration_s: 3\n"
+        "set:\n"
+        "  sensor_noise: {std: [0.05, 0.05]}\n"
+        "  detector: {kind: chi2, params: {}, start_s: 1.0}\n"
+        "  attacks.*.start_s: 2.0\n"
+        "grid:\n"
+        "  detector.kind: [chi2, cusum]\n"
+        "  sensor_noise.std: [[0.05, 0.05], [0.01, 0.01]]\n"
+    )
+    plan = plan_sweep(load_sweep(f))
+    assert len(plan.runs) == 8 and len(plan.designs) == 1  # neither the noise nor the detector is designed
+    d = design(next(iter(plan.designs.values())))
+    cert = dict.fromkeys(CERTIFICATE_COLUMNS)
+    rows = [
+        row(r, run_one(d, Task(r.index, r.run_hash, r.method, r.scenario), "reference"), cert) for r in plan.runs[:4]
+    ]
+    cols = table_columns(plan.param_names, rows)
+    assert all(c in cols for c in ("detected", "time_to_detect_s", "false_alarms")) and set(DETECTION_COLUMNS) <= set(
+        cols
+    )
+    assert [r["detector"] for r in rows] == ["chi2", "chi2", "chi2", "chi2"]
+    assert all(r["detected"] for r in rows) and all(r["false_alarms"] >= 0 for r in rows)
+    # a scenario without noise or detector keeps the run hash it had before they existed
+    assert not {"sensor_noise", "detector"} & set(scenario_data(load_scenario("paper-case1")))
