@@ -411,3 +411,16 @@ def test_the_committed_json_schema_is_the_current_one():
     assert committed == json.loads(json.dumps(scenario_schema(list(METHODS)))), (
         "run: phalanx schema > docs/scenario.schema.json"
     )
+
+
+def test_native_agents_refuse_sensor_noise_and_detectors(tmp_path, capsys):
+    """The native agent executes the design file's per-tick law: it adds no noise and runs no
+    detector, so `up --native agents` says so before anything starts."""
+    data = mutate("detector", {"kind": "chi2"})
+    data["sensor_noise"] = NOISE
+    f = tmp_path / "noisy.json"
+    f.write_text(json.dumps(data))
+    assert main(["up", str(f), "--native", "agents", "--duration", "1", "--no-dashboard", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "--native agents: the native agent adds no sensor noise and runs no detector" in err

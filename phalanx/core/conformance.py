@@ -22,6 +22,7 @@ import numpy as np
 
 from phalanx.core.dynamics import Swarm
 from phalanx.core.gains import Design
+from phalanx.core.noise import SensorNoise
 from phalanx.core.simulate import simulate
 
 # what each published message of an agent carries that the reference predicts
@@ -56,10 +57,11 @@ def reference(
         }
 
     simulate(design, method, duration_s=n_ticks * dt, dt=dt, sample_s=dt, observe=observe)
+    noise = SensorNoise.of(sc)  # the sensor's reading carries its noise (drawn by tick), telemetry's y does not
     return {
         "telemetry": tel,
         "estimate": {k: {"zeta": v["zeta"]} for k, v in tel.items()},
-        "sensor": {k: {"y": v["y"]} for k, v in tel.items()},
+        "sensor": {k: {"y": v["y"] if noise is None else v["y"] + noise.at(agent_id, k)} for k, v in tel.items()},
     }
 
 

@@ -293,6 +293,11 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     py = [sys.executable, "-m"]
     children: list[Child] = []
     externals = _check_externals(s, sc)
+    if s.native == "agents" and (sc.sensor_noise is not None or sc.detector is not None):
+        raise PhalanxError(
+            "--native agents: the native agent adds no sensor noise and runs no detector; its agents stay Python "
+            "(drop --native, or sensor_noise and detector from the scenario)"
+        )
     native = native_agent(ctx.method) if s.native == "agents" else None
 
     def add(role: str, ident: Any, pkg: str, cls: type[NodeSettings], **extra: Any) -> None:
