@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,12 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from dashboard.fake import FakeSwarm  # noqa: E402
 from phalanx.core.scenario import load_scenario, scenario_from_dict  # noqa: E402
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from phalanx.shell.ports import free_port as _free_port  # noqa: E402
 
 
 def scenario_file(n: int, tmp: Path) -> str:

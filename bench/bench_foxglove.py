@@ -22,7 +22,6 @@ import argparse
 import asyncio
 import json
 import os
-import socket
 import struct
 import subprocess
 import sys
@@ -39,12 +38,7 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT), "PHALANX_ZENOH_CONNECT": "", "PHAL
 from phalanx.core import foxglove as fx  # noqa: E402
 from phalanx.core import mcapio, wire  # noqa: E402
 from phalanx.core.scenario import load_scenario  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from phalanx.shell.ports import free_port  # noqa: E402
 
 
 def synthetic(ticks: int) -> list[tuple[str, bytes, int]]:

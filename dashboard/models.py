@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from phalanx.core.attack import RemoteAttackSignal, _is_int, check_signal
 from phalanx.core.errors import ScenarioError
 from phalanx.core.scenario import Scenario
-from phalanx.core.wire import FaultCommand, ReplayCommand
+from phalanx.core.wire import AttackSpec, Edges, FaultCommand, LinkLoss, ReplayCommand
 
 
 class RequestError(ValueError):
@@ -68,12 +68,16 @@ AttackSignalIn = Annotated[
 ]
 
 
-class AttackRequest(_Request):
-    """POST /api/attacks: inject y^a on a set of agents (SensorFDIModel)."""
+class AttackRequest(_Request, AttackSpec):
+    """POST /api/attacks: inject y^a on a set of agents (SensorFDIModel). The wire model
+    :class:`phalanx.core.wire.AttackSpec` (one definition of its fields) with the signal validated
+    by the attack component its kind names."""
 
     model_config = ConfigDict(
         extra="forbid",
+        frozen=True,
         allow_inf_nan=False,
+        strict=True,
         json_schema_extra={
             "examples": [
                 {"agents": [2, 5], "signal": {"kind": "ramp", "slope": [0.1, 0.2]}, "start_s": None, "duration_s": 10}
@@ -81,12 +85,7 @@ class AttackRequest(_Request):
         },
     )
 
-    agents: list[int] = Field(min_length=1, max_length=4096, description="follower ids")
-    signal: AttackSignalIn
-    start_s: float | None = Field(None, ge=0, description="run time to start; null = now")
-    duration_s: float | None = Field(
-        None, gt=0, description="the attack stops by itself after this long; null = until deleted"
-    )
+    signal: AttackSignalIn  # type: ignore[assignment]  # (AttackSpec's plain mapping, validated here)
 
 
 class _NoNulls(_Request):
@@ -102,16 +101,12 @@ class _NoNulls(_Request):
         return data
 
 
-class LossRequest(_NoNulls):
-    edges: Literal["all"] | list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
-        "all", description="'all' or a list of [from, to] edges"
-    )
+class LossRequest(_NoNulls, LinkLoss):
+    """POST /api/network loss: :class:`phalanx.core.wire.LinkLoss` as a request names it: edges
+    default to all links, and p must be given."""
+
+    edges: Edges = Field("all", description="'all' or a list of [from, to] edges")
     p: float = Field(ge=0, le=1, description="drop probability (bernoulli) or of the bad state (gilbert)")
-    model: Literal["bernoulli", "gilbert"] = "bernoulli"
-    p_good_bad: float | None = Field(None, ge=0, le=1)
-    p_bad_good: float | None = Field(None, ge=0, le=1)
-    delay_ms: float | None = Field(None, ge=0)
-    jitter_ms: float | None = Field(None, ge=0)
 
 
 class NetworkRequest(_NoNulls):

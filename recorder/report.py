@@ -58,10 +58,10 @@ _KINDS: dict[str, tuple[str, type[wire.Message]]] = {
 
 def read_run_messages(rec: mcapio.Recording) -> RunMessages:
     out = RunMessages()
-    topics = [t for t in rec.channels if t.count("/") >= 3 and t.split("/")[2] in _KINDS]
-    for m in rec.messages(topics=topics or None):
-        kind = m.topic.split("/")[2]
-        if kind not in _KINDS:
+    kinds = {t: k.kind for t in rec.channels if (k := wire.parse_key(t)) is not None and k.kind in _KINDS}
+    for m in rec.messages(topics=list(kinds) or None):
+        kind = kinds.get(m.topic)
+        if kind is None:
             continue
         attr, model = _KINDS[kind]
         if kind == "netem" and not m.topic.endswith("/topology"):

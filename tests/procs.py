@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ from pathlib import Path
 import zenoh
 
 from phalanx.core import wire
+from phalanx.shell.ports import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -60,12 +60,6 @@ def wait_for(cond, timeout_s: float = PATIENCE_S, what: str = "a condition", eve
         if time.monotonic() > end:
             raise AssertionError(f"timed out ({timeout_s:g} s) waiting for {what}")
         time.sleep(every_s)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Harness:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,14 +22,9 @@ import zenoh
 
 from dashboard.fake import FakeSwarm
 from phalanx.core.scenario import load_scenario
+from phalanx.shell.ports import free_port as _free_port
 
 pytestmark = [pytest.mark.processes, pytest.mark.timeout(180)]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture()

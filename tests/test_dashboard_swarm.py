@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -22,17 +21,13 @@ import httpx
 import numpy as np
 import pytest
 
+from phalanx.shell.ports import free_port as _free_port
+
 pytestmark = [pytest.mark.processes, pytest.mark.slow, pytest.mark.timeout(600)]
 
 TOKEN = "swarm-test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SLOPE = [0.5, 1.0]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Swarm:

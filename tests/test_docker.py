@@ -20,7 +20,6 @@ import math
 import os
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,8 @@ from pathlib import Path
 
 import pytest
 from procs import narrator
+
+from phalanx.shell.ports import free_port as _free_port
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -68,12 +69,6 @@ if _info.returncode != 0 or not _info.stdout.strip():
 COMPOSE = _compose_cmd()
 if COMPOSE is None:
     _skip("no compose tool (neither `docker compose` nor `docker-compose` works)")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def sh(

@@ -219,10 +219,6 @@ def invariant_zeros(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     return zeros
 
 
-def spectral_abscissa(Mx: np.ndarray) -> float:
-    return float(np.max(np.linalg.eigvals(Mx).real))
-
-
 def estimator_abscissa(H: np.ndarray, A0: np.ndarray, KC: np.ndarray, eig_H: np.ndarray | None = None) -> float:
     """Spectral abscissa of I⊗A0 − H⊗K0C0 (DistributedLeaderErrorSystem) for a fixed graph.
 
@@ -855,11 +851,6 @@ def design_agents(sc: Scenario, followers: Sequence[Follower] | None = None) -> 
 
 def _pair(z: complex | None) -> tuple[float, float] | None:
     return None if z is None else (float(z.real), float(z.imag))
-
-
-def design_agent(sc: Scenario, f: Follower) -> AgentDesign:
-    """The design of one follower (what :func:`design_agents` computes for it)."""
-    return design_agents(sc, [f])[0]
 
 
 # --------------------------------------------------------------------------------------------

@@ -621,11 +621,10 @@ class FoxgloveTap:
 
     def feed(self, topic: str, payload: bytes, log_ns: int, obj: Any = None) -> list[Out]:
         """One received message (``obj``: its parsed JSON, if the caller has it)."""
-        parts = topic.split("/")
-        if len(parts) < 3 or parts[0] != wire.ROOT or parts[1] != self.run:
+        k = wire.parse_key(topic)
+        if k is None or k.run != self.run:
             return []
-        kind = parts[2]
-        handler = self._HANDLERS.get(kind)
+        handler = self._HANDLERS.get(k.kind)
         if handler is None:
             return []
         if obj is None:
@@ -637,15 +636,16 @@ class FoxgloveTap:
 
     def liveliness(self, token: str, alive: bool, log_ns: int) -> list[Out]:
         """A liveliness change of ``phalanx/<run>/alive/<role>/<id>``."""
-        parts = token.split("/")
-        if len(parts) < 5 or parts[1] != self.run:
+        k = wire.parse_key(token)
+        if k is None or k.run != self.run or k.kind != "alive" or k.who is None:
             return []
-        who = f"{parts[3]}/{parts[4]}"
-        name = _who(parts[3], parts[4])
+        role, ident = k.who
+        who = f"{role}/{ident}"
+        name = _who(role, ident)
         if alive:
             self._graceful.discard(who)
             return self._event(log_ns, INFO, name, f"{name} joined", 0, 0)
-        if who in self._graceful or parts[3] not in SWARM_ROLES:  # observers send no final message
+        if who in self._graceful or role not in SWARM_ROLES:  # observers send no final message
             return self._event(log_ns, INFO, name, f"{name} left", 0, 0)
         return self._event(log_ns, ERROR, name, f"{name} left without its final message (killed or lost)", 0, 0)
 
@@ -931,9 +931,9 @@ class FoxgloveTap:
         return self._event(log_ns, level, "phalanx up", text, 0, m.t)
 
     def _published(self, topic: str, payload: bytes, obj: Any, log_ns: int) -> list[Out]:
-        parts = topic.split("/")
-        if len(parts) >= 5:
-            self._graceful.add(f"{parts[3]}/{parts[4]}")
+        k = wire.parse_key(topic)
+        if k is not None and k.who is not None:
+            self._graceful.add("/".join(k.who))
         return []
 
     _HANDLERS = {

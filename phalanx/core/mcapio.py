@@ -71,8 +71,8 @@ def alive_topic(run: str) -> str:
 
 def is_recorded_key(keyexpr: str) -> bool:
     """Data keys are recorded; ``ctl/`` and ``alive/`` keys are not (they are not data)."""
-    parts = keyexpr.split("/")
-    return not (len(parts) >= 3 and parts[2] in ("ctl", "alive"))
+    k = wire.parse_key(keyexpr)
+    return not (k is not None and k.kind in ("ctl", "alive"))
 
 
 def is_derived(topic: str) -> bool:
@@ -170,7 +170,8 @@ class RecordingWriter:
         """A derived channel (``/phalanx/<run>/...``) with its own JSON Schema, before its first message."""
         if topic not in self._channels:
             sid = self._schema_id(schema_name, schema)
-            run = topic.split("/")[2] if topic.count("/") >= 2 else ""
+            k = wire.parse_key(topic.lstrip("/"))  # a derived channel: /phalanx/<run>/...
+            run = k.run if k is not None else ""
             self._channels[topic] = self._w.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid, metadata={"run": run, "derived": "true"}
             )
@@ -542,7 +543,11 @@ def recorded_sensor_series(path: str | Path, agent: int, offset_s: float = 0.0, 
     if not (isinstance(offset_s, (int, float)) and np.isfinite(offset_s) and offset_s >= 0):
         raise RecordingError(f"offset_s must be a finite number >= 0, got {offset_s!r}")
     rec = open_recording(path)
-    topics = [t for t in rec.channels if t.split("/")[2:] == ["sensor", str(agent)]]
+    topics = [
+        t
+        for t in rec.channels
+        if (k := wire.parse_key(t)) is not None and (k.kind, k.rest) == ("sensor", (str(agent),))
+    ]
     if not topics:
         raise RecordingError(f"{path}: no sensor stream of agent {agent} (channels: .../sensor/<id>)")
     by_tick: dict[int, tuple[float, list[float]]] = {}

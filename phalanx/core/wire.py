@@ -23,7 +23,7 @@ Liveliness tokens: ``alive/<role>/<id>``.
 from __future__ import annotations
 
 import math
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 import orjson
@@ -305,17 +305,44 @@ CHANNEL_KINDS: dict[str, type[Message]] = {
 }
 
 
+class Key(BaseModel):
+    """A key expression read back: ``phalanx/<run>/<kind>/<rest...>`` (the only place keys are
+    parsed, as :func:`key` is the only place they are built)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    run: str
+    kind: str = ""
+    rest: tuple[str, ...] = ()
+
+    @property
+    def who(self) -> tuple[str, str] | None:
+        """(role, id) of ``alive/<role>/<id>``, ``status/...``, ``published/...``; None otherwise."""
+        return (self.rest[0], self.rest[1]) if len(self.rest) >= 2 else None
+
+    @property
+    def index(self) -> str | None:
+        """The last part of ``<kind>/<i>`` (an agent's or leader's id), None without one."""
+        return self.rest[-1] if self.rest else None
+
+
+def parse_key(keyexpr: Any) -> Key | None:
+    """The parts of a Phalanx key (also a recording's topic); None for anything else."""
+    parts = str(keyexpr).split("/")
+    if len(parts) < 2 or parts[0] != ROOT or not parts[1]:
+        return None
+    return Key(run=parts[1], kind=parts[2] if len(parts) > 2 else "", rest=tuple(parts[3:]))
+
+
 def model_for_key(keyexpr: str) -> type[Message] | None:
     """The message model of a data key (``phalanx/<run>/<kind>/...``), None for ctl/alive."""
-    parts = str(keyexpr).split("/")
-    if len(parts) < 3 or parts[0] != ROOT:
-        return None
-    return CHANNEL_KINDS.get(parts[2])
+    k = parse_key(keyexpr)
+    return CHANNEL_KINDS.get(k.kind) if k is not None else None
 
 
 def run_of_key(keyexpr: str) -> str | None:
-    parts = str(keyexpr).split("/")
-    return parts[1] if len(parts) >= 2 and parts[0] == ROOT else None
+    k = parse_key(keyexpr)
+    return k.run if k is not None else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -444,7 +471,7 @@ def json_schema(model: type[Message]) -> dict[str, Any]:
 class AttackSpec(Message):
     """An attack started at run time: the scenario's signal kinds on a set of agents."""
 
-    agents: list[int] = Field(min_length=1)
+    agents: list[int] = Field(min_length=1, max_length=4096, description="follower ids")
     signal: dict[str, Any] = Field(description="an attack signal as in the scenario, e.g. {kind: ramp, slope: [..]}")
     start_s: float | None = Field(None, ge=0, description="run time to start; null = now")
     duration_s: float | None = Field(None, gt=0, description="reverts by itself after this long")
@@ -458,19 +485,29 @@ class AdversaryCommand(Message):
     id: str | None = None
 
 
-class NetemCommand(Message):
-    """op: topology (name), resume, partition (groups), loss (edges, p, model...), heal, state."""
+Edges = Literal["all"] | list[Annotated[list[int], Field(min_length=2, max_length=2)]]
+"""'all' links or a list of [from, to] edges."""
 
-    op: Literal["topology", "resume", "partition", "loss", "heal", "state"]
-    name: str | None = None
-    groups: list[list[int]] | None = None
-    edges: Literal["all"] | list[list[int]] | None = None
-    p: float | None = Field(None, ge=0, le=1)
+
+class LinkLoss(Message):
+    """Drop (and delay) states on links: the fields of netem's ``loss`` command, also the body of
+    the dashboard's POST /api/network ``loss`` (one definition)."""
+
+    edges: Edges | None = Field(None, description="'all' or a list of [from, to] edges")
+    p: float | None = Field(None, ge=0, le=1, description="drop probability (bernoulli) or of the bad state (gilbert)")
     model: Literal["bernoulli", "gilbert"] = "bernoulli"
     p_good_bad: float | None = Field(None, ge=0, le=1)
     p_bad_good: float | None = Field(None, ge=0, le=1)
     delay_ms: float | None = Field(None, ge=0)
     jitter_ms: float | None = Field(None, ge=0)
+
+
+class NetemCommand(LinkLoss):
+    """op: topology (name), resume, partition (groups), loss (edges, p, model...), heal, state."""
+
+    op: Literal["topology", "resume", "partition", "loss", "heal", "state"]
+    name: str | None = None
+    groups: list[list[int]] | None = None
 
 
 class ReplayCommand(Message):

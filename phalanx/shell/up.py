@@ -28,7 +28,6 @@ import math
 import os
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -47,6 +46,7 @@ from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE, Conductor
 from phalanx.shell.context import SwarmContext
 from phalanx.shell.faults import Faults
 from phalanx.shell.node import Node, env_for_children
+from phalanx.shell.ports import free_port as _free_port
 from phalanx.shell.settings import (
     AdversarySettings,
     AgentSettings,
@@ -67,12 +67,6 @@ OVERRUN_EXIT_RATIO = 0.05  # an agent that missed more of its ticks than this: t
 
 def configure(p: argparse.ArgumentParser) -> None:
     add_arguments(p, UpSettings)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _has_module(name: str) -> bool:
