@@ -5,7 +5,8 @@ place and the run stays ``phalanx simulate``'s.
   (relative to max(1, |value|)) for resilient, standard and no-compensation on paper-case1,
   paper-case2 and a random 8-agent swarm;
 - a mixed swarm: ``phalanx up --external agent/3`` with the native agent started by hand from the
-  command line up prints (the program swapped), the other agents Python, lockstep and realtime;
+  command line up prints (the program swapped), the other agents Python, lockstep and realtime,
+  over TCP and under ``--secure`` (mutual TLS as agent-3: the binary's default feature ``tls``);
 - realtime at ``--rate auto`` with native agents and a CPU hog: exit 0, E(5, 10, 20) within 10 %
   of simulate at the rate picked (as tests/test_processes.py judges the Python agents);
 - SIGTERM exits 0 within 2 s, after its last word (``published/agent/<i>``); bad flags, bad
@@ -149,12 +150,27 @@ def _by_hand(cmd: str) -> list[str]:
     return [str(BINARY), *argv[i + 2 :]]
 
 
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory) -> Path:
+    """The swarm's certificates (`phalanx certs`) for the --secure runs."""
+    d = tmp_path_factory.mktemp("native-certs") / "certs"
+    p = _phalanx("certs", str(d), "--scenario", "paper-case1", "--days", "1", timeout=120)
+    assert p.returncode == 0, p.stderr
+    return d
+
+
 @needs_binary
 @pytest.mark.timeout(400)
+@pytest.mark.parametrize("secure", [False, True], ids=["tcp", "secure"])
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, mode):
+def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, request, mode, secure):
+    """The HIL recipe: `phalanx up --external agent/3` (with --secure: mutual TLS as agent-3),
+    and the native agent started by hand from the command line up prints."""
     duration = 1.0 if mode == "lockstep" else 10.0
-    rate = ["--rate", "30"] if mode == "realtime" else []
+    # realtime at the rate the swarm's probe (the hand-started agent in it) says this machine
+    # sustains now: a fixed rate overran on a day other work loaded both cores (load 6-13)
+    rate = ["--rate", "auto"] if mode == "realtime" else []
+    sec = ["--secure", str(request.getfixturevalue("certs"))] if secure else []
     out = tmp_path / "mixed.json"
     err = open(tmp_path / "up.err", "w+")
     up = subprocess.Popen(
@@ -171,6 +187,7 @@ def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, mode):
             str(duration),
             "--external",
             "agent/3",
+            *sec,
             "--design-file",
             str(tmp_path / "design.json"),
             "--no-dashboard",
@@ -178,7 +195,7 @@ def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, mode):
             "--json",
             str(out),
             "--run",
-            f"mix{mode[0]}{os.getpid()}",
+            f"mix{mode[0]}{int(secure)}{os.getpid()}",
         ],
         stdout=subprocess.DEVNULL,
         stderr=err,
@@ -205,6 +222,9 @@ def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, mode):
     finally:
         if up.poll() is None:
             up.kill()
+    if secure:  # a healthy swarm: nothing the native agent sent was denied by the others' policy
+        assert "access control: denied" not in open(tmp_path / "up.err").read()
+        assert "--secure" in cmd and "tls/" in cmd
     a = json.loads(out.read_text())
     if mode == "lockstep":
         b = _simulate("paper-case1", "resilient", duration, sample_s=0.01).to_json()
@@ -212,8 +232,10 @@ def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, mode):
         say(f"mixed lockstep: max relative deviation {max(dev.values()):.3g}")
         assert max(dev.values()) <= 1e-9, dev
     else:
-        st = a["realtime"]["processes"]["agent/3"]
-        assert st["miss_ratio"] <= 0.05 and st["ticks"] >= 0.9 * 30 * duration, st
+        health = a["realtime"]
+        st = health["processes"]["agent/3"]
+        say(f"mixed realtime at {health['rate_hz']:g} Hz (probe {health['auto']['probe_ticks_per_s']:.0f} ticks/s)")
+        assert st["miss_ratio"] <= 0.05 and st["ticks"] >= 0.9 * health["rate_hz"] * duration, st
         _converges_like_simulate(a, times=(5.0, 10.0))
 
 

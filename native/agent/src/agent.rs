@@ -781,7 +781,7 @@ mod tests {
     use crate::law::DesignFile;
 
     fn tiny_agent() -> Agent {
-        let f = write("agent-tiny.json", &tiny_design(0.01));
+        let (_dir, f) = write("agent-tiny.json", &tiny_design(0.01));
         let law = DesignFile::read(&f).unwrap().law(1, 0.01).unwrap();
         let sc = ScenarioInfo {
             name: "tiny".into(),

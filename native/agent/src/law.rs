@@ -349,17 +349,16 @@ pub mod tests {
         })
     }
 
-    pub fn write(tmp: &str, v: &Value) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("phalanx-agent-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join(tmp);
-        std::fs::write(&p, serde_json::to_vec(v).unwrap()).unwrap();
-        p
+    /// `v` as the file `name` in a scratch directory of its own (gone with the guard).
+    pub fn write(name: &str, v: &Value) -> (crate::scratch::Scratch, std::path::PathBuf) {
+        let dir = crate::scratch::Scratch::new(name.trim_end_matches(".json"));
+        let p = dir.file(name, serde_json::to_vec(v).unwrap());
+        (dir, p)
     }
 
     #[test]
     fn the_map_steps_as_checked_by_hand() {
-        let f = write("tiny.json", &tiny_design(0.01));
+        let (_dir, f) = write("tiny.json", &tiny_design(0.01));
         let d = DesignFile::read(&f).unwrap();
         let mut law = d.law(1, 0.01).unwrap();
         assert_eq!(
@@ -382,7 +381,7 @@ pub mod tests {
 
     #[test]
     fn the_law_at_a_dt_it_was_not_computed_for_is_refused() {
-        let f = write("tiny2.json", &tiny_design(0.01));
+        let (_dir, f) = write("tiny2.json", &tiny_design(0.01));
         let d = DesignFile::read(&f).unwrap();
         let e = d.law(1, 0.02).unwrap_err();
         assert!(
@@ -400,7 +399,7 @@ pub mod tests {
     fn bad_design_files_are_one_line() {
         let mut v = tiny_design(0.01);
         v["format"] = "x".into();
-        let e = DesignFile::read(&write("bad1.json", &v)).unwrap_err();
+        let e = DesignFile::read(&write("bad1.json", &v).1).unwrap_err();
         assert!(
             e.ends_with("not a Phalanx design file (expected format phalanx-design/1)"),
             "{e}"
@@ -408,14 +407,14 @@ pub mod tests {
         let mut v = tiny_design(0.01);
         v["tick_maps"] = serde_json::json!({});
         v["method"] = "paper".into();
-        let e = DesignFile::read(&write("bad2.json", &v)).unwrap_err();
+        let e = DesignFile::read(&write("bad2.json", &v).1).unwrap_err();
         assert!(
             e.contains("method 'paper' is nonlinear") && e.contains("stay Python"),
             "{e}"
         );
         let mut v = tiny_design(0.01);
         v["tick_maps"]["0.01"]["agents"]["1"]["A0"] = serde_json::json!([[1.0, 0.0]]);
-        let e = DesignFile::read(&write("bad3.json", &v))
+        let e = DesignFile::read(&write("bad3.json", &v).1)
             .unwrap()
             .law(1, 0.01)
             .unwrap_err();

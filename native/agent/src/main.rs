@@ -20,6 +20,8 @@ mod law;
 mod node;
 mod policy;
 mod scenario;
+#[cfg(test)]
+mod scratch;
 mod settings;
 mod wire;
 

@@ -685,14 +685,11 @@ mod tests {
 
     #[test]
     fn the_zenoh_config_file_is_below_the_flags() {
-        let dir = std::env::temp_dir().join(format!("phalanx-agent-zc-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let f = dir.join("z.json5");
-        std::fs::write(
-            &f,
+        let dir = crate::scratch::Scratch::new("zc");
+        let f = dir.file(
+            "z.json5",
             "{ mode: 'client', transport: { link: { tx: { lease: 3000 } } } }",
-        )
-        .unwrap();
+        );
         let c = zenoh_config(&settings(&["--zenoh-config", f.to_str().unwrap()])).unwrap();
         assert_eq!(
             get(&c, "mode"),

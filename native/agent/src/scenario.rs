@@ -158,15 +158,12 @@ mod tests {
 
     #[test]
     fn files_and_defaults() {
-        let dir = std::env::temp_dir().join(format!("phalanx-agent-sc-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let f = dir.join("s.json");
-        std::fs::write(
-            &f,
+        let dir = crate::scratch::Scratch::new("sc");
+        let f = dir.file(
+            "s.json",
             r#"{"name": "mine", "followers": [{"id": 4, "A": [[1]]}], "leaders": [{"id": 0}],
                 "timing": {"dt": 0.002}, "controller": {"method": "standard"}}"#,
-        )
-        .unwrap();
+        );
         let s = load(f.to_str().unwrap()).unwrap();
         assert_eq!(
             (s.name.as_str(), s.dt, s.sample_s, s.method.as_str()),

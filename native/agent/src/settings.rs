@@ -708,14 +708,11 @@ mod tests {
         );
         assert!(s.hold_innovation);
         // the config file is below the environment
-        let dir = std::env::temp_dir().join(format!("phalanx-agent-cfg-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let f = dir.join("c.yaml");
-        std::fs::write(
-            &f,
+        let dir = crate::scratch::Scratch::new("cfg");
+        let f = dir.file(
+            "c.yaml",
             "run: fromfile\nid: 5\ninput-wait: 0.5\nzenoh_connect: [tcp/a:1, tcp/b:2]\n",
-        )
-        .unwrap();
+        );
         let s = parse(
             &["sc", "--config", f.to_str().unwrap()],
             &[("PHALANX_RUN", "env")],
