@@ -75,6 +75,11 @@ struct Raw {
     timing: Timing,
     #[serde(default)]
     controller: Option<Controller>,
+    /// what the Python agent adds to its reading / runs on its innovation; not this one
+    #[serde(default)]
+    sensor_noise: Option<serde_yaml::Value>,
+    #[serde(default)]
+    detector: Option<serde_yaml::Value>,
 }
 
 /// Where presets are looked for: the checkout this binary was built from, and the checkout
@@ -124,6 +129,13 @@ pub fn load(reference: &str) -> Result<ScenarioInfo, String> {
     } else {
         serde_yaml::from_str(&text).map_err(|e| format!("scenario {reference}: {e}"))?
     };
+    let set = |v: &Option<serde_yaml::Value>| v.as_ref().is_some_and(|x| !x.is_null());
+    if set(&raw.sensor_noise) || set(&raw.detector) {
+        return Err(format!(
+            "scenario {reference}: phalanx-agent adds no sensor noise and runs no detector; this scenario's agents \
+             stay Python (python -m agents)"
+        ));
+    }
     if !(raw.timing.dt > 0.0 && raw.timing.sample_s > 0.0) {
         return Err(format!(
             "scenario {reference}: timing.dt and timing.sample_s must be > 0"
@@ -169,6 +181,14 @@ mod tests {
             (s.name.as_str(), s.dt, s.sample_s, s.method.as_str()),
             ("mine", 0.002, 0.01, "standard")
         );
+        let f = dir.file("noisy.yaml", "name: n\nsensor_noise: {std: 0.01}\n");
+        let e = load(f.to_str().unwrap()).unwrap_err();
+        assert!(e.ends_with("adds no sensor noise and runs no detector; this scenario's agents stay Python (python -m agents)"), "{e}");
+        let f = dir.file(
+            "quiet.yaml",
+            "name: q\nsensor_noise: null\ndetector: null\n",
+        );
+        assert!(load(f.to_str().unwrap()).is_ok());
         let e = load("no-such-preset").unwrap_err();
         assert!(
             e.starts_with("scenario no-such-preset: no such preset in"),
