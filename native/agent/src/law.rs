@@ -224,6 +224,11 @@ impl DesignFile {
         Ok(DesignFile { scenario, maps })
     }
 
+    /// The method its laws are of (`phalanx up` writes them all for the run's method).
+    pub fn method(&self) -> &str {
+        &self.maps[0].1
+    }
+
     /// The dts the file has a law for.
     pub fn dts(&self) -> Vec<f64> {
         self.maps.iter().map(|m| m.0).collect()

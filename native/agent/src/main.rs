@@ -205,7 +205,13 @@ fn run(s: &Settings) -> Result<(), Fail> {
             ids.join(", ")
         )));
     }
-    let method = s.method.clone().unwrap_or_else(|| sc.method.clone());
+    // the method: --method, else the design file's (its law is the run's; the scenario's own
+    // method is the Python agent's default, and `phalanx up` always says --method when it differs)
+    let design_method = match &s.design {
+        Some(path) => DesignFile::read(path).map_err(usage)?.method().to_owned(),
+        None => sc.method.clone(),
+    };
+    let method = s.method.clone().unwrap_or(design_method);
     let ctx = Ctx::new(sc, method, s.sample, s.duration);
     let ctx = match (s.mode, s.rate) {
         (Mode::Realtime, Rate::Hz(r)) => ctx.at_rate(Some(r), None),
