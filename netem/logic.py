@@ -122,6 +122,17 @@ class History:
             self.items.popleft()
 
 
+@dataclass(frozen=True)
+class _Window:
+    """Every edge's (cut, lost, delay) of one topology over ticks k0 .. k0 + W − 1 (rows: edges)."""
+
+    k0: int
+    edges: list[tuple[int, int, float]]
+    cut: np.ndarray
+    lost: np.ndarray
+    delay: np.ndarray
+
+
 class NetemLogic:
     """Which links are up and what gets through.
 
@@ -164,7 +175,8 @@ class NetemLogic:
         self.dropped: dict[str, int] = {}
         self.history: dict[int, History] = {}
         self._edges_cache: dict[str, list[tuple[int, int, float]]] = {}
-        self._effects: dict[Link, LinkEffect] = {}
+        self._windows: dict[str, _Window] = {}
+        self._edge_keys: dict[tuple[int, int], str] = {}
         self._cut = False
 
     @property
@@ -194,13 +206,8 @@ class NetemLogic:
     def active_edges(self, tick: int) -> tuple[str, list[tuple[int, int, float]]]:
         """The topology in force and its links that are not cut (a command's partition, or one of
         the scenario's in force at ``tick``)."""
-        name = self.topology_name(tick)
-        edges = self.graph_edges(name)
-        if self.groups is not None:
-            edges = [e for e in edges if self._same_group(e[0], e[1])]
-        kept = [e for e in edges if not self.effect(e[0], e[1], tick)[0]]
-        self._cut = len(kept) < len(edges)
-        return name, kept
+        name, edges, cut, _lost, _delay = self._decisions(tick)
+        return name, [e for e, c in zip(edges, cut, strict=True) if not c]
 
     def _same_group(self, j: int, i: int) -> bool:
         assert self.groups is not None
@@ -211,11 +218,33 @@ class NetemLogic:
     def effect(self, j: int, i: int, tick: int) -> tuple[bool, bool, int]:
         """(cut, lost, delay in ticks) of link j→i at ``tick``: the scenario's impairments, with a
         loss command's in place of its ``loss`` and ``delay`` on the links the command names."""
-        link = (j, i)
-        win = self._effects.get(link)
-        if win is None or not (win.k0 <= tick < win.k0 + len(win)):
-            win = self._effects[link] = self._effect(link, tick, tick + WINDOW)
-        return win.at(tick)
+        return self._effect((j, i), tick, tick + 1).at(tick)
+
+    def _decisions(self, tick: int) -> tuple[str, list[tuple[int, int, float]], list[bool], list[bool], list[int]]:
+        """(topology, its edges, and per edge: cut, lost, delay) at ``tick``, taken from a window of
+        every edge's effects over WINDOW ticks computed at once (the effects are a pure function of
+        the tick: the window is thrown away only when a command changes the rules)."""
+        name = self.topology_name(tick)
+        win = self._windows.get(name)
+        if win is None or not (win.k0 <= tick < win.k0 + win.cut.shape[1]):
+            win = self._windows[name] = self._window(name, tick, tick + WINDOW)
+        m = tick - win.k0
+        cut = win.cut[:, m].tolist()
+        self._cut = any(cut)
+        return name, win.edges, cut, win.lost[:, m].tolist(), win.delay[:, m].tolist()
+
+    def _window(self, name: str, k0: int, k1: int) -> _Window:
+        edges = self.graph_edges(name)
+        n = max(0, k1 - k0)
+        cut = np.zeros((len(edges), n), bool)
+        lost = np.zeros((len(edges), n), bool)
+        delay = np.zeros((len(edges), n), np.int64)
+        for r, (j, i, _w) in enumerate(edges):
+            eff = self._effect((j, i), k0, k1)
+            cut[r], lost[r], delay[r] = eff.cut, eff.lost, eff.delay
+            if self.groups is not None and not self._same_group(j, i):
+                cut[r] = True
+        return _Window(k0, edges, cut, lost, delay)
 
     def _effect(self, link: Link, k0: int, k1: int) -> LinkEffect:
         lm = self.links.get(link, self.command_link)
@@ -255,15 +284,18 @@ class NetemLogic:
         now − delay·dt (a dead or silent source; in lockstep just under one tick, so only the state
         of the tick itself goes through).
         """
-        name, edges = self.active_edges(tick)
+        name, edges, cut, lost, delay = self._decisions(tick)
         out: dict[int, list[dict[str, Any]]] = {i: [] for i in self.followers}
-        for j, i, w in edges:
-            ek = f"{j}->{i}"
-            _, lost, delay = self.effect(j, i, tick)
+        active = []
+        for (j, i, w), c, x, d in zip(edges, cut, lost, delay, strict=True):
+            if c:
+                continue
+            active.append((j, i, w))
+            ek = self._edge_keys.get((j, i)) or self._edge_keys.setdefault((j, i), f"{j}->{i}")
             h = self.history.get(j)
             got = None
-            if h is not None and not lost:
-                target = now - delay * self.dt
+            if h is not None and not x:
+                target = now - d * self.dt
                 got = h.at_or_before(target)
                 if got is not None and max_age is not None and target - got[0] > max_age + EPS_T:
                     got = None
@@ -272,7 +304,7 @@ class NetemLogic:
                 continue
             self.delivered[ek] = self.delivered.get(ek, 0) + 1
             out[i].append({"src": j, "weight": w, "state": got[1], "leader": j in self.leaders})
-        return name, edges, out
+        return name, active, out
 
     def prune(self, now: float, horizon: float) -> None:
         for h in self.history.values():
@@ -284,7 +316,7 @@ class NetemLogic:
             data = self._apply(cmd)
         except NetemError as err:
             return CommandReply(ok=False, error=str(err))
-        self._effects.clear()
+        self._windows.clear()
         return CommandReply(ok=True, data=data)
 
     def state(self) -> dict[str, Any]:
