@@ -100,6 +100,12 @@ def rawchain_binary() -> Path | None:
     return native_binary("phalanx-rawchain")
 
 
+# what every Phalanx process sets beyond Zenoh's defaults that changes its traffic (phalanx/shell/node.py
+# ZENOH_DEFAULTS; the raw chain already runs multicast off and declares not awaited): a 1 s lease, so a
+# keep-alive on every link 4 times a second instead of every 2.5 s
+PHALANX_ZENOH: dict[str, object] = {"transport/link/tx/lease": 1000}
+
+
 def native_agent_built() -> bool:
     return native_binary("phalanx-agent") is not None
 
@@ -116,12 +122,14 @@ def raw_chain(
     pace: float = 0.0,
     impl: str = "python",
     cores_by_role: dict[str, list[float]] | None = None,
+    zenoh_set: dict[str, object] | None = None,
 ) -> tuple[float, float]:
     """Run the raw chain: (its ticks/s, the CPU of all its processes in cores over the measured
     ticks). ``pace`` > 0 paces the leader at that many ticks/s. ``impl`` is ``"python"``
     (bench/raw_chain.py, receiving by ``path``) or ``"rust"`` (native/rawchain's binary, one
     receive path; :func:`rawchain_binary`, FileNotFoundError if it is not built). With
-    ``cores_by_role``, each process's own cores over the same ticks go in it, by role."""
+    ``cores_by_role``, each process's own cores over the same ticks go in it, by role;
+    ``zenoh_set`` adds Zenoh config keys for every process of the chain (as ``RAW_ZENOH_SET``)."""
     from procs import free_port
 
     if impl == "rust":
@@ -145,7 +153,9 @@ def raw_chain(
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("open/return_conditions/declares", "false")
     cfg.insert_json5("listen/endpoints", json.dumps([ep]))
-    for key, value in json.loads(os.environ.get("RAW_ZENOH_SET", "{}")).items():  # as raw_chain.py
+    zset = {**json.loads(os.environ.get("RAW_ZENOH_SET", "{}")), **(zenoh_set or {})}
+    env = {**os.environ, "RAW_ZENOH_SET": json.dumps(zset)}
+    for key, value in zset.items():  # as raw_chain.py
         cfg.insert_json5(key, json.dumps(value))
     arrivals: list[tuple[int, float]] = []
     procs = []
@@ -162,9 +172,9 @@ def raw_chain(
         roles = ["agent"] * n_agents + ["leader", "netem", "adversary"]
         try:
             for i in range(1, n_agents + 1):
-                procs.append(subprocess.Popen(base + ["agent", "--id", str(i), *common]))
+                procs.append(subprocess.Popen(base + ["agent", "--id", str(i), *common], env=env))
             for role in ("leader", "netem", "adversary"):
-                procs.append(subprocess.Popen(base + [role, *common]))
+                procs.append(subprocess.Popen(base + [role, *common], env=env))
             end = time.monotonic() + 300
             while time.monotonic() < end and (not arrivals or arrivals[-1][0] < ticks - 1):
                 if any(p.poll() not in (None, 0) for p in procs):
@@ -508,10 +518,13 @@ def main() -> int:
         sustained = {kind: 0.0 for kind, _ in kinds}
         probe = {kind: float("nan") for kind, _ in kinds}
         hog = _hog() if a.hog else None
+        # Python and native rows interleaved: a machine whose load changes under the bench (a shared
+        # one) loads both alike
+        seq = {kind: ["auto", *rs] for kind, rs in kinds}
+        order = [(k, seq[k][i]) for i in range(max(len(v) for v in seq.values())) for k in seq if i < len(seq[k])]
         try:
-            rows = [
-                (kind, r, realtime_row(tmp, r, native=kind == "native")) for kind, rs in kinds for r in ["auto", *rs]
-            ]
+            done = {kr: realtime_row(tmp, kr[1], native=kr[0] == "native") for kr in order}
+            rows = [(kind, r, done[(kind, r)]) for kind, rs in kinds for r in ["auto", *rs]]
         finally:
             if hog is not None:
                 hog.kill()
@@ -548,12 +561,36 @@ def main() -> int:
             ratio = sustained["native"] / sustained["python"] if sustained["python"] else float("inf")
             print(f"\nsustained rate, native agents / Python agents = {ratio:.2f} (target >= 2)", flush=True)
     if "cost" not in skip:
+        # the CPU comparison at 100 Hz: each native row beside a Rust raw chain measured right after
+        # it (Zenoh's defaults, and Phalanx's own Zenoh settings: the floor of a Phalanx process), twice
+        by_role: dict[str, dict[str, list[float]]] = {"direct": {}, "fifo": {}, "rust": {}, "rust-phalanx": {}}
+        rates: dict[str, list[float]] = {k: [] for k in by_role}
+        natives: list[dict] = []
+        for _ in range(2):
+            if native:
+                natives.append(realtime_row(tmp, 100.0, seconds=10.0, native=True))
+            if rust:
+                for key, zset in (("rust", None), ("rust-phalanx", PHALANX_ZENOH)):
+                    rr, _ = raw_chain(6, 1200, pace=100.0, impl="rust", cores_by_role=by_role[key], zenoh_set=zset)
+                    rates[key].append(rr)
         row = realtime_row(tmp, 100.0, seconds=10.0)
-        row_native = realtime_row(tmp, 100.0, seconds=10.0, native=True) if native else None
+        row_native = natives[0] if natives else None
+        if len(natives) > 1:  # the two native rows' medians, averaged
+            row_native = {
+                **natives[0],
+                "cpu": float(np.mean([n["cpu"] for n in natives])),
+                "agent_cpu_ms": float(np.mean([n["agent_cpu_ms"] for n in natives])),
+                "per_process_ms": {
+                    k: float(np.mean([n["per_process_ms"].get(k, np.nan) for n in natives]))
+                    for k in natives[0]["per_process_ms"]
+                },
+            }
         lock = up_json(tmp, "--duration", "1")
-        by_role: dict[str, dict[str, list[float]]] = {"direct": {}, "fifo": {}, "rust": {}}
-        paced = {path: raw_chain(6, 1200, path, pace=100.0, cores_by_role=by_role[path]) for path in ("direct", "fifo")}
-        paced_rust = raw_chain(6, 1200, pace=100.0, impl="rust", cores_by_role=by_role["rust"]) if rust else None
+        paced = {}
+        for path in ("direct", "fifo"):
+            paced[path] = raw_chain(6, 1200, path, pace=100.0, cores_by_role=by_role[path])
+            rates[path].append(paced[path][0])
+        paced_rust = (float(np.mean(rates["rust"])), float("nan")) if rust else None
         print(f"\n## Cost, load {os.getloadavg()[0]:.1f}")
         print(
             f"swarm CPU at 100 Hz (every process incl. up, /proc): {100 * row['cpu']:.0f} % of one core (target <= 50 %)"
@@ -566,19 +603,20 @@ def main() -> int:
                 f"{100 * cores:.0f} % of one core"
             )
         if paced_rust is not None:
-            r, cores = paced_rust
-            print(
-                f"  floor: the Rust raw chain (native/rawchain) paced at 100 ticks/s ({r:.0f} reached): "
-                f"{100 * cores:.0f} % of one core"
-            )
+            for key, label in (("rust", "Zenoh's defaults"), ("rust-phalanx", "Phalanx's Zenoh settings")):
+                cores = sum(float(np.mean(v)) * (6 if role == "agent" else 1) for role, v in by_role[key].items())
+                print(
+                    f"  floor: the Rust raw chain (native/rawchain, {label}) paced at 100 ticks/s "
+                    f"({float(np.mean(rates[key])):.0f} reached): {100 * cores:.0f} % of one core"
+                )
         else:
             print(f"  floor: the Rust raw chain paced at 100 ticks/s: {NOT_BUILT}")
         # CPU per tick of each role: Phalanx with Python agents, with native agents, and the same role
         # in the raw chains (no control code) paced at the same 100 ticks/s: what bounds the rate
         raw_ms = {
-            path: {role: 1e3 * float(np.mean(v)) / rr for role, v in by_role[path].items()}
-            for path, rr in [("direct", paced["direct"][0]), ("fifo", paced["fifo"][0])]
-            + ([("rust", paced_rust[0])] if paced_rust is not None else [])
+            path: {role: 1e3 * float(np.mean(v)) / float(np.mean(rates[path])) for role, v in by_role[path].items()}
+            for path in by_role
+            if rates[path]
         }
 
         def role_ms(r: dict | None, role: str) -> str:
@@ -589,27 +627,33 @@ def main() -> int:
 
         print(
             "\n| process (median per role), CPU ms per tick at 100 Hz | Phalanx, Python agents | Phalanx, native agents "
-            "| raw chain, Python (direct) | raw chain, Rust |\n|---|---|---|---|---|"
+            "| raw chain, Python (direct) | raw chain, Rust | raw chain, Rust, Phalanx's Zenoh settings |"
+            "\n|---|---|---|---|---|---|"
         )
+
+        def raw_cell(path: str, role: str) -> str:
+            if path.startswith("rust") and not rust:
+                return NOT_BUILT
+            v = raw_ms.get(path, {}).get(role)
+            return "-" if v is None else f"{v:.3f}"
+
         for role in ("agent", "leader", "netem", "adversary", "up"):
-            raw_py = raw_ms["direct"].get(role)
-            raw_rs = raw_ms.get("rust", {}).get(role)
             print(
-                f"| {role} | {role_ms(row, role)} | {role_ms(row_native, role)} "
-                f"| {'-' if raw_py is None else f'{raw_py:.3f}'} "
-                f"| {NOT_BUILT if not rust else '-' if raw_rs is None else f'{raw_rs:.3f}'} |"
+                f"| {role} | {role_ms(row, role)} | {role_ms(row_native, role)} | {raw_cell('direct', role)} "
+                f"| {raw_cell('rust', role)} | {raw_cell('rust-phalanx', role)} |"
             )
         if row_native is not None:
             nat = row_native["agent_cpu_ms"]
             print(
                 f"\nagent CPU per tick at 100 Hz: Python {row['agent_cpu_ms']:.3f} ms, native {nat:.3f} ms "
                 f"(Python / native = {row['agent_cpu_ms'] / nat:.2f})"
-                + (
-                    f"; native / the Rust raw agent ({raw_ms['rust']['agent']:.3f} ms) = "
-                    f"{nat / raw_ms['rust']['agent']:.2f} (target <= 1.5)"
-                    if "agent" in raw_ms.get("rust", {})
-                    else ""
-                ),
+                + "".join(
+                    f"; native / the Rust raw agent{label} ({raw_ms[key]['agent']:.3f} ms) = "
+                    f"{nat / raw_ms[key]['agent']:.2f}"
+                    for key, label in (("rust", ""), ("rust-phalanx", " under Phalanx's Zenoh settings"))
+                    if "agent" in raw_ms.get(key, {})
+                )
+                + " (target <= 1.5)",
                 flush=True,
             )
         print(
