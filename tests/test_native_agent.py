@@ -134,8 +134,10 @@ def test_lockstep_with_native_agents_equals_simulate(tmp_path, scenario_files, s
     dev = deviations(a, b)
     worst = max(dev, key=dev.get)  # type: ignore[arg-type]
     say(f"{scenario} {method}: max relative deviation {dev[worst]:.3g} ({worst}) over {len(a['times'])} samples")
-    assert all(np.isfinite(v) for v in dev.values()), "a sample is missing"
-    assert dev[worst] <= 1e-9, dev
+    # (a lockstep run equals simulate unless a timeout fired: its per-process status says which)
+    status = "\n".join(ln for ln in r.stderr.splitlines() if ln.startswith("  ") and "tick" in ln)
+    assert all(np.isfinite(v) for v in dev.values()), f"a sample is missing\n{status}"
+    assert dev[worst] <= 1e-9, f"{dev}\n{status}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -230,7 +232,10 @@ def test_a_native_agent_started_by_hand_in_a_python_swarm(tmp_path, request, mod
         b = _simulate("paper-case1", "resilient", duration, sample_s=0.01).to_json()
         dev = deviations(a, b)
         say(f"mixed lockstep: max relative deviation {max(dev.values()):.3g}")
-        assert max(dev.values()) <= 1e-9, dev
+        status = "\n".join(
+            ln for ln in open(tmp_path / "up.err").read().splitlines() if ln.startswith("  ") and "tick" in ln
+        )
+        assert max(dev.values()) <= 1e-9, f"{dev}\n{status}\nagent 3: {agent.stderr[-1500:]}"
     else:
         health = a["realtime"]
         st = health["processes"]["agent/3"]
