@@ -46,6 +46,7 @@ exists once.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -54,7 +55,7 @@ import scipy.linalg as sla
 
 from phalanx.core.components import ComponentError
 from phalanx.core.gains import Design
-from phalanx.core.method import AgentSystem, Batch, LocalModel, agent_systems, check_model, get_method
+from phalanx.core.method import AgentSystem, Batch, LocalModel, checked_models, get_method
 
 INTEGRATORS: tuple[str, ...] = ("exact", "rk4")
 
@@ -81,7 +82,7 @@ class Layout:
         return int(sum(s for _, s in self.blocks))
 
 
-def _pad(models: list[LocalModel], systems: list[AgentSystem]) -> Layout:
+def _pad(models: Sequence[LocalModel], systems: Sequence[AgentSystem]) -> Layout:
     """The batch layout: every agent's blocks, in the first agent's order, at their largest size."""
     names = [b for b, _ in models[0].blocks]
     sizes = dict(models[0].blocks)
@@ -142,11 +143,8 @@ class Swarm:
         unknown = [i for i in ids if i not in known]
         if unknown:
             raise ValueError(f"no follower with id {unknown[0]} in scenario '{sc.name}'")
-        systems = agent_systems(design, method, ids)
-        models = [comp.local_model(s) for s in systems]
-        for mdl, sys in zip(models, systems, strict=True):
-            check_model(mdl, sys)
-        self.systems = tuple(systems)
+        systems, models = checked_models(design, method, ids)
+        self.systems = systems
         self.A0, self.C0 = systems[0].A0, systems[0].C0
         self.dt = float(dt if dt is not None else sc.timing.dt)
         lay = _pad(models, systems)

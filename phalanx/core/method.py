@@ -407,6 +407,26 @@ def agent_systems(design: Design, method: str, ids: Sequence[int] | None = None)
     return systems_of(design.scenario, design.agents, design.K0, method, design.method_gains.get(method), ids)
 
 
+def checked_models(
+    design: Design, method: str, ids: Sequence[int] | None = None
+) -> tuple[tuple[AgentSystem, ...], tuple[LocalModel, ...]]:
+    """The followers' systems under ``method`` and their local models, checked
+    (:func:`check_model`). A pure function of the (frozen) design, so it is built once per design
+    and method: a sweep's runs of one design, or an agent's every rate, share it."""
+    key = (method, None if ids is None else tuple(ids))
+    memo: dict[Any, tuple[tuple[AgentSystem, ...], tuple[LocalModel, ...]]]
+    memo = design.__dict__.setdefault("_checked_models", {})
+    hit = memo.get(key)
+    if hit is None:
+        comp = get_method(method)
+        systems = tuple(agent_systems(design, method, ids))
+        models = tuple(comp.local_model(s) for s in systems)
+        for mdl, sys in zip(models, systems, strict=True):
+            check_model(mdl, sys)
+        hit = memo[key] = (systems, models)
+    return hit
+
+
 def design_method(
     sc: Scenario, agents: Sequence[AgentDesign], K0: np.ndarray, method: str
 ) -> dict[int, dict[str, np.ndarray]]:

@@ -39,7 +39,7 @@ import scipy.linalg as sla
 from phalanx.core.certificate import PaperSampled, SampledData, SampledMethod, SwitchedCheck, TopologyRadius
 from phalanx.core.gains import AgentDesign, Design
 from phalanx.core.graphs import Graph
-from phalanx.core.method import AgentSystem, LocalModel, agent_systems, check_model, get_method
+from phalanx.core.method import AgentSystem, LocalModel, Method, agent_systems, check_model, get_method
 from phalanx.core.schedule import TickSchedule
 
 # dense monodromy of the leader estimator up to this many states (N·r); above, per-mode only
@@ -91,15 +91,21 @@ def error_loops(systems: Sequence[AgentSystem], method: str, *, which: str = "li
     linearised at the LMI's gain, f^a = ρ̄). :class:`NotCertified` when the method has none.
     """
     comp = get_method(method)
+    if which == "response" and type(comp).response_model is Method.response_model:
+        which = "linear"  # (the same loop: built once)
     groups: dict[int, list[tuple[int, tuple[np.ndarray, ...]]]] = {}
     for sys in systems:
-        model = comp.linear_part(sys) if which == "linear" else comp.response_model(sys)
-        if model is None:
-            raise NotCertified(
-                f"method '{comp.name or method}' is nonlinear: not certified (it declares no linear part)"
-            )
-        check_model(model, sys)
-        parts = own_loop(model)
+        # a system's loops are a pure function of it: built once, however many checks read them
+        memo = sys.__dict__.setdefault("_own_loops", {})
+        parts = memo.get((method, which))
+        if parts is None:
+            model = comp.linear_part(sys) if which == "linear" else comp.response_model(sys)
+            if model is None:
+                raise NotCertified(
+                    f"method '{comp.name or method}' is nonlinear: not certified (it declares no linear part)"
+                )
+            check_model(model, sys)
+            parts = memo[(method, which)] = own_loop(model)
         groups.setdefault(parts[0].shape[0], []).append((sys.id, parts))
     out = []
     for members in groups.values():
