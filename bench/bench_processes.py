@@ -14,8 +14,9 @@
 3. cost: the swarm's CPU at 100 Hz (every process, /proc), start-up to the first tick; CPU per tick
    of each process at 100 Hz with Python agents and with native agents, beside the same role in
    the Python and the Rust raw chains (paced at 100 ticks/s): what bounds the rate, against its floor.
-4. scale: lockstep ticks/s for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario), beside
-   the Python (``direct`` path) and the Rust raw chains at the same sizes.
+4. scale: lockstep ticks/s of `phalanx up` for 6, 12, 24, 48 agents (phalanx.core.generate.random_scenario)
+   in each Zenoh layout (--layout mesh and star), with Python and native agents, beside the Python
+   (``direct`` path) and the Rust raw chains at the same sizes.
 5. profile (--profile): py-spy of every process of a 100 Hz run, the top functions (GIL held).
 
     python bench/bench_processes.py [--quick] [--skip floor,realtime,cost,scale] [--profile] [--native-rates HZ,..]
@@ -74,6 +75,47 @@ def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path) -> float:
     finally:
         sub.undeclare()
         h.close()
+
+
+def up_lockstep_rate(scenario: str, ticks: int, layout: str, native: bool, tmp: Path, limit_s: float = 240) -> float:
+    """Lockstep ticks/s of `phalanx up SCENARIO --layout LAYOUT` (the product, as a user starts it),
+    from the arrival times of netem's topology messages at a client of up's endpoint; a run still
+    going after ``limit_s`` is stopped and measured on what it did."""
+    run = f"s{os.getpid()}{time.monotonic_ns() % 100000}"
+    argv = [sys.executable, "-m", "phalanx", "up", scenario, "--mode", "lockstep", "--duration", f"{ticks * 0.001:g}"]
+    argv += ["--layout", layout, "--no-dashboard", "--quiet", "--run", run, *(["--native", "agents"] if native else [])]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    arrivals: list[tuple[int, float]] = []
+    session = None
+    try:
+        ep = ""
+        for line in proc.stdout:  # type: ignore[union-attr]
+            if line.startswith("zenoh: "):
+                ep = line.split()[1]
+                break
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"client"')
+        cfg.insert_json5("connect/endpoints", json.dumps([ep]))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(cfg)
+        sub = session.declare_subscriber(
+            wire.topology_key(run), lambda s: arrivals.append((_tick(s.payload.to_bytes()), time.perf_counter()))
+        )
+        try:
+            proc.wait(timeout=limit_s)
+        except subprocess.TimeoutExpired:
+            pass
+        sub.undeclare()
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        if session is not None:
+            session.close()
+    return _rate_from(arrivals, skip=min(200, ticks // 5))
 
 
 def _tick(b: bytes) -> int:
@@ -663,18 +705,24 @@ def main() -> int:
         from phalanx.core.generate import random_scenario
 
         print("\n## Lockstep scale (random heterogeneous swarms, phalanx.core.generate)")
-        print("ticks/s of Phalanx, of the Python raw chain (new path) and of the Rust raw chain at the same sizes;")
-        print("agent-ticks/s = agents x Phalanx's ticks/s")
-        print(f"{'agents':>7} {'processes':>10} {'ticks/s':>10} {'raw py':>10} {'raw rust':>10} {'agent-ticks/s':>14}")
+        print("ticks/s of `phalanx up --mode lockstep` in each Zenoh layout (mesh: peers; star: up a router, the")
+        print("children its clients; --layout auto picks the star above STAR_ABOVE processes), with Python and native")
+        print("agents, beside the Python (direct path) and the Rust raw chains (a peer mesh) at the same sizes;")
+        print("agent-ticks/s = agents x ticks/s")
+        cols = [("mesh", False), ("star", False)] + ([("mesh", True), ("star", True)] if native_agent_built() else [])
+        head = " ".join(f"{lay + (' native' if nat else ''):>12}" for lay, nat in cols)
+        print(f"{'agents':>7} {'processes':>10} {head} {'raw py':>8} {'raw rust':>9}   agent-ticks/s: {head}")
         for n in [int(x) for x in a.sizes.split(",") if x]:
             sc = random_scenario(n, seed=1)
             f = tmp / f"swarm{n}.json"
             f.write_text(json.dumps(sc.model_dump(mode="json")))
             t = max(600, ticks // max(1, n // 6))
-            rate = lockstep_rate(str(f), n, t, tmp)
+            rates = [up_lockstep_rate(str(f), t, lay, nat, tmp) for lay, nat in cols]
             raw_py = raw_rate(n, t, "direct")
-            raw_rust = f"{raw_rate(n, t, impl='rust'):>10.0f}" if rust else f"{'not built':>10}"
-            print(f"{n:>7} {n + 3:>10} {rate:>10.0f} {raw_py:>10.0f} {raw_rust} {n * rate:>14.0f}", flush=True)
+            raw_rust = f"{raw_rate(n, t, impl='rust'):>9.0f}" if rust else f"{'not built':>9}"
+            cells = " ".join(f"{r:>12.0f}" for r in rates)
+            per_agent = " ".join(f"{n * r:>12.0f}" for r in rates)
+            print(f"{n:>7} {n + 3:>10} {cells} {raw_py:>8.0f} {raw_rust}                  {per_agent}", flush=True)
         if not rust:
             print(f"raw rust: {NOT_BUILT}")
     if a.profile:

@@ -638,6 +638,33 @@ def test_unknown_agent_id_is_one_line_exit_2():
     ]
 
 
+@pytest.mark.timeout(400)
+def test_a_large_swarm_runs_as_a_router_star_and_still_equals_simulate(tmp_path):
+    """--layout auto: 20 agents (25 processes) run as a star, up a Zenoh router and every child its
+    client (a peer mesh's keep-alives grow as the square of the processes); the numbers are the
+    simulator's all the same."""
+    from phalanx.core.design import design
+    from phalanx.core.generate import random_scenario
+    from phalanx.core.simulate import simulate
+
+    sc = random_scenario(20, seed=3)
+    f = tmp_path / "swarm20.json"
+    f.write_text(json.dumps(sc.model_dump(mode="json")))
+    out = tmp_path / "a.json"
+    r = _phalanx(
+        "up", str(f), "--mode", "lockstep", "--duration", "0.3", "--json", str(out), "--no-dashboard", "--quiet",
+        "--run", "star" + str(os.getpid()), timeout=380,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "a router star" in r.stderr, r.stderr[-2000:]
+    a = json.loads(out.read_text())
+    b = simulate(design(sc), duration_s=0.3, sample_s=0.01).to_json()
+    assert a["times"] == b["times"]
+    diffs = [np.max(np.abs(_arr(a["tracking_error"][i]) - _arr(b["tracking_error"][i]))) for i in b["tracking_error"]]
+    assert len(diffs) == 20 and np.all(np.isfinite(diffs)), "a sample is missing"
+    assert max(diffs) < 1e-9 * max(1.0, float(np.max(np.abs(_arr(b["E"]))))), diffs
+
+
 @pytest.mark.timeout(120)
 def test_up_bad_input_is_one_line_exit_2():
     r = _phalanx("up", "no-such-preset", "--no-dashboard", timeout=110)
@@ -646,6 +673,8 @@ def test_up_bad_input_is_one_line_exit_2():
     )
     r = _phalanx("up", "paper-case1", "--rate", "-5", "--no-dashboard", timeout=110)
     assert r.returncode == 2 and "--rate must be a positive number" in r.stderr
+    r = _phalanx("up", "paper-case1", "--layout", "star", "--connect", "tcp/127.0.0.1:9", "--no-dashboard", timeout=110)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--layout star: only for the embedded swarm" in r.stderr
     r = _phalanx("leader", "paper-case1", "--id", "3", timeout=110)
     assert r.returncode == 2 and "leader 3: not a leader" in r.stderr
 

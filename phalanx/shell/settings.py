@@ -459,6 +459,13 @@ class AdversarySettings(NodeSettings):
     """The FDI adversary (``python -m adversary``)."""
 
 
+# ``phalanx up --layout auto``: a Zenoh router star above this many processes, a peer mesh at or below
+# it. Measured on 2 cores (bench/bench_processes.py, scale): the mesh's per-link keep-alives grow as
+# processes^2 and at 48 agents starve the processes past their lease; the star costs one more hop
+# per message, and at 6 agents it ran as fast as the mesh (245 vs 224 ticks/s, one run).
+STAR_ABOVE = 16
+
+
 class UpSettings(NodeSettings):
     """``phalanx up``: the whole swarm, supervised. Its NodeSettings are handed to every child."""
 
@@ -506,6 +513,13 @@ class UpSettings(NodeSettings):
         "continue",
         "realtime: what a process's overrun alarm does to the run: continue (the run ends invalid, exit 3) or "
         "stop it at once (exit 3; no invalid data recorded past the first overrun)",
+    )
+
+    layout: Literal["auto", "mesh", "star"] = setting(
+        "auto",
+        "the embedded Zenoh topology: mesh (every process a peer of every other: one hop, but each link's "
+        f"keep-alives cost O(processes^2)), star (up is a Zenoh router, every child its client) or auto "
+        f"(star above {STAR_ABOVE} processes, else mesh); only without --connect/--listen",
     )
 
     @field_validator("native")

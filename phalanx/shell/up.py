@@ -5,8 +5,11 @@ Designs the scenario once and hands the design to the agents (``--design FILE``)
 (and the dashboard and recorder when asked/available) as separate executables, each from its
 settings model (:mod:`phalanx.shell.settings`). The default Zenoh topology is embedded: this
 process is the seed peer on ``tcp/127.0.0.1:<free port>``, every child connects to it and listens
-on ``tcp/127.0.0.1:0`` (gossip builds the mesh; multicast is off). ``--connect``/``--listen``
-point everything at other endpoints instead.
+on ``tcp/127.0.0.1:0`` (gossip builds the mesh; multicast is off). Above
+:data:`~phalanx.shell.settings.STAR_ABOVE` processes (``--layout auto``; or ``--layout star``) this
+process is a Zenoh router instead and every child its client: a mesh's links and their keep-alives
+grow as the square of the processes. ``--connect``/``--listen`` point everything at other
+endpoints instead.
 
 It prints what runs where and a one-line progress status, stops everything on Ctrl-C/SIGTERM or
 at ``--duration``, and exits non-zero when a process failed. In realtime it broadcasts the shared
@@ -48,6 +51,7 @@ from phalanx.shell.faults import Faults
 from phalanx.shell.node import Node, env_for_children
 from phalanx.shell.ports import free_port as _free_port
 from phalanx.shell.settings import (
+    STAR_ABOVE,
     AdversarySettings,
     AgentSettings,
     DashboardSettings,
@@ -236,6 +240,25 @@ class Plan:
     tick_maps: dict[float, dict[str, Any]] = field(default_factory=dict)  # dt -> tickmap.tick_maps
 
 
+def _star(s: UpSettings, processes: int) -> bool:
+    """``--layout``: whether the embedded swarm is a star (this process a Zenoh router, every child its
+    client) rather than a peer mesh. ``auto`` is a star above :data:`STAR_ABOVE` processes; a star
+    needs the embedded topology (no --connect/--listen) and plain TCP: under ``--secure`` every peer
+    enforces access control on its own links by the certificate of the process at the other end,
+    which a router in between would hide."""
+    embedded = not s.listen and not s.connect and s.zenoh_mode == "peer"
+    if s.layout == "star":
+        if not embedded:
+            raise PhalanxError("--layout star: only for the embedded swarm (no --connect, --listen or --zenoh-mode)")
+        if s.secure is not None:
+            raise PhalanxError(
+                "--layout star: not with --secure (access control is per link, by the certificate at its other end; "
+                "a router would hide it): use --layout mesh"
+            )
+        return True
+    return s.layout == "auto" and embedded and s.secure is None and processes > STAR_ABOVE
+
+
 def plan(s: UpSettings, workdir: Path) -> Plan:
     """Every child's argv, from its settings model (the values up was given that the role has)."""
     ctx = SwarmContext.of(s)
@@ -261,15 +284,16 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
         refused = http_refusal(s.host, https=s.https, insecure_http=s.insecure_http)
         if refused:
             raise PhalanxError(refused)
+    star = _star(s, 1 + len(sc.follower_ids) + len(sc.leader_ids) + 2 + bool(want_dash) + bool(s.record) + s.foxglove)
     if not s.listen and not s.connect:
         seed_ep = f"{proto}/127.0.0.1:{_free_port()}"
-        own = s.model_copy(update={"zenoh_listen": seed_ep})
+        own = s.model_copy(update={"zenoh_listen": seed_ep, **({"zenoh_mode": "router"} if star else {})})
     zenoh_flags: dict[str, Any] = {
         "zenoh_connect": ",".join([e for e in [seed_ep, *s.connect] if e]),
         "zenoh_listen": ",".join(s.listen)
         if s.listen
-        else (f"{proto}/127.0.0.1:0" if s.zenoh_mode != "client" else ""),
-        "zenoh_mode": s.zenoh_mode,
+        else (f"{proto}/127.0.0.1:0" if s.zenoh_mode != "client" and not star else ""),
+        "zenoh_mode": "client" if star else s.zenoh_mode,
         **({"secure": s.secure} if s.secure is not None else {}),
     }
     if s.rate == "auto" and s.mode != "realtime":
@@ -458,7 +482,8 @@ def _run(p: Plan) -> int:
                 else f", dt = {dt:g} s"
             )
             + (f", duration {s.duration:g} s" if s.duration else "")
-            + f"; Zenoh seed {where}",
+            + f"; Zenoh seed {where}"
+            + (" (a router star: every process its client)" if p.own.zenoh_mode == "router" else ""),
             file=sys.stderr,
         )
         sup = Supervisor(node, p, essential, collector)
