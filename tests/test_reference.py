@@ -1,13 +1,19 @@
 """The built-in methods compute today what they computed at b6bfdc5, before they became
 components: E(t), the estimator error, the attack estimates of every preset and method over 10 s,
-and the design certificate, to 1e-9 relative (tests/data/reference-b6bfdc5.json.gz, written by
-tools/make_reference.py from that commit)."""
+and the design certificate, to 1e-9 relative: b6bfdc5's numbers computed here by
+tools/make_reference.py on that commit's package (tests/data/reference-b6bfdc5.json.gz, the same
+tool's output on the machine that wrote it, only without the history: see STORED_REL)."""
 
 from __future__ import annotations
 
 import gzip
 import json
 import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +34,46 @@ from phalanx.core.simulate import simulate
 # to sqrt(eps) relative to its neighbourhood; measured 1.9e-9 relative).
 LOOSER = {"worst_hz": 1e-6, "rate_per_s": 1e-8, "decay_rate": 1e-8}
 
-REF = json.loads(gzip.decompress((Path(__file__).parent / "data" / "reference-b6bfdc5.json.gz").read_bytes()))
 REL = 1e-9
+ROOT = Path(__file__).resolve().parent.parent
+BASE = "b6bfdc5"
+STORED = Path(__file__).parent / "data" / f"reference-{BASE}.json.gz"
+# The stored values are those of b6bfdc5 on the machine that wrote them. On another CPU b6bfdc5
+# itself computes the resilient method's E(t) up to 1.5e-7 relative away from them (measured on an
+# AMD EPYC against the file: the internal-model design's solves round differently), so "unchanged"
+# is judged against b6bfdc5 run here and now, from the repository's history (git archive); only
+# without that history (a tarball, a shallow clone) against the file, at the looser tolerance the
+# machines' difference needs.
+STORED_REL = 1e-6
+
+
+def _reference() -> tuple[dict, float, str]:
+    """b6bfdc5's numbers computed on this machine (tools/make_reference.py run on that commit's
+    package, in this environment), or the stored file's when the commit is not in the history."""
+    have = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{BASE}^{{commit}}"], capture_output=True)
+    if have.returncode != 0:
+        return json.loads(gzip.decompress(STORED.read_bytes())), STORED_REL, f"{STORED.name} (no {BASE} in the history)"
+    tmp = Path(tempfile.mkdtemp(prefix="phalanx-ref-"))
+    try:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", BASE, "phalanx"], capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive.stdout, check=True)
+        out = tmp / "ref.json"
+        # run from the unpacked tree: its phalanx is the one imported (ahead of the editable install)
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "tools" / "make_reference.py"), str(out)],
+            cwd=tmp,
+            env={**os.environ, "PYTHONPATH": str(tmp)},
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        return json.loads(out.read_text()), REL, f"{BASE} computed on this machine"
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+REF, TOL, SOURCE = _reference()
 
 
 def _close(a, b, path: str, rel: float = REL, floor: float = 1e-12) -> list[str]:
@@ -37,7 +81,7 @@ def _close(a, b, path: str, rel: float = REL, floor: float = 1e-12) -> list[str]
     if isinstance(b, dict):
         if not isinstance(a, dict) or set(a) != set(b):
             return [f"{path}: keys {sorted(set(a) ^ set(b)) if isinstance(a, dict) else type(a).__name__}"]
-        return [d for k in b for d in _close(a[k], b[k], f"{path}.{k}", LOOSER.get(k, rel), floor)]
+        return [d for k in b for d in _close(a[k], b[k], f"{path}.{k}", max(LOOSER.get(k, rel), rel), floor)]
     if isinstance(b, list):
         if not isinstance(a, list) or len(a) != len(b):
             return [f"{path}: length {len(a) if isinstance(a, list) else type(a).__name__} != {len(b)}"]
@@ -68,8 +112,8 @@ def test_builtin_methods_simulate_as_at_b6bfdc5(preset):
             "diverged_at": r["diverged_at"],
         }
         # E far past divergence (the paper method at 1e130) is compared relative like the rest
-        diffs = _close(got, want, f"{preset}.{m}")
-        assert not diffs, diffs[:5]
+        diffs = _close(got, want, f"{preset}.{m}", TOL)
+        assert not diffs, (SOURCE, diffs[:5])
         assert np.isfinite(np.array([e for e in r["E"] if e is not None], float)).all()
 
 
@@ -77,5 +121,5 @@ def test_builtin_methods_simulate_as_at_b6bfdc5(preset):
 def test_design_certificate_as_at_b6bfdc5(preset):
     d = design(load_scenario(preset))
     got = json.loads(json.dumps(d.to_json()["certificate"]))
-    diffs = _close(got, REF["presets"][preset]["certificate"], f"{preset}.certificate")
-    assert not diffs, diffs[:5]
+    diffs = _close(got, REF["presets"][preset]["certificate"], f"{preset}.certificate", TOL)
+    assert not diffs, (SOURCE, diffs[:5])

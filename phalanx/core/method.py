@@ -228,10 +228,16 @@ class _Blocked:
     def _key(self, key: Any) -> Any:
         if not isinstance(key, tuple):
             key = (key,)
-        out = []
-        for k, table in zip(key, (self._rows, self._cols), strict=False):
-            out.append(table[k] if isinstance(k, str) and table is not None else k)
-        return tuple(out)
+        rows, cols = self._rows, self._cols
+        r = key[0]
+        if rows is not None and isinstance(r, str):
+            r = rows[r]
+        if len(key) == 1:
+            return (r,)
+        c = key[1]
+        if cols is not None and isinstance(c, str):
+            c = cols[c]
+        return (r, c, *key[2:])
 
     def rows(self, name: str) -> np.ndarray:
         assert self._rows is not None
@@ -370,7 +376,7 @@ def check_model(model: LocalModel, sys: AgentSystem) -> None:
         if a.shape != shape:
             got = "x".join(map(str, a.shape)) or "a scalar"
             raise fail(f"{name} is {got}, expected {'x'.join(map(str, shape))} (nz = {nz}, p = {p})")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a.sum()) and not np.all(np.isfinite(a)):  # (one reduction when all is well)
             raise fail(f"{name} has NaN or inf entries")
     for name, R in model.readouts.items():
         R = np.asarray(R)
