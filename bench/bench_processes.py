@@ -143,9 +143,9 @@ def rawchain_binary() -> Path | None:
 
 
 # what every Phalanx process sets beyond Zenoh's defaults that changes its traffic (phalanx/shell/node.py
-# ZENOH_DEFAULTS; the raw chain already runs multicast off and declares not awaited): a 1 s lease, so a
-# keep-alive on every link 4 times a second instead of every 2.5 s
-PHALANX_ZENOH: dict[str, object] = {"transport/link/tx/lease": 1000}
+# ZENOH_DEFAULTS; the raw chain already runs multicast off and declares not awaited): a 5 s lease, so a
+# keep-alive on every link every 1.25 s instead of every 2.5 s (1 s and 4 a second until 2026-12-20)
+PHALANX_ZENOH: dict[str, object] = {"transport/link/tx/lease": 5000}
 
 
 def native_agent_built() -> bool:

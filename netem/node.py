@@ -205,6 +205,7 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
     cache_net: dict[int, tuple[int, bytes]] = {}
     last_top: tuple[int, bytes] | None = None
     suspect: set[tuple[str, int]] = set()
+    heard: set[tuple[str, int]] = set()  # sources that have sent anything
     k = 0
     while True:
         t = k * dt
@@ -227,12 +228,15 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
                         waiting.append((role, s))
             if not waiting:
                 break
-            if now - t_tick > settings.tick_timeout:
+            # a process's first estimate may come long after its token (it loads the design first,
+            # seconds on a loaded machine): until it has spoken, it gets the start-up's patience
+            limit = settings.tick_timeout if all(w in heard for w in waiting) else settings.start_timeout
+            if now - t_tick > limit:
                 net.counters["timeouts"] += 1
                 names = ", ".join(f"{r} {s}" for r, s in waiting)
                 node.drops.drop(
                     f"tick-timeout/{names}",
-                    f"tick {k}: nothing from {names} for {settings.tick_timeout:g} s: "
+                    f"tick {k}: nothing from {names} for {limit:g} s: "
                     "their links count as dropped until they speak again",
                     counter="timeouts_logged",
                 )
@@ -247,6 +251,7 @@ def _lockstep(node: Node, net: Netem, settings: NetemSettings, ctx: SwarmContext
                 continue
             src, msg, state = parsed
             role = "agent" if tag == "estimate" else "leader"
+            heard.add((role, src))
             net.counters["estimates" if tag == "estimate" else "leader_states"] += 1
             suspect.discard((role, src))
             if msg.tick < k:

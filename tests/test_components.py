@@ -129,6 +129,7 @@ def test_a_lockstep_swarm_of_it_equals_simulate(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
+    assert a["run"]["exact"], a["run"]["missed_inputs"]  # every input of every tick (else a load problem)
     b = simulate(design(load_scenario(SCENARIO)), duration_s=1.0, sample_s=0.01).to_json()
     assert a["method"] == "pi-formation" and a["times"] == b["times"]
     for k in ("E", "estimator_error"):

@@ -53,6 +53,7 @@ def test_lockstep_with_impairments_equals_simulate(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
+    assert a["run"]["exact"], a["run"]["missed_inputs"]  # every input of every tick (else a load problem)
     sim = simulate(design(load_scenario(str(scen))), duration_s=1.5, sample_s=0.01)
     assert sim.extra["stepper"] == "ticks"
     b = sim.to_json()

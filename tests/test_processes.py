@@ -82,6 +82,7 @@ def test_lockstep_up_equals_simulate(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
+    assert a["run"]["exact"], a["run"]["missed_inputs"]  # every input of every tick (else a load problem)
     b = simulate(design(load_scenario("paper-case1")), duration_s=2.0, sample_s=0.01).to_json()
     assert a["times"] == b["times"] and a["topology"] == b["topology"]
     diffs = [np.max(np.abs(_arr(a[k]) - _arr(b[k]))) for k in ("E", "estimator_error")]
@@ -125,6 +126,7 @@ def test_lockstep_alarms_equal_simulate_with_sensor_noise_and_a_detector(tmp_pat
     )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
+    assert a["run"]["exact"], a["run"]["missed_inputs"]  # every input of every tick (else a load problem)
     b = simulate(design(scenario_from_dict(data)), duration_s=1.5, sample_s=0.01).to_json()
     da, db = a["detection"], b["detection"]
     assert sum(len(v) for v in db["alarm_ticks"].values()) > 50  # the attack from t = 0 and chance
@@ -167,6 +169,7 @@ def test_lockstep_equals_simulate_for_the_other_methods(tmp_path, method):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     a = json.loads(out.read_text())
+    assert a["run"]["exact"], a["run"]["missed_inputs"]  # every input of every tick (else a load problem)
     b = simulate(design(load_scenario("paper-case1")), method, duration_s=0.3, sample_s=0.01).to_json()
     assert a["method"] == b["method"] == method
     for k in ("E", "estimator_error"):
@@ -658,6 +661,7 @@ def test_a_large_swarm_runs_as_a_router_star_and_still_equals_simulate(tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "a router star" in r.stderr, r.stderr[-2000:]
     a = json.loads(out.read_text())
+    assert a["run"]["exact"], a["run"]["missed_inputs"]  # every input of every tick (else a load problem)
     b = simulate(design(sc), duration_s=0.3, sample_s=0.01).to_json()
     assert a["times"] == b["times"]
     diffs = [np.max(np.abs(_arr(a["tracking_error"][i]) - _arr(b["tracking_error"][i]))) for i in b["tracking_error"]]

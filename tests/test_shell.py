@@ -115,7 +115,7 @@ def test_zenoh_config_file_sits_between_phalanx_defaults_and_the_flags(tmp_path)
 
     plain = zenoh_config(RunSettings.build(zenoh_connect="tcp/127.0.0.1:7447"))
     assert plain.get_json("scouting/multicast/enabled") == "false"
-    assert plain.get_json("transport/link/tx/lease") == "1000"
+    assert plain.get_json("transport/link/tx/lease") == "5000"
     assert plain.get_json("listen/endpoints") == '["tcp/127.0.0.1:0"]'
     f = tmp_path / "z.json5"
     f.write_text(

@@ -9,7 +9,7 @@ Every process package's ``node.py`` has the same shape::
         loop: node.inbox -> pure logic -> pub.put(wire.encode(msg))
 
 - :func:`zenoh_config` — Phalanx's defaults (multicast off, gossip on, no random 500 ms open, a
-  1 s lease), then the user's ``--zenoh-config`` file, then the flags.
+  5 s lease), then the user's ``--zenoh-config`` file, then the flags.
 - :class:`Inbox` — every subscription feeds one queue from Zenoh's receive thread directly
   (``handlers.Callback(indirect=False)``: no Python thread per subscription, one thread hand-off
   per message fewer); :meth:`Inbox.newest` keeps the newest message per key of a backlog and
@@ -48,7 +48,11 @@ ZENOH_DEFAULTS: dict[str, Any] = {
     "scouting/multicast/enabled": False,  # it joins whatever Zenoh is on the LAN
     "scouting/gossip/enabled": True,  # peers that listen build a mesh from one seed
     "open/return_conditions/declares": False,  # else a random 500 ms open in peer mode
-    "transport/link/tx/lease": 1000,  # a hung peer is noticed in ~1 s
+    # A killed peer is noticed at once (its TCP link closes); the lease only decides when a hung one
+    # is. 1 s (until 2026-12-20) declared live processes dead on a loaded 2-core machine (load 11:
+    # starved > 1 s, their tokens dropped, lockstep went on without them and no longer equalled
+    # simulate), and its 4 keep-alives a second per link grow as processes^2 in a mesh.
+    "transport/link/tx/lease": 5000,  # a hung peer is noticed in ~5 s
 }
 
 

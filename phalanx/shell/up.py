@@ -551,9 +551,32 @@ def _run(p: Plan) -> int:
         )
         if not stopped_by_signal:  # a run stopped by hand ends as the user asked; one that ran its course did not hold
             rc = EXIT_OVERRUN
+    missed = lockstep_misses(statuses) if s.mode == "lockstep" else None
+    if missed:
+        worst = max(missed.items(), key=lambda kv: sum(kv[1].values()))
+        print(
+            f"phalanx up: the lockstep run is not exact: {len(missed)} process(es) went on without an input "
+            f"({worst[0]}: {', '.join(f'{k} {v}' for k, v in sorted(worst[1].items()))}): a process was dead, killed "
+            f"or starved past --tick-timeout {s.tick_timeout:g} s; its numbers are not simulate's",
+            file=sys.stderr,
+        )
     if s.json_out:
-        _write_json(p, collector, health, rc, sup.faults.events)
+        _write_json(p, collector, health, rc, sup.faults.events, missed)
     return rc
+
+
+# what a lockstep process counts when it goes on without an input (the run is then not simulate's)
+LOCKSTEP_MISSES = ("fallback_ticks", "net_timeouts", "timeouts", "skipped_ticks")
+
+
+def lockstep_misses(statuses: dict[str, wire.StatusMsg]) -> dict[str, dict[str, int]]:
+    """Per process, the inputs it went on without in a lockstep run (empty: the run was exact)."""
+    out = {}
+    for name, m in statuses.items():
+        got = {c: int(m.counters[c]) for c in LOCKSTEP_MISSES if m.counters.get(c)}
+        if got:
+            out[name] = got
+    return out
 
 
 class Supervisor:
@@ -816,7 +839,12 @@ def realtime_health(
 
 
 def _write_json(
-    p: Plan, collector: Collector, health: dict[str, Any] | None, rc: int, faults: list[dict[str, Any]]
+    p: Plan,
+    collector: Collector,
+    health: dict[str, Any] | None,
+    rc: int,
+    faults: list[dict[str, Any]],
+    missed: dict[str, dict[str, int]] | None,
 ) -> None:
     from phalanx.core.telemetry import results_from_messages
 
@@ -843,6 +871,8 @@ def _write_json(
         "exit_code": rc,
         # from starting the children to the first tick's telemetry (lockstep: the first tick; realtime:
         # includes the epoch's wait and, at --rate auto, the probe)
+        # lockstep: whether every process had every input of every tick (else what each went on without)
+        **({"exact": not missed, "missed_inputs": missed} if missed is not None else {}),
         "startup_s": (collector.first["telemetry"] - p.t_start)
         if "telemetry" in collector.first and p.t_start
         else None,
@@ -894,7 +924,7 @@ def _summary(statuses: dict[str, wire.StatusMsg]) -> list[str]:
         bad = m.counters.get("dropped_bad", 0)
         if bad:
             parts.append(f"dropped_bad {bad}")
-        for c in ("fallback_ticks", "net_timeouts", "timeouts"):
+        for c in LOCKSTEP_MISSES:
             if m.counters.get(c):
                 parts.append(f"{c} {m.counters[c]}")
         rows.append("  " + "  ".join(parts))

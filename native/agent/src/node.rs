@@ -27,7 +27,7 @@ const ZENOH_DEFAULTS: [(&str, &str); 4] = [
     ("scouting/multicast/enabled", "false"), // it joins whatever Zenoh is on the LAN
     ("scouting/gossip/enabled", "true"),     // peers that listen build a mesh from one seed
     ("open/return_conditions/declares", "false"), // else a random 500 ms open in peer mode
-    ("transport/link/tx/lease", "1000"),     // a hung peer is noticed in ~1 s
+    ("transport/link/tx/lease", "5000"),     // a hung peer is noticed in ~5 s (as phalanx/shell/node.py)
 ];
 
 pub fn log(who: &str, msg: &str) {
@@ -661,7 +661,7 @@ mod tests {
         let c = zenoh_config(&settings(&["--connect", "tcp/127.0.0.1:7447"])).unwrap();
         assert_eq!(get(&c, "scouting/multicast/enabled"), "false");
         assert_eq!(get(&c, "open/return_conditions/declares"), "false");
-        assert_eq!(get(&c, "transport/link/tx/lease"), "1000");
+        assert_eq!(get(&c, "transport/link/tx/lease"), "5000");
         assert_eq!(get(&c, "mode"), "\"peer\"");
         assert_eq!(get(&c, "connect/endpoints"), r#"["tcp/127.0.0.1:7447"]"#);
         assert_eq!(
