@@ -131,7 +131,7 @@ def main() -> None:
         "print(json.dumps(design(load_scenario('paper-case1')).to_json()))\n"
     )
     commands = {
-        "now": [sys.executable, "-m", "phalanx.shell.cli", "design", "paper-case1"],
+        "now": [sys.executable, "-m", "phalanx.cli.main", "design", "paper-case1"],
         "before": [sys.executable, "-c", f"import sys; sys.path.insert(0, {str(tmp)!r}); import baseline_cli"],
     }
     for label, cmd in commands.items():

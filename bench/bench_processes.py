@@ -40,9 +40,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from procs import Harness  # noqa: E402
 
+from phalanx.cli.conductor import HEADROOM, REALTIME_SHARE  # noqa: E402
+from phalanx.cli.up import native_binary  # noqa: E402
 from phalanx.core import wire  # noqa: E402
-from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE  # noqa: E402
-from phalanx.shell.up import native_binary  # noqa: E402
 
 
 def _rate_from(times: list[tuple[int, float]], skip: int) -> float:
@@ -96,7 +96,7 @@ NOT_BUILT = "not built: run scripts/setup.sh --native"
 
 def rawchain_binary() -> Path | None:
     """The Rust raw chain's binary (native/rawchain), or None: found as ``phalanx up --native``
-    finds the native agent (:func:`phalanx.shell.up.native_binary`)."""
+    finds the native agent (:func:`phalanx.cli.up.native_binary`)."""
     return native_binary("phalanx-rawchain")
 
 

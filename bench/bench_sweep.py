@@ -57,7 +57,7 @@ def run_sweep(f: Path, out: Path, *extra: str) -> tuple[float, float, str, float
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(
-        [sys.executable, "-m", "phalanx.shell.cli", "sweep", str(f), "--out", str(out), *extra],
+        [sys.executable, "-m", "phalanx.cli.main", "sweep", str(f), "--out", str(out), *extra],
         capture_output=True,
         text=True,
     )

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """``phalanx-zenoh-router``: ``phalanx router`` under the name the image and compose use
-(see :mod:`phalanx.shell.commands.router`)."""
+(see :mod:`phalanx.cli.commands.router`)."""
 
 import sys
 

@@ -1,3 +1,3 @@
-from phalanx.shell.cli import main
+from phalanx.cli.main import main
 
 raise SystemExit(main())

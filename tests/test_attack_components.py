@@ -50,7 +50,7 @@ def test_names_are_found_however_they_are_spelled():
 
 
 def test_phalanx_components_lists_the_attacks(capsys):
-    from phalanx.shell.cli import main
+    from phalanx.cli.main import main
 
     assert main(["components", "attacks"]) == 0
     out = capsys.readouterr().out

@@ -11,7 +11,7 @@ from importlib import resources
 import pytest
 import yaml
 
-from phalanx.shell.cli import main
+from phalanx.cli.main import main
 
 BASE = yaml.safe_load(resources.files("phalanx.core.presets").joinpath("paper-case1.yaml").read_text())
 

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from phalanx.cli.main import main
 from phalanx.core.certificate import Certificate
 from phalanx.core.design import certify_compensation, design
 from phalanx.core.frequency import transfer_matrix
@@ -19,7 +20,6 @@ from phalanx.core.ratefit import fit_rate, fit_rate_window, quiet_window
 from phalanx.core.sampled import error_loops, hold_map, max_stable_dt
 from phalanx.core.scenario import load_scenario, scenario_from_dict
 from phalanx.core.simulate import simulate
-from phalanx.shell.cli import main
 
 # a chain with distinct in-degrees: H is diagonalisable, so the slowest mode decays at exactly
 # its rate (on the paper's G1 four nodes share in-degree 1 along one path: a Jordan block, and

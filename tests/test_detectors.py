@@ -347,6 +347,7 @@ def test_the_bank_is_idle_before_it_is_armed(case1_design):
 
 
 def test_a_sweep_over_detectors_designs_once_and_has_the_columns(tmp_path):
+    from phalanx.cli.commands.sweep import Task, run_one
     from phalanx.core.sweep import (
         CERTIFICATE_COLUMNS,
         DETECTION_COLUMNS,
@@ -356,7 +357,6 @@ def test_a_sweep_over_detectors_designs_once_and_has_the_columns(tmp_path):
         scenario_data,
         table_columns,
     )
-    from phalanx.shell.commands.sweep import Task, run_one
 
     f = tmp_path / "s.yaml"
     f.write_text(

@@ -474,7 +474,7 @@ def test_the_front_door_renames_only_a_legacy_handshake():
 def test_up_with_foxglove_starts_one_bridge_from_its_settings_model(tmp_path, monkeypatch):
     import argparse
 
-    from phalanx.shell import up
+    from phalanx.cli import up
     from phalanx.shell.settings import FoxgloveSettings, UpSettings, add_arguments
 
     for k in list(__import__("os").environ):

@@ -77,7 +77,7 @@ def _command(session, run: str, cmd: dict) -> dict:
 
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
-    pytest.importorskip("phalanx.shell.up")
+    pytest.importorskip("phalanx.cli.up")
     from procs import free_port
 
     tmp = tmp_path_factory.mktemp("fxrec")

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from phalanx.cli.main import main
 from phalanx.core.design import attack_model_matrix, design
 from phalanx.core.errors import AssumptionError, ScenarioError
 from phalanx.core.frequency import transfer_matrix
 from phalanx.core.method import agent_systems
 from phalanx.core.scenario import InternalModel, load_scenario, scenario_from_dict
 from phalanx.core.simulate import simulate
-from phalanx.shell.cli import main
 
 SINES = [  # the amplified case: 0.2 Hz sines on three agents (bounded derivative)
     {"agent": i, "signal": {"kind": "sine", "amplitude": [0.5 * i, 0.3 * i], "frequency_hz": 0.2, "phase": [0.0, 1.0]}}

@@ -29,7 +29,7 @@ SAMPLE = 0.01  # the preset's timing.sample_s
 
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
-    pytest.importorskip("phalanx.shell.up")
+    pytest.importorskip("phalanx.cli.up")
     tmp = tmp_path_factory.mktemp("lockstep")
     rec, live = tmp / "run.mcap", tmp / "live.json"
     r = subprocess.run(

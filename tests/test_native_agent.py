@@ -34,7 +34,7 @@ import pytest
 import zenoh
 from procs import ROOT, free_port, narrator, wait_for
 
-from phalanx.shell.up import native_binary
+from phalanx.cli.up import native_binary
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -266,7 +266,7 @@ def _converges_like_simulate(a: dict, times: tuple[float, ...]) -> None:
 @needs_binary
 @pytest.mark.timeout(400)
 def test_realtime_with_native_agents_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_hog):
-    from phalanx.shell.conductor import auto_rate
+    from phalanx.cli.conductor import auto_rate
 
     out = tmp_path / "rt.json"
     r = _phalanx(
@@ -491,7 +491,7 @@ def test_environment_variables_stand_for_flags(tmp_path, case1_design):
 
 
 def _up_in_process(monkeypatch, capsys, *args: str) -> tuple[int, list[str]]:
-    from phalanx.shell import cli
+    from phalanx.cli import main as cli
 
     monkeypatch.chdir(ROOT)
     rc = cli.main(["up", "paper-case1", "--no-dashboard", *args])
@@ -507,7 +507,7 @@ def test_up_native_refuses_a_nonlinear_method(monkeypatch, capsys):
 
 
 def test_up_native_when_the_agent_is_not_built(monkeypatch, capsys):
-    import phalanx.shell.up as up
+    import phalanx.cli.up as up
 
     monkeypatch.setattr(up, "native_binary", lambda name: None)
     rc, lines = _up_in_process(monkeypatch, capsys, "--native", "agents")

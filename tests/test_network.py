@@ -467,7 +467,7 @@ BAD = [
 
 @pytest.mark.parametrize("net, fragment", BAD, ids=[b[1].split(":")[0] + f"-{n}" for n, b in enumerate(BAD)])
 def test_bad_network_is_one_line_naming_the_field(tmp_path, capsys, net, fragment):
-    from phalanx.shell.cli import main
+    from phalanx.cli.main import main
 
     data = copy.deepcopy(BASE)
     data["network"] = net

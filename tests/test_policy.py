@@ -131,7 +131,7 @@ def test_holding_the_innovation_survives_heavy_loss_where_prediction_only_diverg
 
 
 def test_phalanx_simulate_models_a_lossy_network_and_says_what_the_policy_did(tmp_path, capsys):
-    from phalanx.shell.cli import main
+    from phalanx.cli.main import main
 
     out = tmp_path / "lossy.json"
     assert (

@@ -188,10 +188,10 @@ def test_realtime_converges_at_the_rate_auto_picks_with_a_cpu_hog(tmp_path, cpu_
     rate is the one the machine sustains now: 0.15 of the tick rate of a lockstep probe of the
     same swarm (at a fixed 200 Hz a slow day missed 92 % of the ticks and E(20) reached 1e53).
     """
+    from phalanx.cli.conductor import auto_rate
     from phalanx.core.design import design
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
-    from phalanx.shell.conductor import auto_rate
 
     out = tmp_path / "c.json"
     r = _phalanx(

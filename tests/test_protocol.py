@@ -131,7 +131,7 @@ def test_phalanx_up_refuses_a_process_of_another_version():
     """phalanx up reads every process's status: one of another version is named in one line."""
     from types import SimpleNamespace
 
-    from phalanx.shell.up import Collector, Supervisor
+    from phalanx.cli.up import Collector, Supervisor
 
     col = Collector()
     col.latest_status["a"] = wire.encode(wire.StatusMsg(role="agent", ident=1))

@@ -56,7 +56,7 @@ def test_only_dashboard_up_and_client_query_ctl():
     assert askers == {"dashboard", "up", "client", "router"}
     owners = {n: [q for q in acl.grant(n).queryable if not acl.grant(n).relay] for n in IDS}
     assert owners["adversary"] == [_k("ctl", "adversary")] and owners["netem"] == [_k("ctl", "netem")]
-    assert owners["up"] == [_k("ctl", "up")]  # faults by command (phalanx.shell.faults)
+    assert owners["up"] == [_k("ctl", "up")]  # faults by command (phalanx.cli.faults)
     assert all(not q for n, q in owners.items() if n not in ("adversary", "netem", "replay", "up"))
     fault_askers = {n for n in IDS if any(acl.intersects(q, "phalanx/r/ctl/up") for q in acl.grant(n).query)}
     assert fault_askers == {"dashboard", "client", "router"}

@@ -135,7 +135,7 @@ def test_zenoh_config_file_sits_between_phalanx_defaults_and_the_flags(tmp_path)
 
 
 def test_up_builds_every_childs_flags_from_its_settings_model(tmp_path, monkeypatch):
-    from phalanx.shell import up
+    from phalanx.cli import up
 
     for k in list(__import__("os").environ):
         if k.startswith("PHALANX_"):
@@ -303,7 +303,7 @@ def test_the_shell_sizes_zenohs_runtime_unless_the_user_did_and_a_session_opens_
 def test_rate_auto_runs_2x_below_the_share_of_the_probe_realtime_sustains():
     """--rate auto: probe x REALTIME_SHARE (0.3, measured by bench/bench_processes.py) / 2, rounded
     down to 10 Hz (1 Hz below 20 Hz), clamped to 5..1000 Hz; no usable probe gives 10 Hz."""
-    from phalanx.shell.conductor import auto_rate
+    from phalanx.cli.conductor import auto_rate
 
     # probe ticks/s -> Hz: 301 x 0.15 = 45.2 -> 40; 241 -> 36.2 -> 30; 120 -> 18.0 -> 18; 60 -> 9.0 -> 9
     assert [auto_rate(p) for p in (301, 241, 120, 60, 10, 1e6)] == [40, 30, 18, 9, 5, 1000]

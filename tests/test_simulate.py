@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from phalanx.cli.main import main
 from phalanx.core.design import design
 from phalanx.core.dynamics import Swarm
 from phalanx.core.simulate import fit_rate, simulate
-from phalanx.shell.cli import main
 
 METHODS = ("resilient", "paper", "no-compensation", "standard")
 

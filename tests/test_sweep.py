@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from phalanx.cli.main import main
 from phalanx.core.design import design
 from phalanx.core.scenario import load_scenario
 from phalanx.core.sweep import (
@@ -28,7 +29,6 @@ from phalanx.core.sweep import (
     series_metrics,
 )
 from phalanx.core.sweep_plots import Axis, _boundary
-from phalanx.shell.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -247,7 +247,7 @@ grid:
 
 
 def _sweep_cmd(f: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "phalanx.shell.cli", "sweep", str(f), "--out", str(out), "--workers", "1"]
+    return [sys.executable, "-m", "phalanx.cli.main", "sweep", str(f), "--out", str(out), "--workers", "1"]
 
 
 def test_a_sigkilled_sweep_resumes_without_recomputing_and_equals_an_uninterrupted_one(tmp_path):

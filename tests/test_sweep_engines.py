@@ -11,8 +11,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from phalanx.cli.main import main
 from phalanx.core.simulate import fit_rate
-from phalanx.shell.cli import main
 
 SWEEP = """
 base: paper-case1

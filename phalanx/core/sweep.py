@@ -29,7 +29,7 @@ Each run is keyed by :func:`run_hash`, a hash of its resolved scenario, its meth
 designs are keyed by :func:`design_key`, the resolved scenario without its attacks, its network
 impairments and netem's seed (which no design reads), so a sweep over attack signals or
 ``network.loss.p`` designs once. This module is pure:
-engines, the result store and the command line live in :mod:`phalanx.shell.commands.sweep`.
+engines, the result store and the command line live in :mod:`phalanx.cli.commands.sweep`.
 """
 
 from __future__ import annotations

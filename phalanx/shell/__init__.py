@@ -1,6 +1,6 @@
-"""The shell: settings, the Zenoh node, clocks, ``phalanx up`` and the CLI, one layer over
-:mod:`phalanx.core`; the process packages (agents, leader, netem, adversary, dashboard,
-recorder) are thin loops over both.
+"""The shell: settings, the Zenoh node, clocks, one layer over :mod:`phalanx.core`; the process
+packages (agents, leader, netem, adversary, dashboard, recorder, bridge) are thin loops over both,
+and :mod:`phalanx.cli` (the command line, ``phalanx up``) sits over them.
 
 Importing the shell sets one BLAS thread per process unless the user chose otherwise: a swarm
 is a dozen processes doing small matrix products, and a multi-threaded OpenBLAS spinning its

@@ -643,7 +643,7 @@ def exit_now(command: str) -> None:
     at once (measured: ~4 s after atexit for nine processes SIGTERMed together). Skipping it keeps
     "exit 0 within 2 s of SIGTERM".
     """
-    from phalanx.shell.cli import main
+    from phalanx.cli.main import main
 
     try:
         rc = main([command, *sys.argv[1:]])

@@ -109,8 +109,8 @@ def run_one(design: Any, task: Task, runner: str) -> dict[str, Any]:
     sc = task.scenario
     if runner == "lockstep":
         return json_metrics(run_lockstep(sc, task.method, task.run_hash))
+    from phalanx.cli.commands.simulate import replay_loader as loader
     from phalanx.core.simulate import simulate
-    from phalanx.shell.commands.simulate import replay_loader as loader
 
     # the design ignores attacks, the network and netem's seed: the run's own scenario carries them
     d = dataclasses.replace(design, scenario=sc)
@@ -126,7 +126,7 @@ def run_lockstep(sc: Any, method: str, run_hash: str) -> dict[str, Any]:
         argv = [
             sys.executable,
             "-m",
-            "phalanx.shell.cli",
+            "phalanx.cli.main",
             "up",
             str(scen),
             "--mode",
@@ -586,7 +586,7 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     if args.plots:
-        from phalanx.shell.commands.sweep_report import report
+        from phalanx.cli.commands.sweep_report import report
 
         report(store.root, quiet=args.quiet)
     return 0

@@ -38,13 +38,13 @@ from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
+from phalanx.cli.conductor import HEADROOM, REALTIME_SHARE, Conductor
+from phalanx.cli.faults import Faults
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.sampled import max_stable_dt
 from phalanx.shell.clock import Epoch
-from phalanx.shell.conductor import HEADROOM, REALTIME_SHARE, Conductor
 from phalanx.shell.context import SwarmContext
-from phalanx.shell.faults import Faults
 from phalanx.shell.node import Node, env_for_children
 from phalanx.shell.ports import free_port as _free_port
 from phalanx.shell.settings import (

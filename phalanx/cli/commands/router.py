@@ -6,7 +6,7 @@ Phalanx node in Zenoh router mode (multicast scouting off).
 
 Realtime processes started with ``--epoch auto`` take their shared time origin from
 ``phalanx/<run>/status/up/0``, which ``phalanx up`` publishes; without ``phalanx up`` (docker
-compose) this router plays that part through the same :class:`~phalanx.shell.conductor.Conductor`:
+compose) this router plays that part through the same :class:`~phalanx.cli.conductor.Conductor`:
 with ``--scenario`` it waits until every process of the run is alive, at ``--rate auto`` times their
 lockstep probe first and picks the rate, then fixes the epoch and re-publishes it (and the rate)
 every 0.5 s, so a process restarted later ticks on the same clock. Without ``--scenario``, the
@@ -20,10 +20,10 @@ import argparse
 import sys
 import time
 
+from phalanx.cli.conductor import Conductor
 from phalanx.core.errors import PhalanxError
 from phalanx.core.scenario import load_scenario
 from phalanx.shell.clock import Epoch
-from phalanx.shell.conductor import Conductor
 from phalanx.shell.node import Node, log
 from phalanx.shell.settings import RouterSettings, add_arguments
 
