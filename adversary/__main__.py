@@ -10,6 +10,7 @@ def _early_stop(signum, frame):  # until the runtime installs its own handlers (
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
-from phalanx.shell.node import exit_now  # noqa: E402
+from adversary import node  # noqa: E402
+from phalanx.shell.command import exit_now  # noqa: E402
 
-exit_now("adversary")
+exit_now("adversary", node)

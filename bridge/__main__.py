@@ -10,6 +10,7 @@ def _early_stop(signum, frame):  # until the node installs its own handlers (slo
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
-from phalanx.shell.node import exit_now  # noqa: E402
+from bridge import node  # noqa: E402
+from phalanx.shell.command import exit_now  # noqa: E402
 
-exit_now("foxglove")
+exit_now("foxglove", node)

@@ -4,8 +4,9 @@
 
 import sys
 
-from phalanx.shell.node import exit_now
+from phalanx.cli.commands import router
+from phalanx.shell.command import exit_now
 
 if __name__ == "__main__":
     sys.argv[0] = "phalanx-zenoh-router"
-    exit_now("router")
+    exit_now("router", router)

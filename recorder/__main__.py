@@ -11,6 +11,7 @@ def _early_stop(signum, frame):  # until the command installs its own handlers (
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
-from phalanx.shell.node import exit_now  # noqa: E402
+from phalanx.shell.command import exit_now  # noqa: E402
+from recorder import node  # noqa: E402
 
-exit_now("record")
+exit_now("record", node)

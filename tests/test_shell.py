@@ -345,6 +345,32 @@ def test_the_overrun_alarm_wants_more_than_one_late_tick_and_5_percent_of_the_wi
 # Layers
 
 
+def test_every_command_loads_its_module_by_an_ordinary_import():
+    from phalanx.cli.main import COMMANDS, load
+
+    for name, (module, _) in COMMANDS.items():
+        assert load(name).__name__ == module, name
+
+
+@pytest.mark.parametrize(
+    "package, command",
+    [("agents", "agent"), ("leader", "leader"), ("netem", "netem"), ("adversary", "adversary"),
+     ("dashboard", "dashboard"), ("recorder", "record"), ("bridge", "foxglove")],
+)  # fmt: skip
+def test_python_m_a_process_package_is_its_phalanx_command(package, command):
+    """``python -m agents`` runs the module the package hands over (the shell imports no process
+    package and no CLI): the same --help and the same one-line errors as ``phalanx agent``."""
+
+    def run(*argv: str) -> tuple[int, str, str]:
+        r = subprocess.run([sys.executable, *argv], capture_output=True, text=True, cwd=ROOT, timeout=60)
+        return r.returncode, r.stdout, r.stderr
+
+    assert run("-m", package, "--help") == run("-m", "phalanx", command, "--help")
+    rc, out, err = run("-m", package, "--no-such-flag")
+    assert rc == 2 and err.splitlines()[-1].startswith("phalanx: error: "), err
+    assert (rc, out, err) == run("-m", "phalanx", command, "--no-such-flag")
+
+
 def test_importing_the_step_code_loads_no_solver_and_no_plotting():
     code = (
         "import sys, phalanx.core.dynamics, phalanx.core.simulate, phalanx.core.netsim, phalanx.core.handoff, "

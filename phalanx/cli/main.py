@@ -2,19 +2,20 @@
 and ``run(args) -> int``, imported only when its command runs (so ``phalanx design`` never loads
 Zenoh, and ``phalanx agent`` never loads the design stack).
 
-A user's mistake prints one line ``phalanx: error: ...`` and exits with code 2, never a traceback.
+This package sits above the process packages (the ``lint-imports`` layers): :func:`load` imports
+a command's module with an ordinary ``import`` statement, which the layers contract sees.
+Running a module (the one-line errors, exit code 2) is :mod:`phalanx.shell.command`'s, shared
+with ``python -m <package>``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
-from typing import NoReturn
 
-from phalanx.core.errors import PhalanxError
+from phalanx.shell.command import HELP, CommandModule, add_command, dispatch, fail, new_parser, split_rest
 
-# name -> (module, help); the process commands live in their packages
+# name -> (its module, which load() imports; help); the process commands live in their packages
 COMMANDS: dict[str, tuple[str, str]] = {
     "design": ("phalanx.cli.commands.design", "design gains and check the paper's conditions"),
     "simulate": ("phalanx.cli.commands.simulate", "run the reference simulator"),
@@ -36,78 +37,137 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "presets": ("phalanx.cli.commands.presets", "list the shipped scenario presets"),
     "certs": ("phalanx.cli.commands.certs", "a local CA and one key pair per process identity, for --secure DIR"),
     "up": ("phalanx.cli.up", "start the whole swarm as processes over Zenoh"),
-    "router": ("phalanx.cli.commands.router", "a Zenoh router that starts realtime runs (epoch, --rate auto)"),
-    "agent": ("agents.node", "run one follower process"),
-    "leader": ("leader.node", "run one leader process"),
-    "netem": ("netem.node", "run the network emulator"),
-    "adversary": ("adversary.node", "run the FDI adversary"),
-    "dashboard": ("dashboard.app", "run the dashboard and REST API"),
-    "record": ("recorder.node", "record a run to MCAP"),
-    "foxglove": ("bridge.node", "serve a run live to Foxglove/Lichtblick (WebSocket, ws://127.0.0.1:8765)"),
+    "router": ("phalanx.cli.commands.router", HELP["router"]),
+    "agent": ("agents.node", HELP["agent"]),
+    "leader": ("leader.node", HELP["leader"]),
+    "netem": ("netem.node", HELP["netem"]),
+    "adversary": ("adversary.node", HELP["adversary"]),
+    "dashboard": ("dashboard.app", HELP["dashboard"]),
+    "record": ("recorder.node", HELP["record"]),
+    "foxglove": ("bridge.node", HELP["foxglove"]),
     "replay": ("recorder.replay", "replay an MCAP recording onto Zenoh"),
     "report": ("recorder.report", "figures and JSON from an MCAP recording"),
     "recover": ("recorder.recover", "salvage a torn MCAP recording"),
 }
 
 
-def fail(msg: str) -> int:
-    print(f"phalanx: error: {msg}", file=sys.stderr)
-    return 2
+def load(name: str) -> CommandModule:
+    """The module of command ``name`` (``COMMANDS[name][0]``), imported now and only now."""
+    match name:
+        case "design":
+            from phalanx.cli.commands import design
 
+            return design
+        case "simulate":
+            from phalanx.cli.commands import simulate
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # argparse exits 2 already; keep one line
-        self.print_usage(sys.stderr)
-        print(f"phalanx: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
+            return simulate
+        case "sweep":
+            from phalanx.cli.commands import sweep
+
+            return sweep
+        case "sweep-report":
+            from phalanx.cli.commands import sweep_report
+
+            return sweep_report
+        case "schema":
+            from phalanx.cli.commands import schema
+
+            return schema
+        case "conformance":
+            from phalanx.cli.commands import conformance
+
+            return conformance
+        case "protocol":
+            from phalanx.cli.commands import protocol
+
+            return protocol
+        case "components":
+            from phalanx.cli.commands import components
+
+            return components
+        case "presets":
+            from phalanx.cli.commands import presets
+
+            return presets
+        case "certs":
+            from phalanx.cli.commands import certs
+
+            return certs
+        case "up":
+            from phalanx.cli import up
+
+            return up
+        case "router":
+            from phalanx.cli.commands import router
+
+            return router
+        case "agent":
+            from agents import node as agent
+
+            return agent
+        case "leader":
+            from leader import node as leader
+
+            return leader
+        case "netem":
+            from netem import node as netem
+
+            return netem
+        case "adversary":
+            from adversary import node as adversary
+
+            return adversary
+        case "dashboard":
+            from dashboard import app
+
+            return app
+        case "record":
+            from recorder import node as record
+
+            return record
+        case "foxglove":
+            from bridge import node as foxglove
+
+            return foxglove
+        case "replay":
+            from recorder import replay
+
+            return replay
+        case "report":
+            from recorder import report
+
+            return report
+        case "recover":
+            from recorder import recover
+
+            return recover
+    raise KeyError(name)
 
 
 def build_parser(command: str | None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s module is imported (the others show their help line)."""
-    parser = _Parser(prog="phalanx", description="Resilient formation tracking over Zenoh (Feng & Hu).")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser, sub = new_parser()
     for name, (module, help_) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
         if name != command:
+            add_command(sub, name, help_, None)
             continue
         try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as err:
+            mod = load(name)
+        except ModuleNotFoundError as err:  # a build without the package (not a missing dependency of it)
             if err.name and (err.name == module or module.startswith(err.name + ".")):
+                p = add_command(sub, name, help_, None)
                 p.set_defaults(func=lambda a, n=name: fail(f"'{n}' is not available in this build"))
                 continue
             raise
-        mod.configure(p)
-        p.set_defaults(func=mod.run)
+        add_command(sub, name, help_, mod)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    # `-- CMD ARGS...` (phalanx conformance): everything after the first -- is the command's own,
-    # never parsed as Phalanx options
-    rest: list[str] | None = None
-    if "--" in argv:
-        cut = argv.index("--")
-        argv, rest = argv[:cut], argv[cut + 1 :]
+    argv, rest = split_rest(list(sys.argv[1:] if argv is None else argv))
     command = next((a for a in argv if not a.startswith("-")), None)
-    parser = build_parser(command)
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
-    if rest is not None:
-        if not hasattr(args, "command_line"):
-            return fail(f"'{command}' takes nothing after --")
-        args.command_line = rest
-    try:
-        return int(args.func(args) or 0)
-    except PhalanxError as err:
-        return fail(str(err))
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:
-        return 0
+    return dispatch(build_parser(command), argv, rest)
 
 
 if __name__ == "__main__":

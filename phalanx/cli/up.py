@@ -34,8 +34,8 @@ import tempfile
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
-from importlib.util import find_spec
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from phalanx.cli.conductor import HEADROOM, REALTIME_SHARE, Conductor
@@ -70,10 +70,31 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _has_module(name: str) -> bool:
+    """Whether this build has the process package ``name`` and ``python -m name`` would run it."""
     try:
-        return find_spec(name) is not None and find_spec(f"{name}.__main__") is not None
-    except (ImportError, ValueError):
+        package = _process_package(name)
+    except ImportError:
         return False
+    file = getattr(package, "__file__", None)  # None: a namespace package (a directory, no code)
+    return file is not None and (Path(file).parent / "__main__.py").is_file()
+
+
+def _process_package(name: str) -> ModuleType:
+    """An ordinary import (up sits above the process packages; the layers contract sees it)."""
+    match name:
+        case "recorder":
+            import recorder
+
+            return recorder
+        case "dashboard":
+            import dashboard
+
+            return dashboard
+        case "bridge":
+            import bridge
+
+            return bridge
+    raise ValueError(f"_has_module: {name} is not a process package up probes")
 
 
 class Child:

@@ -633,24 +633,3 @@ def env_for_children() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
     return env
-
-
-def exit_now(command: str) -> None:
-    """Run ``phalanx <command> argv...`` and leave with ``os._exit``.
-
-    The session is closed and the output flushed by then; what is left is the interpreter's
-    finalization, in which Zenoh's runtime takes seconds to wind down when the whole swarm stops
-    at once (measured: ~4 s after atexit for nine processes SIGTERMed together). Skipping it keeps
-    "exit 0 within 2 s of SIGTERM".
-    """
-    from phalanx.cli.main import main
-
-    try:
-        rc = main([command, *sys.argv[1:]])
-    except SystemExit as e:
-        rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    finally:
-        os._exit(int(rc or 0))
