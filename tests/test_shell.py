@@ -382,6 +382,24 @@ def test_importing_the_step_code_loads_no_solver_and_no_plotting():
 
 
 @pytest.mark.timeout(300)
+def _lint_a_copy(exe: Path, tmp_path: Path, appended: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """``lint-imports`` on a copy of the tree with ``appended[path]`` added to each file."""
+    for name in ("phalanx", "agents", "leader", "netem", "adversary", "dashboard", "recorder", "bridge", "tools"):
+        shutil.copytree(ROOT / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    for rel, text in appended.items():
+        f = tmp_path / rel
+        f.write_text(f.read_text() + text)
+    return subprocess.run(
+        [str(exe)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=240,
+        env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)},
+    )
+
+
 def test_lint_imports_keeps_the_layers_and_fails_on_a_deliberate_violation(tmp_path):
     exe = Path(sys.executable).with_name("lint-imports")
     if not exe.exists():
@@ -390,23 +408,54 @@ def test_lint_imports_keeps_the_layers_and_fails_on_a_deliberate_violation(tmp_p
     assert ok.returncode == 0, ok.stdout[-3000:]
     assert "Contracts: " in ok.stdout and " broken" in ok.stdout
     # a copy of the tree where the core imports Zenoh and the shell imports a process package
-    for name in ("phalanx", "agents", "leader", "netem", "adversary", "dashboard", "recorder"):
-        shutil.copytree(ROOT / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
-    core = tmp_path / "phalanx" / "core" / "graphs.py"
-    core.write_text(core.read_text() + "\nimport zenoh  # deliberate violation\n")
-    shell = tmp_path / "phalanx" / "shell" / "context.py"
-    shell.write_text(shell.read_text() + "\nimport agents.logic  # deliberate violation\n")
-    bad = subprocess.run(
-        [str(exe)],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        timeout=240,
-        env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)},
+    bad = _lint_a_copy(
+        exe,
+        tmp_path,
+        {
+            "phalanx/core/graphs.py": "\nimport zenoh  # deliberate violation\n",
+            "phalanx/shell/context.py": "\nimport agents.logic  # deliberate violation\n",
+        },
     )
     assert bad.returncode != 0, bad.stdout[-3000:]
     out = " ".join(bad.stdout.split())
     assert "the core is pure" in out and "BROKEN" in out
     assert "phalanx.core.graphs -> zenoh" in out
     assert "processes over the shell over the core BROKEN" in out
+
+
+@pytest.mark.timeout(300)
+def test_lint_imports_sees_imports_by_string_and_fails_on_a_deliberate_one(tmp_path):
+    """import-linter reads import statements only; tools/import_contracts.py adds every import by
+    a constant string to its graph, and breaks the layers on a name computed at run time."""
+    exe = Path(sys.executable).with_name("lint-imports")
+    if not exe.exists():
+        pytest.skip("import-linter is not installed (pip install -e '.[dev]')")
+    bad = _lint_a_copy(
+        exe,
+        tmp_path,
+        {
+            # the shell reaching a process package, the core Zenoh, by string
+            "phalanx/shell/context.py": (
+                "\n\ndef _deliberate():\n    import importlib\n\n"
+                "    return importlib.import_module('agents.logic')  # deliberate violation\n"
+            ),
+            "phalanx/core/graphs.py": "\n\ndef _deliberate():\n    return __import__('zenoh')  # deliberate violation\n",
+            # a name no contract can follow
+            "phalanx/shell/clock.py": (
+                "\n\ndef _deliberate(name):\n    from importlib import import_module as im\n\n"
+                "    return im(name)  # deliberate violation\n"
+            ),
+        },
+    )
+    assert bad.returncode != 0, bad.stdout[-3000:]
+    out = " ".join(bad.stdout.split())
+    assert "the CLI over the processes over the shell over the core BROKEN" in out, out[-3000:]
+    assert "phalanx.shell.context -> agents.logic" in out, out[-3000:]  # the line names the module
+    assert "Of these, imports by string: - phalanx.shell.context -> agents.logic (l." in out
+    assert "importlib.import_module('agents.logic')" in out
+    assert "phalanx.core.graphs -> zenoh" in out  # the core's purity: broken too
+    assert "Of these, imports by string: - phalanx.core.graphs -> zenoh (l." in out
+    assert "): return __import__('zenoh')" in out
+    assert "Imports by a name computed at run time" in out and "- phalanx.shell.clock (l." in out
+    assert "return im(name)" in out
+    assert "phalanx.core.components" not in out  # the sanctioned registry (dynamic_imports)
