@@ -102,6 +102,7 @@ def results_from_recording(
     last_tick: int | None = None,
 ):
     """(scenario, {method: SimResult}, RunMessages) of a recording."""
+    from phalanx.core.scenario import sample_period
     from phalanx.core.telemetry import sim_result_from_messages
 
     sc = load_recorded_scenario(rec, scenario)
@@ -112,7 +113,7 @@ def results_from_recording(
     # picked ticks at a dt no attachment knew when the recording began
     dt = float(dt if dt is not None else (dt_of_telemetry(msgs.telemetry) or sc.timing.dt))
     # the processes' grid: the scenario's sample_s, or every tick when dt is longer
-    sample = float(sample_s if sample_s is not None else max(sc.timing.sample_s, dt))
+    sample = float(sample_s if sample_s is not None else sample_period(sc.timing.sample_s, dt))
     if last_tick is None:
         # a run of a given duration (phalanx up --duration, passed to the recorder) ends at its last
         # tick, as `phalanx up --json` counts it; otherwise at the last telemetry recorded

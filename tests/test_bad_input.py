@@ -161,7 +161,6 @@ CASES = [
     ),
     ("attack stop before start", "attacks.0.stop_s", -1.0, "attacks[0].stop_s: must be after start_s"),
     ("negative dt", "timing.dt", -0.001, "timing.dt: Input should be greater than 0"),
-    ("sample below dt", "timing.sample_s", 0.0001, "timing.sample_s: must be >= dt"),
     ("K0 wrong shape", "controller.K0", [[1, 2]], "controller.K0: expected 2x2, got 1x2"),
     (
         "unknown method",

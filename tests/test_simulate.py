@@ -270,3 +270,31 @@ def test_topology_follows_the_schedule(case1_design):
     assert topo[0.0] == "G1" and topo[1.89] == "G1"
     assert topo[1.9] == "G2" and topo[1.94] == "G2"
     assert topo[1.95] == "G1" and topo[3.95] == "G3"
+
+
+def test_one_sample_grid_rule_every_tick_when_dt_is_longer_than_sample_s(tmp_path, capsys):
+    """simulate, sweeps and phalanx up sample on scenario.sample_every / sample_period: every tick
+    when dt > sample_s (issue 21: `simulate paper-case1 --dt 0.05` exited 2 while `up --rate 20`
+    sampled every tick)."""
+    from phalanx.core.scenario import load_scenario, sample_every, sample_period, scenario_from_dict
+    from phalanx.shell.context import SwarmContext
+    from phalanx.shell.settings import AgentSettings
+
+    assert (sample_every(0.01, 0.05), sample_period(0.01, 0.05)) == (1, 0.05)
+    assert (sample_every(0.02, 0.01), sample_period(0.02, 0.01)) == (2, 0.02)
+    # phalanx simulate --dt 0.05 (paper-case1's sample_s is 0.01): every tick
+    out = tmp_path / "s.json"
+    assert main(["simulate", "paper-case1", "--dt", "0.05", "--duration", "1", "--json", str(out), "--quiet"]) == 0
+    times = json.loads(out.read_text())["times"]
+    assert len(times) == 21 and np.allclose(np.diff(times), 0.05), times
+    # a scenario whose dt is longer than its sample_s loads and samples every tick (a sweep's grid too)
+    sc = load_scenario("paper-case1")
+    assert sc.timing.sample_s == 0.01
+    coarse = scenario_from_dict(
+        {**sc.model_dump(mode="json"), "timing": {**sc.timing.model_dump(), "dt": 0.05, "duration_s": 1.0}}
+    )
+    r = simulate(design(coarse), "resilient")
+    assert np.allclose(r.times, times)
+    # phalanx up at 20 Hz (its children's context): the same grid
+    ctx = SwarmContext.of(AgentSettings.build(scenario="paper-case1", id=1, mode="realtime", rate=20.0))
+    assert (ctx.every, ctx.sample_s) == (1, 0.05)

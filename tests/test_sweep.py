@@ -344,3 +344,13 @@ grid:
     said = capsys.readouterr().out
     assert "resilient vs the certificate" in said and "standard:" in said
     assert main(["sweep-report", str(tmp_path / "nothing")]) == 2
+
+
+def test_a_sweep_over_dt_longer_than_sample_s_samples_every_tick(tmp_path, capsys):
+    """One rule for the sample grid (scenario.sample_every): a grid point with dt > sample_s runs
+    on every tick instead of failing the scenario's validation."""
+    f = write(tmp_path, "base: paper-case1\nmethods: [resilient]\nduration_s: 1\ngrid: {timing.dt: [0.05]}\n")
+    out = tmp_path / "out"
+    assert main(["sweep", str(f), "--out", str(out), "--quiet", "--workers", "1"]) == 0, capsys.readouterr().err
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert len(rows) == 1 and rows[0]["timing.dt"] == 0.05, rows

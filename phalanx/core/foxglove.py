@@ -50,6 +50,7 @@ import orjson
 from phalanx.core import wire
 from phalanx.core.mcapio import is_derived
 from phalanx.core.metrics import estimator_error, performance_index, reference, swarm_metrics, tracking_error
+from phalanx.core.scenario import sample_every
 
 __all__ = ["FoxgloveTap", "Shape", "Sample", "is_derived", "layout", "scene_update", "metrics_row", "log_entry"]
 
@@ -676,7 +677,7 @@ class FoxgloveTap:
     def _every(self) -> int | None:
         if self.dt is None or not self.dt > 0:
             return None
-        return max(1, int(round(self.shape.sample_s / self.dt)))
+        return sample_every(self.shape.sample_s, self.dt)
 
     def _learn_dt(self, tick: int, t: float) -> None:
         """dt from the first stamp with tick > 0 (t = tick·dt on every message): a run at another

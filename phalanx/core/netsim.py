@@ -24,7 +24,7 @@ from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
 from phalanx.core.network import build_network
 from phalanx.core.policy import InputPolicy, PolicyConfig
-from phalanx.core.scenario import Attack
+from phalanx.core.scenario import Attack, sample_every
 from phalanx.core.schedule import build_schedule
 from phalanx.core.simulate import (
     SimResult,
@@ -106,7 +106,7 @@ def simulate_arrivals(
         update={"timing": sc.timing.model_copy(update={"dt": dt, "duration_s": duration, "sample_s": sample})}
     )
     n_ticks = int(round(duration / dt))
-    every = max(1, int(round(sample / dt)))
+    every = sample_every(sample, dt)
     sched = build_schedule(sc_t, duration)
     seg_of_tick = sched.topology_per_tick(n_ticks + 1)
     swarm = Swarm(design, method, dt=dt)

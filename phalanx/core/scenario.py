@@ -256,7 +256,22 @@ class DetectorSpec(_Model):
 class Timing(_Model):
     dt: float = Field(0.001, gt=0)
     duration_s: float = Field(20.0, gt=0)
-    sample_s: float = Field(0.01, gt=0)
+    sample_s: float = Field(0.01, gt=0)  # shorter than dt: every tick (sample_period)
+
+
+def sample_period(sample_s: float, dt: float) -> float:
+    """The period a run samples at: ``sample_s``, or every tick when a tick is longer (dt > sample_s).
+
+    One rule for ``phalanx simulate``, sweeps and ``phalanx up``: a scenario or a sweep with a
+    coarse dt, ``simulate --dt``, or a realtime ``--rate`` (``--rate auto`` may pick 20 Hz) can make
+    a tick longer than the sample period asked for; the run then samples every tick."""
+    return max(sample_s, dt)
+
+
+def sample_every(sample_s: float, dt: float) -> int:
+    """The sample grid in ticks: every ``round(sample_s / dt)``-th tick, every tick when dt is longer
+    than ``sample_s`` (:func:`sample_period`)."""
+    return max(1, int(round(sample_s / dt)))
 
 
 class LeaderDynamics(_Model):
@@ -503,8 +518,6 @@ def check_scenario(sc: Scenario) -> None:
     for name in ("dt", "duration_s", "sample_s"):
         if not math.isfinite(getattr(t, name)):
             raise ScenarioError(f"timing.{name}", "must be finite")
-    if t.sample_s < t.dt * (1 - 1e-9):
-        raise ScenarioError("timing.sample_s", f"must be >= dt = {t.dt}")
     topologies = {name: topo.edges for name, topo in sc.topologies.items()}
     check_network(sc.network, network_nodes(follower_ids, sc.leader_ids, topologies), dt=t.dt)
     check_sensing(sc, p)

@@ -25,7 +25,7 @@ from phalanx.core.gains import Design
 from phalanx.core.metrics import estimator_error, performance_index, reference, swarm_metrics, tracking_error
 from phalanx.core.network import NeighbourSums, NetworkModel, build_network
 from phalanx.core.noise import SensorNoise
-from phalanx.core.scenario import Attack
+from phalanx.core.scenario import Attack, sample_every
 from phalanx.core.schedule import TickSchedule, build_schedule
 from phalanx.core.wire import jsonable
 
@@ -83,13 +83,6 @@ def result_json(r: SimResult) -> dict[str, Any]:
         "diverged_at": r.diverged_at,
         **({"detection": r.detection.to_json()} if r.detection is not None else {}),
     }
-
-
-def sample_every(sample_s: float, dt: float) -> int:
-    """The sample grid in ticks: every ``round(sample_s / dt)``-th tick, and every tick when dt is
-    longer than ``sample_s`` (one rule for simulate, sweeps and the processes: a realtime rate picked
-    by ``--rate auto`` may make a tick longer than the sample period asked for)."""
-    return max(1, int(round(sample_s / dt)))
 
 
 STEPPERS: tuple[str, ...] = ("auto", "events", "blocks", "ticks")

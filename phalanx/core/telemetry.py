@@ -22,7 +22,7 @@ import scipy.linalg as sla
 
 from phalanx.core.detection import detection_from_telemetry
 from phalanx.core.metrics import reference, swarm_metrics
-from phalanx.core.scenario import Scenario
+from phalanx.core.scenario import Scenario, sample_every
 from phalanx.core.simulate import DIVERGED, SimResult, result_json
 from phalanx.core.wire import AttackMsg, LeaderMsg, TelemetryMsg, TopologyMsg
 
@@ -89,7 +89,7 @@ def sim_result_from_messages(
     C0 = np.array(sc.leader_dynamics.C0, float)
     p, r = C0.shape
     gammas = sc.gammas()
-    every = max(1, int(round(sample_s / dt)))
+    every = sample_every(sample_s, dt)
 
     tel = _last_by([m for m in telemetry if m.agent in ids], lambda m: (m.agent, m.tick))
     att = _last_by([m for m in attacks if m.agent in ids], lambda m: (m.agent, m.tick))

@@ -14,8 +14,7 @@ from pathlib import Path
 
 from phalanx.core.errors import PhalanxError
 from phalanx.core.gains import Design
-from phalanx.core.scenario import Scenario, load_scenario
-from phalanx.core.simulate import sample_every
+from phalanx.core.scenario import Scenario, load_scenario, sample_every
 from phalanx.shell.node import Node
 from phalanx.shell.settings import NodeSettings
 

@@ -32,7 +32,7 @@ const CATCH_UP_MAX: i64 = 1000;
 /// `--rate auto`: lockstep ticks of the probe (`phalanx/shell/context.py` PROBE_TICKS)
 pub const PROBE_TICKS: i64 = 300;
 
-/// `simulate.sample_every`: telemetry every round(sample_s / dt) ticks, every tick when dt is longer.
+/// `phalanx.core.scenario.sample_every`: telemetry every round(sample_s / dt) ticks, every tick when dt is longer.
 pub fn sample_every(sample_s: f64, dt: f64) -> i64 {
     round_py(sample_s / dt).max(1)
 }

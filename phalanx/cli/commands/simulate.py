@@ -101,7 +101,7 @@ def _arrivals(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from phalanx.core.design import certified_methods, design
-    from phalanx.core.scenario import load_scenario
+    from phalanx.core.scenario import load_scenario, sample_period
     from phalanx.core.simulate import simulate
 
     sc = load_scenario(args.scenario)
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
             raise PhalanxError(f"--{name} must be a positive number, got {v}")
     dt = args.dt if args.dt is not None else sc.timing.dt
     sample = args.sample if args.sample is not None else sc.timing.sample_s
-    sample = max(sample, dt)  # a sample period shorter than a tick: every tick (simulate.sample_every)
+    sample = sample_period(sample, dt)  # a sample period shorter than a tick: every tick
     if args.method == "all":
         methods = certified_methods(sc.controller.method)
     else:
