@@ -128,7 +128,7 @@ def replay_lateness(path: Path, rate: str, run: str) -> dict:
             "phalanx",
             "replay",
             str(path),
-            "--rate",
+            "--speed",
             rate,
             "--run",
             run,

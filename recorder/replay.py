@@ -4,8 +4,8 @@ Publishes every recorded data message (the payload bytes as recorded) on the sam
 another run id — ``replay-<n>`` by default, the smallest n no other replay uses, or ``--run`` —
 so a live swarm never takes replayed data for its own and a dashboard pointed at that run shows
 the past run as if live. The schedule is the recorded receive times (``log_time``) scaled by
-``--rate`` (``--rate max`` or 0: as fast as possible, congestion control BLOCK so nothing is
-lost). Liveliness changes are not replayed.
+``--speed`` (``--speed max`` or 0: as fast as possible, congestion control BLOCK so nothing is
+lost; ``--rate``, its name before, is one line saying so). Liveliness changes are not replayed.
 
 Subscribes to nothing. Publishes ``phalanx/<replay run>/<kind>/...`` (the recorded keys),
 ``status/replay/0`` (a :class:`~phalanx.core.wire.StatusMsg` every 0.5 s: position, duration, rate,
@@ -15,7 +15,7 @@ Control (the dashboard's REST maps onto it) — the Zenoh queryable ``phalanx/<r
 takes a JSON object and replies a :class:`~phalanx.core.wire.CommandReply` whose ``data`` is the state::
 
     {"op": "pause"} | {"op": "resume"} | {"op": "step", "n": 1} | {"op": "seek", "t": 2.5}
-    | {"op": "rate", "rate": 4.0} | {"op": "status"}
+    | {"op": "rate", "rate": 4.0} | {"op": "status"}        (rate: the speed factor, as --speed)
 
 ``t`` is seconds from the first recorded data message, clamped to the window
 given by --start/--end; ``step`` publishes the next n messages while paused (and pauses if
@@ -339,8 +339,19 @@ def free_replay_run(session) -> str:
     return f"replay-{n}"
 
 
+class _RateIsNowSpeed(argparse.Action):
+    """``--rate`` was replay's speed factor, while it is Hz for every process of a swarm: one line."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: Any, values: Any, option_string: Any = None) -> None:
+        parser.error(
+            "--rate: replay's speed factor is --speed now (--speed 2: twice the recorded pace, --speed max); "
+            "--rate is the ticks per second of a swarm's processes"
+        )
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     add_arguments(parser, ReplaySettings)
+    parser.add_argument("--rate", nargs="?", action=_RateIsNowSpeed, help=argparse.SUPPRESS)
 
 
 def run(cli_args: argparse.Namespace) -> int:
@@ -367,7 +378,7 @@ def run(cli_args: argparse.Namespace) -> int:
         def publish(topic: str, payload: bytes) -> None:
             pubs[topic].put(payload)
 
-        player = Player(tl, publish, rate=args.rate_factor, loop=args.loop, paused=args.paused)
+        player = Player(tl, publish, rate=args.speed_factor, loop=args.loop, paused=args.paused)
 
         def on_query(query) -> None:
             try:
@@ -384,9 +395,9 @@ def run(cli_args: argparse.Namespace) -> int:
         token = session.liveliness().declare_token(wire.alive_key(run_id, "replay"))
         status_pub = session.declare_publisher(wire.status_key(run_id, "replay"))
         src = mcapio.open_recording(args.file).run or "?"
-        rate_s = "max" if not math.isfinite(args.rate_factor) else f"{args.rate_factor:g}"
+        speed_s = "max" if not math.isfinite(args.speed_factor) else f"{args.speed_factor:g}"
         print(
-            f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at rate {rate_s}"
+            f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at speed {speed_s}"
             f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
             file=sys.stderr,
             flush=True,

@@ -445,7 +445,7 @@ def test_a_replay_watched_through_the_bridge_shows_what_was_recorded(recorded_ru
                             str(out),
                             "--run",
                             replay_run,
-                            "--rate",
+                            "--speed",
                             "4",
                             "--connect",
                             f"tcp/127.0.0.1:{port}",

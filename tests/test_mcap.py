@@ -342,12 +342,28 @@ def test_player_loops(recording):
     assert out[: 3 * len(tl)] == tl.topics * 3 and p.st.loops >= 2
 
 
-def test_parse_rate(tmp_path):
+@pytest.mark.parametrize("argv", [["--rate", "4"], ["--rate"], ["--rate=max"]])
+def test_replay_rate_is_one_line_naming_speed(tmp_path, capsys, argv):
+    """``--rate`` is Hz for the swarm's processes; replay's speed factor is ``--speed``."""
+    from phalanx.cli.main import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["replay", str(tmp_path / "r.mcap"), *argv])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        "phalanx: error: --rate: replay's speed factor is --speed now (--speed 2: twice the recorded pace, "
+        "--speed max); --rate is the ticks per second of a swarm's processes"
+    ), err
+    assert "--rate" not in "".join(err[:-1])  # not in the usage line: not a flag of replay
+
+
+def test_parse_speed(tmp_path):
     from phalanx.shell.settings import ReplaySettings, SettingsError
 
     f = tmp_path / "r.mcap"
-    assert ReplaySettings.build(file=f, rate="10").rate_factor == 10.0
-    assert ReplaySettings.build(file=f, rate="max").rate_factor == math.inf
+    assert ReplaySettings.build(file=f, speed="10").speed_factor == 10.0
+    assert ReplaySettings.build(file=f, speed="max").speed_factor == math.inf
     for bad in ("-1", "nan", "x"):
         with pytest.raises(SettingsError, match="positive number or 'max'"):
-            ReplaySettings.build(file=f, rate=bad)
+            ReplaySettings.build(file=f, speed=bad)

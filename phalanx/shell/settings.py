@@ -620,7 +620,7 @@ class ReplaySettings(ZenohSettings):
         None, "Phalanx settings file (YAML or JSON; keys are these settings' names)", metavar="FILE"
     )
     heartbeat: Path | None = setting(None, "rewrite FILE with a JSON status line every second", metavar="FILE")
-    rate: str = setting("1", "speed factor > 0, or 'max'")
+    speed: str = setting("1", "speed factor > 0 (2: twice the recorded pace), or 'max' (as fast as possible)")
     loop: bool = setting(False, "start over at the end")
     start: float | None = setting(None, "begin S seconds into the recording", metavar="S")
     end: float | None = setting(None, "stop S seconds into the recording", metavar="S")
@@ -641,9 +641,9 @@ class ReplaySettings(ZenohSettings):
             wire.key(v)
         return v
 
-    @field_validator("rate")
+    @field_validator("speed")
     @classmethod
-    def _rate(cls, v: str) -> str:
+    def _speed(cls, v: str) -> str:
         if v.strip().lower() in ("max", "inf", "0"):
             return "max"
         try:
@@ -655,8 +655,8 @@ class ReplaySettings(ZenohSettings):
         return v
 
     @property
-    def rate_factor(self) -> float:
-        return math.inf if self.rate == "max" else float(self.rate)
+    def speed_factor(self) -> float:
+        return math.inf if self.speed == "max" else float(self.speed)
 
 
 class RouterSettings(RunSettings):
