@@ -352,6 +352,18 @@ def test_every_command_loads_its_module_by_an_ordinary_import():
         assert load(name).__name__ == module, name
 
 
+@pytest.mark.parametrize("missing", ["bridge", "bridge.node"])
+def test_a_command_whose_package_is_not_in_the_build_says_so_in_one_line(monkeypatch, capsys, missing):
+    from phalanx.cli.main import main
+
+    monkeypatch.delitem(sys.modules, "bridge.node", raising=False)
+    if "bridge" in sys.modules:  # imported by an earlier test: `from bridge import node` would find it
+        monkeypatch.delattr(sys.modules["bridge"], "node", raising=False)
+    monkeypatch.setitem(sys.modules, missing, None)  # as if the build had no bridge/ (or no bridge/node.py)
+    assert main(["foxglove"]) == 2
+    assert capsys.readouterr().err.strip() == "phalanx: error: 'foxglove' is not available in this build"
+
+
 @pytest.mark.parametrize(
     "package, command",
     [("agents", "agent"), ("leader", "leader"), ("netem", "netem"), ("adversary", "adversary"),

@@ -145,6 +145,15 @@ def load(name: str) -> CommandModule:
     raise KeyError(name)
 
 
+def _not_in_build(err: ImportError, module: str) -> bool:
+    """Whether ``err`` says this build lacks ``module`` or its package (not a dependency of it):
+    ``from agents import node`` without agents/node.py is "cannot import name 'node' from 'agents'"."""
+    if isinstance(err, ModuleNotFoundError):
+        return bool(err.name) and (err.name == module or module.startswith(f"{err.name}."))
+    package, _, leaf = module.rpartition(".")
+    return err.name == package and f"cannot import name '{leaf}'" in str(err)
+
+
 def build_parser(command: str | None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s module is imported (the others show their help line)."""
     parser, sub = new_parser()
@@ -154,8 +163,8 @@ def build_parser(command: str | None) -> argparse.ArgumentParser:
             continue
         try:
             mod = load(name)
-        except ModuleNotFoundError as err:  # a build without the package (not a missing dependency of it)
-            if err.name and (err.name == module or module.startswith(err.name + ".")):
+        except ImportError as err:
+            if _not_in_build(err, module):
                 p = add_command(sub, name, help_, None)
                 p.set_defaults(func=lambda a, n=name: fail(f"'{n}' is not available in this build"))
                 continue
