@@ -77,7 +77,7 @@ def _command(session, run: str, cmd: dict) -> dict:
 
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory):
-    pytest.importorskip("phalanx.shell.up")
+    pytest.importorskip("phalanx.cli.up")
     from procs import free_port
 
     tmp = tmp_path_factory.mktemp("fxrec")
@@ -445,7 +445,7 @@ def test_a_replay_watched_through_the_bridge_shows_what_was_recorded(recorded_ru
                             str(out),
                             "--run",
                             replay_run,
-                            "--rate",
+                            "--speed",
                             "4",
                             "--connect",
                             f"tcp/127.0.0.1:{port}",

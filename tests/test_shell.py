@@ -135,7 +135,7 @@ def test_zenoh_config_file_sits_between_phalanx_defaults_and_the_flags(tmp_path)
 
 
 def test_up_builds_every_childs_flags_from_its_settings_model(tmp_path, monkeypatch):
-    from phalanx.shell import up
+    from phalanx.cli import up
 
     for k in list(__import__("os").environ):
         if k.startswith("PHALANX_"):
@@ -303,7 +303,7 @@ def test_the_shell_sizes_zenohs_runtime_unless_the_user_did_and_a_session_opens_
 def test_rate_auto_runs_2x_below_the_share_of_the_probe_realtime_sustains():
     """--rate auto: probe x REALTIME_SHARE (0.3, measured by bench/bench_processes.py) / 2, rounded
     down to 10 Hz (1 Hz below 20 Hz), clamped to 5..1000 Hz; no usable probe gives 10 Hz."""
-    from phalanx.shell.conductor import auto_rate
+    from phalanx.cli.conductor import auto_rate
 
     # probe ticks/s -> Hz: 301 x 0.15 = 45.2 -> 40; 241 -> 36.2 -> 30; 120 -> 18.0 -> 18; 60 -> 9.0 -> 9
     assert [auto_rate(p) for p in (301, 241, 120, 60, 10, 1e6)] == [40, 30, 18, 9, 5, 1000]
@@ -345,6 +345,44 @@ def test_the_overrun_alarm_wants_more_than_one_late_tick_and_5_percent_of_the_wi
 # Layers
 
 
+def test_every_command_loads_its_module_by_an_ordinary_import():
+    from phalanx.cli.main import COMMANDS, load
+
+    for name, (module, _) in COMMANDS.items():
+        assert load(name).__name__ == module, name
+
+
+@pytest.mark.parametrize("missing", ["bridge", "bridge.node"])
+def test_a_command_whose_package_is_not_in_the_build_says_so_in_one_line(monkeypatch, capsys, missing):
+    from phalanx.cli.main import main
+
+    monkeypatch.delitem(sys.modules, "bridge.node", raising=False)
+    if "bridge" in sys.modules:  # imported by an earlier test: `from bridge import node` would find it
+        monkeypatch.delattr(sys.modules["bridge"], "node", raising=False)
+    monkeypatch.setitem(sys.modules, missing, None)  # as if the build had no bridge/ (or no bridge/node.py)
+    assert main(["foxglove"]) == 2
+    assert capsys.readouterr().err.strip() == "phalanx: error: 'foxglove' is not available in this build"
+
+
+@pytest.mark.parametrize(
+    "package, command",
+    [("agents", "agent"), ("leader", "leader"), ("netem", "netem"), ("adversary", "adversary"),
+     ("dashboard", "dashboard"), ("recorder", "record"), ("bridge", "foxglove")],
+)  # fmt: skip
+def test_python_m_a_process_package_is_its_phalanx_command(package, command):
+    """``python -m agents`` runs the module the package hands over (the shell imports no process
+    package and no CLI): the same --help and the same one-line errors as ``phalanx agent``."""
+
+    def run(*argv: str) -> tuple[int, str, str]:
+        r = subprocess.run([sys.executable, *argv], capture_output=True, text=True, cwd=ROOT, timeout=60)
+        return r.returncode, r.stdout, r.stderr
+
+    assert run("-m", package, "--help") == run("-m", "phalanx", command, "--help")
+    rc, out, err = run("-m", package, "--no-such-flag")
+    assert rc == 2 and err.splitlines()[-1].startswith("phalanx: error: "), err
+    assert (rc, out, err) == run("-m", "phalanx", command, "--no-such-flag")
+
+
 def test_importing_the_step_code_loads_no_solver_and_no_plotting():
     code = (
         "import sys, phalanx.core.dynamics, phalanx.core.simulate, phalanx.core.netsim, phalanx.core.handoff, "
@@ -356,6 +394,24 @@ def test_importing_the_step_code_loads_no_solver_and_no_plotting():
 
 
 @pytest.mark.timeout(300)
+def _lint_a_copy(exe: Path, tmp_path: Path, appended: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """``lint-imports`` on a copy of the tree with ``appended[path]`` added to each file."""
+    for name in ("phalanx", "agents", "leader", "netem", "adversary", "dashboard", "recorder", "bridge", "tools"):
+        shutil.copytree(ROOT / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    for rel, text in appended.items():
+        f = tmp_path / rel
+        f.write_text(f.read_text() + text)
+    return subprocess.run(
+        [str(exe)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=240,
+        env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)},
+    )
+
+
 def test_lint_imports_keeps_the_layers_and_fails_on_a_deliberate_violation(tmp_path):
     exe = Path(sys.executable).with_name("lint-imports")
     if not exe.exists():
@@ -364,23 +420,54 @@ def test_lint_imports_keeps_the_layers_and_fails_on_a_deliberate_violation(tmp_p
     assert ok.returncode == 0, ok.stdout[-3000:]
     assert "Contracts: " in ok.stdout and " broken" in ok.stdout
     # a copy of the tree where the core imports Zenoh and the shell imports a process package
-    for name in ("phalanx", "agents", "leader", "netem", "adversary", "dashboard", "recorder"):
-        shutil.copytree(ROOT / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
-    core = tmp_path / "phalanx" / "core" / "graphs.py"
-    core.write_text(core.read_text() + "\nimport zenoh  # deliberate violation\n")
-    shell = tmp_path / "phalanx" / "shell" / "context.py"
-    shell.write_text(shell.read_text() + "\nimport agents.logic  # deliberate violation\n")
-    bad = subprocess.run(
-        [str(exe)],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        timeout=240,
-        env={"PYTHONPATH": str(tmp_path), "PATH": str(exe.parent)},
+    bad = _lint_a_copy(
+        exe,
+        tmp_path,
+        {
+            "phalanx/core/graphs.py": "\nimport zenoh  # deliberate violation\n",
+            "phalanx/shell/context.py": "\nimport agents.logic  # deliberate violation\n",
+        },
     )
     assert bad.returncode != 0, bad.stdout[-3000:]
     out = " ".join(bad.stdout.split())
     assert "the core is pure" in out and "BROKEN" in out
     assert "phalanx.core.graphs -> zenoh" in out
     assert "processes over the shell over the core BROKEN" in out
+
+
+@pytest.mark.timeout(300)
+def test_lint_imports_sees_imports_by_string_and_fails_on_a_deliberate_one(tmp_path):
+    """import-linter reads import statements only; tools/import_contracts.py adds every import by
+    a constant string to its graph, and breaks the layers on a name computed at run time."""
+    exe = Path(sys.executable).with_name("lint-imports")
+    if not exe.exists():
+        pytest.skip("import-linter is not installed (pip install -e '.[dev]')")
+    bad = _lint_a_copy(
+        exe,
+        tmp_path,
+        {
+            # the shell reaching a process package, the core Zenoh, by string
+            "phalanx/shell/context.py": (
+                "\n\ndef _deliberate():\n    import importlib\n\n"
+                "    return importlib.import_module('agents.logic')  # deliberate violation\n"
+            ),
+            "phalanx/core/graphs.py": "\n\ndef _deliberate():\n    return __import__('zenoh')  # deliberate violation\n",
+            # a name no contract can follow
+            "phalanx/shell/clock.py": (
+                "\n\ndef _deliberate(name):\n    from importlib import import_module as im\n\n"
+                "    return im(name)  # deliberate violation\n"
+            ),
+        },
+    )
+    assert bad.returncode != 0, bad.stdout[-3000:]
+    out = " ".join(bad.stdout.split())
+    assert "the CLI over the processes over the shell over the core BROKEN" in out, out[-3000:]
+    assert "phalanx.shell.context -> agents.logic" in out, out[-3000:]  # the line names the module
+    assert "Of these, imports by string: - phalanx.shell.context -> agents.logic (l." in out
+    assert "importlib.import_module('agents.logic')" in out
+    assert "phalanx.core.graphs -> zenoh" in out  # the core's purity: broken too
+    assert "Of these, imports by string: - phalanx.core.graphs -> zenoh (l." in out
+    assert "): return __import__('zenoh')" in out
+    assert "Imports by a name computed at run time" in out and "- phalanx.shell.clock (l." in out
+    assert "return im(name)" in out
+    assert "phalanx.core.components" not in out  # the sanctioned registry (dynamic_imports)

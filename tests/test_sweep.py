@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from phalanx.cli.main import main
 from phalanx.core.design import design
 from phalanx.core.scenario import load_scenario
 from phalanx.core.sweep import (
@@ -28,7 +29,6 @@ from phalanx.core.sweep import (
     series_metrics,
 )
 from phalanx.core.sweep_plots import Axis, _boundary
-from phalanx.shell.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -247,7 +247,7 @@ grid:
 
 
 def _sweep_cmd(f: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "phalanx.shell.cli", "sweep", str(f), "--out", str(out), "--workers", "1"]
+    return [sys.executable, "-m", "phalanx.cli.main", "sweep", str(f), "--out", str(out), "--workers", "1"]
 
 
 def test_a_sigkilled_sweep_resumes_without_recomputing_and_equals_an_uninterrupted_one(tmp_path):
@@ -344,3 +344,13 @@ grid:
     said = capsys.readouterr().out
     assert "resilient vs the certificate" in said and "standard:" in said
     assert main(["sweep-report", str(tmp_path / "nothing")]) == 2
+
+
+def test_a_sweep_over_dt_longer_than_sample_s_samples_every_tick(tmp_path, capsys):
+    """One rule for the sample grid (scenario.sample_every): a grid point with dt > sample_s runs
+    on every tick instead of failing the scenario's validation."""
+    f = write(tmp_path, "base: paper-case1\nmethods: [resilient]\nduration_s: 1\ngrid: {timing.dt: [0.05]}\n")
+    out = tmp_path / "out"
+    assert main(["sweep", str(f), "--out", str(out), "--quiet", "--workers", "1"]) == 0, capsys.readouterr().err
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert len(rows) == 1 and rows[0]["timing.dt"] == 0.05, rows
