@@ -471,3 +471,42 @@ def test_lint_imports_sees_imports_by_string_and_fails_on_a_deliberate_one(tmp_p
     assert "Imports by a name computed at run time" in out and "- phalanx.shell.clock (l." in out
     assert "return im(name)" in out
     assert "phalanx.core.components" not in out  # the sanctioned registry (dynamic_imports)
+
+
+def test_the_string_import_scanner_follows_constant_names_and_flags_computed_ones(tmp_path, monkeypatch):
+    """tools/import_contracts.py: which calls are imports by string, and which it cannot follow."""
+    monkeypatch.syspath_prepend(str(ROOT))
+    from tools.import_contracts import string_imports
+
+    pkg = tmp_path / "strpkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "a.py").write_text(
+        "import importlib\n"
+        "import importlib.util as iu\n"
+        "import threading\n"
+        "from importlib import import_module as im\n\n\n"
+        "def f(name):\n"
+        "    importlib.import_module('agents.node')\n"
+        "    im('.b', package='strpkg.sub')\n"
+        "    __import__('zenoh')\n"
+        "    iu.find_spec('recorder')\n"
+        "    threading.Thread(target=importlib.import_module, args=('phalanx.core.simulate',)).start()\n"
+        "    im(name)\n"
+        "    im('.c')\n"
+        "    return importlib.import_module\n"
+    )
+    (pkg / "sub" / "quiet.py").write_text("import importlib  # a mention in a comment: import_module\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    got = [(s.importer, s.imported, s.line_number) for s in string_imports(("strpkg",))]
+    assert got == [
+        ("strpkg.a", "agents.node", 8),
+        ("strpkg.a", "strpkg.sub.b", 9),
+        ("strpkg.a", "zenoh", 10),
+        ("strpkg.a", "recorder", 11),
+        ("strpkg.a", "phalanx.core.simulate", 12),
+        ("strpkg.a", None, 13),  # a name computed at run time
+        ("strpkg.a", None, 14),  # relative, without its package
+        ("strpkg.a", None, 15),  # import_module handed on
+    ], got
