@@ -11,7 +11,10 @@ def _early_stop(signum, frame):  # until the command installs its own handlers (
 signal.signal(signal.SIGTERM, _early_stop)
 signal.signal(signal.SIGINT, _early_stop)
 
+# the shell first: it sets one BLAS thread (and Zenoh's pool sizes) before numpy loads
 from phalanx.shell.command import exit_now  # noqa: E402
+
+# isort: split
 from recorder import node  # noqa: E402
 
 exit_now("record", node)

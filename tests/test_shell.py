@@ -381,6 +381,9 @@ def test_python_m_a_process_package_is_its_phalanx_command(package, command):
     rc, out, err = run("-m", package, "--no-such-flag")
     assert rc == 2 and err.splitlines()[-1].startswith("phalanx: error: "), err
     assert (rc, out, err) == run("-m", "phalanx", command, "--no-such-flag")
+    # the shell before numpy: it sets one BLAS thread per process (phalanx/shell/__init__.py)
+    loaded = [ln.rsplit("|", 1)[-1].strip() for ln in run("-X", "importtime", "-m", package, "--help")[2].splitlines()]
+    assert loaded.index("phalanx.shell") < loaded.index("numpy"), loaded
 
 
 def test_importing_the_step_code_loads_no_solver_and_no_plotting():
