@@ -367,8 +367,22 @@ def test_pi_check_uses_the_worst_interval_after_the_slack():
     assert c["eta"] == pytest.approx((alpha - worst * beta) / (1 + worst))
 
 
-def test_solver_warnings_become_notes_not_stderr(capfd):
-    a = -0.0003  # a nearly defective slow mode makes the LMI badly conditioned for Clarabel
+def test_solver_warnings_become_notes_not_stderr(capfd, monkeypatch):
+    """A badly conditioned LMI (a nearly defective slow mode). Whether Clarabel warns on it
+    depends on the CPU's rounding (it did on one machine of this project, not on another), so the
+    solver is made to warn as cvxpy does ("Solution may be inaccurate..."), through the real solve."""
+    import warnings
+
+    import cvxpy as cp
+
+    real = cp.Problem.solve
+
+    def solve(self, *args, **kwargs):
+        warnings.warn("Solution may be inaccurate. Try another solver, adjusting the solver settings.", stacklevel=2)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(cp.Problem, "solve", solve)
+    a = -0.0003
     A = np.array([[a, 1.0], [0.0, a]])
     C = np.eye(2)
     A_rho = np.block([[A, np.zeros((2, 2))], [-2 * C, -2 * np.eye(2)]])
@@ -377,7 +391,7 @@ def test_solver_warnings_become_notes_not_stderr(capfd):
     certify_compensation(A_rho, B_rho, np.hstack([C, np.eye(2)]), notes=notes, what="agent 9: compensation LMI")
     out = capfd.readouterr()
     assert out.err == "" and out.out == ""
-    assert any(n.startswith("agent 9: compensation LMI: CLARABEL warned: Solution may be inaccurate") for n in notes)
+    assert "agent 9: compensation LMI: CLARABEL warned: Solution may be inaccurate" in notes, notes
 
 
 def test_rate_fit_window_leaves_out_attack_and_schedule_events():

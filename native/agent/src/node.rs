@@ -27,7 +27,7 @@ const ZENOH_DEFAULTS: [(&str, &str); 4] = [
     ("scouting/multicast/enabled", "false"), // it joins whatever Zenoh is on the LAN
     ("scouting/gossip/enabled", "true"),     // peers that listen build a mesh from one seed
     ("open/return_conditions/declares", "false"), // else a random 500 ms open in peer mode
-    ("transport/link/tx/lease", "5000"),     // a hung peer is noticed in ~5 s (as phalanx/shell/node.py)
+    ("transport/link/tx/lease", "5000"), // a hung peer is noticed in ~5 s (as phalanx/shell/node.py)
 ];
 
 pub fn log(who: &str, msg: &str) {
