@@ -12,6 +12,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,10 +25,19 @@ OVERRUN_MISS_RATIO = 0.05  # more misses than this in the window: the process ca
 class Ticker:
     """Realtime ticks on the wall clock: tick k is due at epoch + k·dt."""
 
-    def __init__(self, epoch: float, dt: float):
+    def __init__(
+        self,
+        epoch: float,
+        dt: float,
+        *,
+        clock: Callable[[], float] | None = None,
+        sleep: Callable[[float], None] | None = None,
+    ):
         self.epoch = epoch
         self.dt = dt
-        self.load = Load(dt)
+        self.clock = clock if clock is not None else time.time  # the wall clock (or a test's fake one)
+        self._sleep = sleep if sleep is not None else time.sleep
+        self.load = Load(dt, clock=clock)
 
     @property
     def misses(self) -> int:
@@ -38,7 +48,7 @@ class Ticker:
         return self.load.ticks
 
     def current(self) -> int:
-        return max(0, int(math.floor((time.time() - self.epoch) / self.dt)))
+        return max(0, int(math.floor((self.clock() - self.epoch) / self.dt)))
 
     def due(self, k: int) -> float:
         return self.epoch + k * self.dt
@@ -48,14 +58,14 @@ class Ticker:
         # hrtimers wake a sleep within ~0.1 ms
         target = self.due(k)
         while True:
-            left = target - time.time()
+            left = target - self.clock()
             if left <= 0 or (stop is not None and stop.is_set()):
                 return
-            time.sleep(left)
+            self._sleep(left)
 
     def finished(self, k: int) -> bool:
         """Tick k's work is done; True when it missed its deadline (the start of tick k + 1)."""
-        missed = time.time() > self.due(k + 1)
+        missed = self.clock() > self.due(k + 1)
         self.load.tick(missed)
         return missed
 
@@ -92,8 +102,9 @@ class Load:
     ``cpu_per_tick_ms`` against the period says how much of a core this process needs.
     """
 
-    def __init__(self, dt: float, window_s: float = LOAD_WINDOW_S):
+    def __init__(self, dt: float, window_s: float = LOAD_WINDOW_S, *, clock: Callable[[], float] | None = None):
         self.dt = dt
+        self._clock = clock
         self.window_s = window_s
         self.ticks = 0
         self.misses = 0
@@ -104,6 +115,10 @@ class Load:
         self._cpu_per_tick_ms = math.nan
         self._last_overrun = False
         self._t0: float | None = None
+
+    def _now(self) -> float:
+        # time.time looked up at the call (a test patches it), unless a clock was given
+        return self._clock() if self._clock is not None else time.time()
 
     def tick(self, missed: bool) -> None:
         self.worked += 1
@@ -121,7 +136,7 @@ class Load:
     def _add(self, n: int, miss: int) -> None:
         self.ticks += n
         self.misses += miss
-        now = time.time()  # (vDSO: the cheapest clock here; process_time costs µs, not for every tick)
+        now = self._now()  # (vDSO: the cheapest clock here; process_time costs µs, not for every tick)
         if self._t0 is None:
             self._t0 = now
         self._events.append((now, n, miss))
@@ -142,14 +157,14 @@ class Load:
         (after the first second: a run's totals count every tick, the alarm does not sound for its
         start-up). One late tick is not an overrun: at 30 Hz the window holds 15 ticks, and a
         single late finish (a scheduling hiccup of a few ms) made 6.7 % and sounded the alarm."""
-        if self._t0 is None or time.time() - self._t0 < WARMUP_S:
+        if self._t0 is None or self._now() - self._t0 < WARMUP_S:
             return False
         return self._n >= 5 and self._miss > max(1.0, OVERRUN_MISS_RATIO * self._n)
 
     def report(self) -> LoadReport:
         """The load now; CPU per computed tick (all threads) is averaged since the previous report
         (about a second)."""
-        now = time.time()
+        now = self._now()
         self._trim(now)
         cpu_s = time.process_time()
         if self._cpu is not None:

@@ -401,6 +401,7 @@ class Node:
         self._status_pub: CountedPublisher | None = None
         self._last_status = 0.0
         self._owns_session = True
+        self.stop = _STOP  # set by SIGTERM/SIGINT: every driver's loop checks it
 
     def __enter__(self) -> Node:
         import zenoh
