@@ -28,6 +28,7 @@ from adversary.logic import AttackBook
 from phalanx.core import wire
 from phalanx.shell.context import SwarmContext, load_design, realtime_start, run_node
 from phalanx.shell.node import Item, Node, log
+from phalanx.shell.runtime import command_handler
 from phalanx.shell.settings import AdversarySettings, add_arguments
 
 
@@ -60,19 +61,13 @@ class Adversary:
         for c in ("dropped_bad", "relayed", "commands"):
             self.c.setdefault(c, 0)
 
-    def on_command(self, query) -> None:
-        self.c["commands"] += 1
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            cmd = wire.AdversaryCommand.model_validate_json(payload or b"{}")
-        except Exception as err:  # a malformed command: reply with the reason
-            reply = wire.CommandReply(ok=False, error=wire.error_line(err))
-        else:
-            with self.lock:
-                reply = self.book.command(cmd, self.now_s)
-            if reply.ok and cmd.op in ("start", "stop", "clear"):
-                log(self.node.who, f"command {cmd.op}: applied at t = {self.now_s:.3f} s")
-        query.reply(query.key_expr, wire.encode(reply))
+    def apply(self, cmd: wire.AdversaryCommand) -> wire.CommandReply:
+        with self.lock:
+            return self.book.command(cmd, self.now_s)
+
+    def announce(self, cmd: wire.AdversaryCommand, reply: wire.CommandReply) -> None:
+        if reply.ok and cmd.op in ("start", "stop", "clear"):
+            log(self.node.who, f"command {cmd.op}: applied at t = {self.now_s:.3f} s")
 
     def relay(self, item: Item) -> wire.SensorMsg | None:
         """Answer one sensor message with y^c (and the truth on the grid); the message, or None."""
@@ -136,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
 def serve(node: Node, ctx: SwarmContext, settings: AdversarySettings, *, realtime: bool) -> None:
     adv = Adversary(node, ctx, settings)  # publishers and the attack book before the token
     node.subscribe(wire.key(node.run, "sensor", "*"), "sensor")
-    node.queryable(wire.control_key(node.run, "adversary"), adv.on_command)
+    on_command = command_handler(wire.AdversaryCommand, adv.apply, counters=node.counters, announce=adv.announce)
+    node.queryable(wire.control_key(node.run, "adversary"), on_command)
     node.ready()
     if realtime:
         adv.epoch, adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)

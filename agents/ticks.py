@@ -18,7 +18,7 @@ from phalanx.core.policy import InputPolicy, PolicyConfig
 from phalanx.shell.clock import Latency, Ticker
 from phalanx.shell.context import SwarmContext
 from phalanx.shell.node import CountedPublisher, Item, Node, log
-from phalanx.shell.runtime import CATCH_UP_MAX, far_ahead
+from phalanx.shell.runtime import CATCH_UP_MAX, LockstepRole, RealtimeRole, far_ahead
 from phalanx.shell.settings import AgentSettings
 
 JOIN_S = 0.2  # lockstep: how long deliveries are read before the first tick (joining a running swarm)
@@ -67,13 +67,11 @@ class _Agent:
         }
 
 
-class Lockstep(_Agent):
+class Lockstep(_Agent, LockstepRole):
     """Tick k waits for y^c(k) and delivery(k). Before the first answer it waits for the others to
     start (up to --start-timeout); then a process that is gone is not waited for, one that is
     silent is waited for a timeout (netem's own decides for the neighbours; the agent's is twice
     as long). netem two ticks ahead without this agent (counted as dropped): it catches up."""
-
-    resends = True
 
     def __init__(self, node: Node, ctx: SwarmContext, settings: AgentSettings, out: Outputs):
         super().__init__(node, ctx, settings, out)
@@ -168,7 +166,7 @@ class Lockstep(_Agent):
         self.status(k, force=True)
 
 
-class Realtime(_Agent):
+class Realtime(_Agent, RealtimeRole):
     """Tick k at t_k: the sensor is sampled and sent, y^c(k) and delivery(k) are waited for up to
     --input-wait · dt, :class:`InputPolicy` decides what the controller uses; ζ(k + 1) leaves as
     soon as it is known, stamped k + 1, so netem holds it when slot k + 1 begins."""
@@ -191,9 +189,6 @@ class Realtime(_Agent):
         self.ahead = max(60, int(round(0.5 / dt)))
         self.was_fallback = False
         self.estimate_sent = -1
-
-    def first_tick(self, now: int) -> int:
-        return now
 
     def begin(self, k: int) -> bool:
         agent, t, last = self.agent, k * self.ctx.dt, self.ctx.last_tick

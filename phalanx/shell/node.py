@@ -6,7 +6,7 @@ Every process package's ``node.py`` has the same shape::
     with Node(settings, "agent", i) as node:          # session, signals, heartbeat
         node.subscribe(key, tag) ...; pub = node.publisher(key)
         node.ready()                                  # liveliness token: subscriptions exist
-        loop: node.inbox -> pure logic -> pub.put(wire.encode(msg))
+        run_lockstep(role, node.inbox, ...)           # or run_realtime: phalanx.shell.runtime
 
 - :func:`zenoh_config` — Phalanx's defaults (multicast off, gossip on, no random 500 ms open, a
   1 s lease), then the user's ``--zenoh-config`` file, then the flags.

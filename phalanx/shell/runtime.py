@@ -161,40 +161,42 @@ class Awaited:
 # ---- the lockstep barrier -------------------------------------------------------------------
 
 
-class LockstepRole(Protocol):
-    """What a role declares to run in lockstep (every method is called from the driver only)."""
+class LockstepRole:
+    """What a role declares to run in lockstep (every method is called from the driver only).
 
-    resends: bool  # re-send :meth:`send` while a tick stalls (False: the role only answers)
+    The defaults: no input before the first tick, start at tick 0, nothing to send (re-send),
+    nothing off the critical path, nothing at the end.
+    """
+
+    resends: bool = True  # re-send :meth:`send` while a tick stalls (False: the role only answers)
 
     def join(self, item: Item) -> bool:
         """An input seen before the first tick (``join_s``); True: taken (else kept for later)."""
-        ...
+        return False
 
-    def first_tick(self) -> int: ...
+    def first_tick(self) -> int:
+        return 0
 
     def send(self, k: int) -> None:
         """Tick k's outputs: at its start, and again while it stalls."""
-        ...
 
     def take(self, k: int, item: Item) -> None:
         """One input message while tick k waits."""
-        ...
+        raise NotImplementedError
 
     def ready(self, k: int, waited_s: float, since_start_s: float) -> bool:
         """May tick k go on (its inputs are in, or the role's timeouts decided)?"""
-        ...
+        raise NotImplementedError
 
     def step(self, k: int) -> int:
         """Compute tick k; the tick to go to (k + 1, or further on a jump)."""
-        ...
+        raise NotImplementedError
 
     def after(self, k: int) -> None:
-        """Off the critical path, once tick k's outputs are out (telemetry, status)."""
-        ...
+        """Off the critical path, once the outputs of tick k (the next one) are out: telemetry, status."""
 
     def finish(self, k: int) -> None:
         """The last tick (``last_tick``) is reached."""
-        ...
 
 
 def run_lockstep(
@@ -265,36 +267,39 @@ def run_lockstep(
 CATCH_UP_MAX = 1000  # a role that catches up steps at most this many missed ticks; beyond, it jumps
 
 
-class RealtimeRole(Protocol):
-    """What a role declares to run on the wall clock."""
+class RealtimeRole:
+    """What a role declares to run on the wall clock (the defaults: start at the clock's tick, no
+    input to wait for, skip the ticks missed)."""
 
-    catch_up: Literal["step", "skip"]  # behind the clock: step the missed ticks, or skip them
-    wait_s: float  # how long past its due time a tick waits for :meth:`complete`
+    catch_up: Literal["step", "skip"] = "skip"  # behind the clock: step the missed ticks, or skip them
+    wait_s: float = 0.0  # how long past its due time a tick waits for :meth:`complete`
 
-    def first_tick(self, now: int) -> int: ...
+    def first_tick(self, now: int) -> int:
+        return now
 
     def begin(self, k: int) -> bool:
         """Tick k is due (take the inbox, sample, publish); False: the run ends here."""
-        ...
+        return True
 
     def complete(self, k: int) -> bool:
         """Tick k's inputs are all in (it need not wait longer)."""
-        ...
+        return True
 
-    def take(self, k: int, item: Item) -> None: ...
+    def take(self, k: int, item: Item) -> None:
+        """One input message while tick k waits."""
 
-    def step(self, k: int) -> None: ...
+    def step(self, k: int) -> None:
+        raise NotImplementedError
 
     def after(self, k: int) -> None:
         """Once tick k's deadline is judged (status)."""
-        ...
 
     def behind(self, k: int, now: int) -> None:
         """The clock is at ``now`` past ``k``: the ticks k .. now − 1 are to be stepped at once
         (``catch_up == "step"``, at most ``CATCH_UP_MAX``) or were skipped; ``now`` is next."""
-        ...
 
-    def finish(self, k: int) -> None: ...
+    def finish(self, k: int) -> None:
+        """The run ends at tick k."""
 
 
 def run_realtime(
