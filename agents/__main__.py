@@ -1,15 +1,5 @@
-"""``python -m agents SCENARIO --id N ...`` = ``phalanx agent SCENARIO --id N ...``."""
+"""``python -m agents SCENARIO --id N ...`` = ``phalanx agent SCENARIO --id N ...`` (:mod:`phalanx.shell.entry`)."""
 
-import signal
+from phalanx.shell.entry import main
 
-
-def _early_stop(signum, frame):  # until the runtime installs its own handlers (slow imports)
-    raise SystemExit(0)
-
-
-signal.signal(signal.SIGTERM, _early_stop)
-signal.signal(signal.SIGINT, _early_stop)
-
-from phalanx.shell.node import exit_now  # noqa: E402
-
-exit_now("agent")
+main("agent")

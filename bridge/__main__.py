@@ -1,15 +1,5 @@
-"""``python -m bridge [--run ID] [--port 8765] [--host 127.0.0.1] [--scenario S]`` = ``phalanx foxglove ...``."""
+"""``python -m bridge ...`` = ``phalanx foxglove ...`` (:mod:`phalanx.shell.entry`)."""
 
-import signal
+from phalanx.shell.entry import main
 
-
-def _early_stop(signum, frame):  # until the node installs its own handlers (slow imports)
-    raise SystemExit(0)
-
-
-signal.signal(signal.SIGTERM, _early_stop)
-signal.signal(signal.SIGINT, _early_stop)
-
-from phalanx.shell.node import exit_now  # noqa: E402
-
-exit_now("foxglove")
+main("foxglove")

@@ -1,16 +1,5 @@
-"""``python -m dashboard SCENARIO ...`` = ``phalanx dashboard SCENARIO ...``, ended with ``exit_now`` (no
-seconds-long interpreter finalization once the server stopped: phalanx up's SIGTERM grace is 3 s)."""
+"""``python -m dashboard SCENARIO ...`` = ``phalanx dashboard SCENARIO ...`` (:mod:`phalanx.shell.entry`)."""
 
-import signal
+from phalanx.shell.entry import main
 
-
-def _early_stop(signum, frame):  # until the command installs its own handlers (slow imports)
-    raise SystemExit(0)
-
-
-signal.signal(signal.SIGTERM, _early_stop)
-signal.signal(signal.SIGINT, _early_stop)
-
-from phalanx.shell.node import exit_now  # noqa: E402
-
-exit_now("dashboard")
+main("dashboard")

@@ -1,15 +1,5 @@
-"""``python -m leader SCENARIO --id K ...`` = ``phalanx leader SCENARIO --id K ...``."""
+"""``python -m leader SCENARIO --id K ...`` = ``phalanx leader SCENARIO --id K ...`` (:mod:`phalanx.shell.entry`)."""
 
-import signal
+from phalanx.shell.entry import main
 
-
-def _early_stop(signum, frame):  # until the runtime installs its own handlers (slow imports)
-    raise SystemExit(0)
-
-
-signal.signal(signal.SIGTERM, _early_stop)
-signal.signal(signal.SIGINT, _early_stop)
-
-from phalanx.shell.node import exit_now  # noqa: E402
-
-exit_now("leader")
+main("leader")
