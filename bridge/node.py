@@ -179,7 +179,7 @@ def serve(node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bo
     if not quiet:
         log(node.who, f"serving {wire.key(run, '**')} as {len(channels)} Foxglove channels")
     last_listing = 0.0
-    while True:
+    while not node.stop.is_set():
         first = node.inbox.get(0.2)
         items = ([first] if first is not None else []) + node.inbox.drain()
         for tag, key, payload, recv_ns in items:
