@@ -53,7 +53,10 @@ def _rate_from(times: list[tuple[int, float]], skip: int) -> float:
     return (k1 - k0) / (t1 - t0) if t1 > t0 else float("nan")
 
 
-def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path) -> float:
+def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path, resends: dict[str, int] | None = None) -> float:
+    """Lockstep ticks/s of a swarm of ``scenario``; ``resends`` (if given) gets each role's re-sends
+    from the final statuses (agents and the leader re-send a stalled tick's outputs, netem answers a
+    re-sent state of a tick already done)."""
     h = Harness(tmp, scenario, mode="lockstep", duration=ticks * 0.001)
     arrivals: list[tuple[int, float]] = []
     sub = h.session.declare_subscriber(
@@ -70,6 +73,11 @@ def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path) -> float:
         end = time.monotonic() + 60
         while time.monotonic() < end and any(p.poll() is None for p in h.procs.values()):
             time.sleep(0.2)
+        if resends is not None:
+            time.sleep(1.0)  # the final statuses
+            for name, st in list(h.status.items()):
+                role = name.split("/")[0]
+                resends[role] = resends.get(role, 0) + int(st.counters.get("resends", 0))
         return _rate_from(arrivals, skip=min(200, ticks // 5))
     finally:
         sub.undeclare()
@@ -665,16 +673,25 @@ def main() -> int:
         print("\n## Lockstep scale (random heterogeneous swarms, phalanx.core.generate)")
         print("ticks/s of Phalanx, of the Python raw chain (new path) and of the Rust raw chain at the same sizes;")
         print("agent-ticks/s = agents x Phalanx's ticks/s")
-        print(f"{'agents':>7} {'processes':>10} {'ticks/s':>10} {'raw py':>10} {'raw rust':>10} {'agent-ticks/s':>14}")
+        print("re-sends/tick = the agents' re-sends of a stalled tick's outputs per tick (start-up included)")
+        print(
+            f"{'agents':>7} {'processes':>10} {'ticks/s':>10} {'raw py':>10} {'raw rust':>10} {'agent-ticks/s':>14}"
+            f" {'re-sends/tick':>14}"
+        )
         for n in [int(x) for x in a.sizes.split(",") if x]:
             sc = random_scenario(n, seed=1)
             f = tmp / f"swarm{n}.json"
             f.write_text(json.dumps(sc.model_dump(mode="json")))
             t = max(600, ticks // max(1, n // 6))
-            rate = lockstep_rate(str(f), n, t, tmp)
+            resends: dict[str, int] = {}
+            rate = lockstep_rate(str(f), n, t, tmp, resends)
             raw_py = raw_rate(n, t, "direct")
             raw_rust = f"{raw_rate(n, t, impl='rust'):>10.0f}" if rust else f"{'not built':>10}"
-            print(f"{n:>7} {n + 3:>10} {rate:>10.0f} {raw_py:>10.0f} {raw_rust} {n * rate:>14.0f}", flush=True)
+            per_tick = resends.get("agent", 0) / t
+            print(
+                f"{n:>7} {n + 3:>10} {rate:>10.0f} {raw_py:>10.0f} {raw_rust} {n * rate:>14.0f} {per_tick:>14.2f}",
+                flush=True,
+            )
         if not rust:
             print(f"raw rust: {NOT_BUILT}")
     if a.profile:
