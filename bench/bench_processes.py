@@ -54,7 +54,10 @@ def _rate_from(times: list[tuple[int, float]], skip: int) -> float:
     return (k1 - k0) / (t1 - t0) if t1 > t0 else float("nan")
 
 
-def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path) -> float:
+def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path, resends: dict[str, int] | None = None) -> float:
+    """Lockstep ticks/s of a swarm of ``scenario``; ``resends`` (if given) gets each role's re-sends
+    from the final statuses (agents and the leader re-send a stalled tick's outputs, netem answers a
+    re-sent state of a tick already done)."""
     h = Harness(tmp, scenario, mode="lockstep", duration=ticks * 0.001)
     arrivals: list[tuple[int, float]] = []
     sub = h.session.declare_subscriber(
@@ -71,16 +74,30 @@ def lockstep_rate(scenario: str, n_agents: int, ticks: int, tmp: Path) -> float:
         end = time.monotonic() + 60
         while time.monotonic() < end and any(p.poll() is None for p in h.procs.values()):
             time.sleep(0.2)
+        if resends is not None:
+            time.sleep(1.0)  # the final statuses
+            for name, st in list(h.status.items()):
+                role = name.split("/")[0]
+                resends[role] = resends.get(role, 0) + int(st.counters.get("resends", 0))
         return _rate_from(arrivals, skip=min(200, ticks // 5))
     finally:
         sub.undeclare()
         h.close()
 
 
-def up_lockstep_rate(scenario: str, ticks: int, layout: str, native: bool, tmp: Path, limit_s: float = 240) -> float:
+def up_lockstep_rate(
+    scenario: str,
+    ticks: int,
+    layout: str,
+    native: bool,
+    tmp: Path,
+    resends: dict[str, int] | None = None,
+    limit_s: float = 240,
+) -> float:
     """Lockstep ticks/s of `phalanx up SCENARIO --layout LAYOUT` (the product, as a user starts it),
     from the arrival times of netem's topology messages at a client of up's endpoint; a run still
-    going after ``limit_s`` is stopped and measured on what it did."""
+    going after ``limit_s`` is stopped and measured on what it did. ``resends`` (if given) gets each
+    role's re-sends from its last status."""
     run = f"s{os.getpid()}{time.monotonic_ns() % 100000}"
     argv = [sys.executable, "-m", "phalanx", "up", scenario, "--mode", "lockstep", "--duration", f"{ticks * 0.001:g}"]
     argv += ["--layout", layout, "--no-dashboard", "--quiet", "--run", run, *(["--native", "agents"] if native else [])]
@@ -101,11 +118,20 @@ def up_lockstep_rate(scenario: str, ticks: int, layout: str, native: bool, tmp: 
         sub = session.declare_subscriber(
             wire.topology_key(run), lambda s: arrivals.append((_tick(s.payload.to_bytes()), time.perf_counter()))
         )
+        last: dict[str, bytes] = {}
+        st_sub = session.declare_subscriber(
+            wire.key(run, "status", "**"), lambda s: last.__setitem__(str(s.key_expr), s.payload.to_bytes())
+        )
         try:
             proc.wait(timeout=limit_s)
         except subprocess.TimeoutExpired:
             pass
         sub.undeclare()
+        st_sub.undeclare()
+        for b in last.values():
+            if resends is not None:
+                m = wire.decode(b, wire.StatusMsg)
+                resends[m.role] = resends.get(m.role, 0) + int(m.counters.get("resends", 0))
     finally:
         if proc.poll() is None:
             proc.terminate()
@@ -708,21 +734,31 @@ def main() -> int:
         print("ticks/s of `phalanx up --mode lockstep` in each Zenoh layout (mesh: peers; star: up a router, the")
         print("children its clients; --layout auto picks the star above STAR_ABOVE processes), with Python and native")
         print("agents, beside the Python (direct path) and the Rust raw chains (a peer mesh) at the same sizes;")
-        print("agent-ticks/s = agents x ticks/s")
+        print("agent-ticks/s = agents x ticks/s; re-sends/tick = the agents' re-sends of a stalled tick's outputs")
+        print("per tick (start-up included), per column")
         cols = [("mesh", False), ("star", False)] + ([("mesh", True), ("star", True)] if native_agent_built() else [])
         head = " ".join(f"{lay + (' native' if nat else ''):>12}" for lay, nat in cols)
-        print(f"{'agents':>7} {'processes':>10} {head} {'raw py':>8} {'raw rust':>9}   agent-ticks/s: {head}")
+        print(
+            f"{'agents':>7} {'processes':>10} {head} {'raw py':>8} {'raw rust':>9}   agent-ticks/s: {head}   re-sends/tick"
+        )
         for n in [int(x) for x in a.sizes.split(",") if x]:
             sc = random_scenario(n, seed=1)
             f = tmp / f"swarm{n}.json"
             f.write_text(json.dumps(sc.model_dump(mode="json")))
             t = max(600, ticks // max(1, n // 6))
-            rates = [up_lockstep_rate(str(f), t, lay, nat, tmp) for lay, nat in cols]
+            resends = [dict[str, int]() for _ in cols]
+            rates = [
+                up_lockstep_rate(str(f), t, lay, nat, tmp, rs) for (lay, nat), rs in zip(cols, resends, strict=True)
+            ]
             raw_py = raw_rate(n, t, "direct")
             raw_rust = f"{raw_rate(n, t, impl='rust'):>9.0f}" if rust else f"{'not built':>9}"
             cells = " ".join(f"{r:>12.0f}" for r in rates)
             per_agent = " ".join(f"{n * r:>12.0f}" for r in rates)
-            print(f"{n:>7} {n + 3:>10} {cells} {raw_py:>8.0f} {raw_rust}                  {per_agent}", flush=True)
+            per_tick = " ".join(f"{rs.get('agent', 0) / t:.2f}" for rs in resends)
+            print(
+                f"{n:>7} {n + 3:>10} {cells} {raw_py:>8.0f} {raw_rust}                  {per_agent}   {per_tick}",
+                flush=True,
+            )
         if not rust:
             print(f"raw rust: {NOT_BUILT}")
     if a.profile:

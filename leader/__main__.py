@@ -1,19 +1,9 @@
-"""``python -m leader SCENARIO --id K ...`` = ``phalanx leader SCENARIO --id K ...``."""
+"""``python -m leader SCENARIO --id K ...`` = ``phalanx leader SCENARIO --id K ...`` (:mod:`phalanx.shell.entry`)."""
 
-import signal
+from phalanx.shell import entry  # first: the shell sets one BLAS thread before numpy loads
 
-
-def _early_stop(signum, frame):  # until the runtime installs its own handlers (slow imports)
-    raise SystemExit(0)
-
-
-signal.signal(signal.SIGTERM, _early_stop)
-signal.signal(signal.SIGINT, _early_stop)
-
-# the shell first: it sets one BLAS thread (and Zenoh's pool sizes) before numpy loads
-from phalanx.shell.command import exit_now  # noqa: E402
-
+entry.early_stop()  # the role's imports take seconds on a loaded machine: a stop ends them at once
 # isort: split
 from leader import node  # noqa: E402
 
-exit_now("leader", node)
+entry.main("leader", node)

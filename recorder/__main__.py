@@ -1,20 +1,9 @@
-"""``python -m recorder OUT.mcap ...`` = ``phalanx record OUT.mcap ...``, ended with ``exit_now`` (no
-seconds-long interpreter finalization once the file is finished: phalanx up's SIGTERM grace is 3 s)."""
+"""``python -m recorder OUT.mcap ...`` = ``phalanx record OUT.mcap ...`` (:mod:`phalanx.shell.entry`)."""
 
-import signal
+from phalanx.shell import entry  # first: the shell sets one BLAS thread before numpy loads
 
-
-def _early_stop(signum, frame):  # until the command installs its own handlers (slow imports)
-    raise SystemExit(0)
-
-
-signal.signal(signal.SIGTERM, _early_stop)
-signal.signal(signal.SIGINT, _early_stop)
-
-# the shell first: it sets one BLAS thread (and Zenoh's pool sizes) before numpy loads
-from phalanx.shell.command import exit_now  # noqa: E402
-
+entry.early_stop()  # the role's imports take seconds on a loaded machine: a stop ends them at once
 # isort: split
 from recorder import node  # noqa: E402
 
-exit_now("record", node)
+entry.main("record", node)

@@ -27,7 +27,6 @@ from the messages. Attacks started by command are looked up with a ``list`` quer
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import os
 import queue
@@ -304,6 +303,11 @@ def _design_attachment(rec: Recorder, sc) -> None:
         log.warning("design certificate not attached: %s", err)
 
 
+def _warm_simulator() -> None:
+    """Load the simulator's modules (the scene's metrics import them) off the writer thread."""
+    import phalanx.core.simulate  # noqa: F401
+
+
 def _listings(rec: Recorder, session: Any, run: str, stop: threading.Event) -> None:
     """While the tap waits for an attack's parameters, ask the adversary (off the main thread:
     a query never delays the stop)."""
@@ -379,7 +383,7 @@ def record(settings: RecorderSettings) -> int:
                 designer = threading.Thread(target=_design_attachment, args=(rec, sc), daemon=True)
                 designer.start()
             # the scene's metrics import the simulator's: do it now, not on the writer thread at the first sample
-            threading.Thread(target=importlib.import_module, args=("phalanx.core.simulate",), daemon=True).start()
+            threading.Thread(target=_warm_simulator, daemon=True).start()
             threading.Thread(target=_listings, args=(rec, session, zs.run, stop), name="listing", daemon=True).start()
             while not stop.wait(0.2):
                 pass
