@@ -165,3 +165,29 @@ def test_faults_from_the_dashboard_kill_with_expiry_and_bad_requests(tmp_path):
         ("kill", "applied"),
         ("kill", "expired"),
     ]
+
+
+def test_every_child_killed_with_an_expiry_is_not_the_end_of_the_run():
+    """schemathesis against a live swarm killed every process with duration_s 5: the supervisor
+    took "all children down" for the run's end and stopped the swarm before the restarts."""
+    from phalanx.cli.faults import Faults
+    from phalanx.core.wire import FaultCommand
+
+    class Child:
+        def __init__(self, key):
+            self.key, self.name, self.rc = key, key, None
+            self.proc = self
+
+        def send_signal(self, sig):
+            self.rc = -sig
+
+        def poll(self):
+            return self.rc
+
+    kids = [Child("agent/1"), Child("netem/0")]
+    faults = Faults(kids, policy="stop", start=lambda c: None, publish=lambda b: None, now_s=lambda: 0.0)
+    assert faults.command(FaultCommand(op="kill", target="agent/1", duration_s=60)).ok
+    assert faults.command(FaultCommand(op="kill", target="netem/0")).ok
+    assert faults.poll() is None
+    assert faults.down("agent/1") and faults.coming_back("agent/1")  # down, but due back
+    assert faults.down("netem/0") and not faults.coming_back("netem/0")  # down for good

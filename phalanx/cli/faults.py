@@ -178,6 +178,12 @@ class Faults:
                     )
             return None
 
+    def coming_back(self, key: str) -> bool:
+        """A fault on ``key`` is due to be undone (a kill or a pause with ``duration_s``): the run
+        has not ended while it waits, even if every child is down."""
+        with self.lock:
+            return any(d[3] == key for d in self._due)
+
     def down(self, key: str) -> bool:
         """A child that is down and stays so for now (killed on purpose, or dead under continue)."""
         c = self.children.get(key)

@@ -668,7 +668,7 @@ class Supervisor:
                 print(f"\nphalanx up: {why}", file=sys.stderr)
                 return EXIT_FAILED
             if all(
-                c.poll() == 0 or self.faults.down(c.key)
+                (c.poll() == 0 or self.faults.down(c.key)) and not self.faults.coming_back(c.key)
                 for c in self.essential
                 if c.role != "recorder" and not c.external
             ):
