@@ -27,10 +27,23 @@ ERR_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorResponse, "description": "no bearer token"},
     403: {"model": ErrorResponse, "description": "wrong token"},
     413: {"model": ErrorResponse, "description": "body too large"},
-    409: {"model": ErrorResponse, "description": "the process that executes it refused, or is not there"},
+    409: {
+        "model": ErrorResponse,
+        "description": "the process that executes it refused, or a fault holds it down (paused, killed, died)",
+    },
     422: {"model": ErrorResponse, "description": "invalid body; detail names the field"},
-    503: {"model": ErrorResponse, "description": "the process that executes the command did not answer"},
+    503: {
+        "model": ErrorResponse,
+        "description": "the process that executes the command did not answer in time (and no fault holds it down)",
+        "headers": {
+            "Retry-After": {"description": "seconds to wait before trying again", "schema": {"type": "integer"}}
+        },
+    },
 }
+# the error reply Zenoh sends for a queryable that exists but did not reply in time (a paused
+# process): silence, not a refusal (shell.node.ask passes it on as a refusal's text)
+ZENOH_TIMEOUT = "Timeout"
+ROLE_PROCESS = {"netem": "netem/0", "adversary": "adversary/0"}  # ctl/<role> -> the process that answers it
 DENIAL_COUNTERS = ("acl_denied", "acl_withheld", "tls_refused")
 
 
@@ -91,11 +104,35 @@ class Dash:
         return self.source.run
 
     async def command(self, role: str, payload: bytes, timeout_s: float | None = None) -> dict[str, Any]:
-        """The reply of ``ctl/<role>`` (503 when nobody answers)."""
+        """The reply of ``ctl/<role>``. When nobody answers: 409 if a fault of the run holds the
+        process down (paused or killed on purpose: an ordinary state the client made, not a server
+        failure) or its liveliness token is gone (starting after a restart, or stopped), else 503
+        with ``Retry-After`` (alive but not answering in time: an overloaded machine)."""
+        timeout_s = timeout_s or self.command_timeout_s
         try:
-            return await asyncio.to_thread(self.source.command, role, payload, timeout_s or self.command_timeout_s)
+            reply = await asyncio.to_thread(self.source.command, role, payload, timeout_s)
+            if reply.get("ok") is False and reply.get("error") == ZENOH_TIMEOUT:
+                raise SourceUnavailable(f"{role}: its queryable did not answer on ctl/{role} within {timeout_s:g} s")
+            return reply
         except SourceUnavailable as err:
-            raise HTTPException(503, str(err)) from None
+            held = await self.why_down(ROLE_PROCESS.get(role))
+            if held is not None:
+                raise HTTPException(409, f"{role}: {held}") from None
+            raise HTTPException(503, str(err), headers={"Retry-After": str(max(1, round(timeout_s)))}) from None
+
+    async def why_down(self, process: str | None) -> str | None:
+        """Why ``process`` is not there now: a fault holds it down (``phalanx up``'s list), or its
+        liveliness token is gone; None when it is alive as far as the dashboard knows."""
+        if process is None:
+            return None
+        try:
+            reply = await asyncio.to_thread(self.source.command, "up", b'{"op":"list"}', 1.0)
+        except SourceUnavailable:
+            reply = {}
+        held = fault_in_force(reply.get("data", {}).get("faults", []), process)
+        if held is None and not self.source.processes().get(process, False):
+            held = f"{process} is not connected (no liveliness token: starting after a restart, or stopped)"
+        return held
 
     def mode(self) -> str | None:
         return self.source.mode or self.source.inferred_mode()
@@ -146,6 +183,26 @@ class Dash:
         store = self.store
         with store.lock:
             return {str(a): list(v) for a, v in store.attack_active.items() if v}
+
+
+def fault_in_force(faults: list[dict[str, Any]], process: str) -> str | None:
+    """The fault that holds ``process`` down after ``faults`` (in order), or None: a pause until a
+    resume or its expiry, a kill until a restart or its expiry."""
+    held: dict[str, Any] | None = None
+    for f in faults:
+        if f.get("target") != process:
+            continue
+        op, state = f.get("op"), f.get("state")
+        if (op in ("pause", "kill") and state == "applied") or state == "died":
+            held = f
+        elif op in ("resume", "restart") or state in ("expired", "restarted"):
+            held = None
+    if held is None:
+        return None
+    if held["op"] == "died":
+        return f'{process} died ({held.get("detail", "")}); POST /api/faults {{"op": "restart"}} starts it again'
+    verb, undo = ("paused", "resume") if held["op"] == "pause" else ("killed", "restart")
+    return f'{process} is {verb} by fault {held.get("id")}; POST /api/faults {{"op": "{undo}"}} brings it back'
 
 
 def get_dash(request: Request) -> Dash:

@@ -277,11 +277,43 @@ def test_body_over_the_limit_is_413_and_sends_nothing(client, src):
 
 
 def test_swarm_not_answering_is_503_not_a_crash(sc):
-    app = create_app(sc, FakeSource(sc, up=False), token=TOKEN, design_json={})
+    src = FakeSource(sc, up=False)
+    src.store.alive["adversary/0"] = True  # alive, yet silent: an overloaded machine
+    app = create_app(sc, src, token=TOKEN, design_json={})
     with TestClient(app) as c:
         r = c.post("/api/attacks", json=GOOD, headers=AUTH)
         assert r.status_code == 503 and "did not answer" in r.json()["detail"]
+        assert r.headers["Retry-After"] == "2"
         assert c.get("/api/attacks").json()["source"] == "cache"
+
+
+def test_a_process_not_connected_is_409_not_503(sc):
+    app = create_app(sc, FakeSource(sc, up=False), token=TOKEN, design_json={})
+    with TestClient(app) as c:
+        r = c.post("/api/network", json={"topology": "G2"}, headers=AUTH)
+        assert r.status_code == 409
+        assert r.json()["detail"] == (
+            "netem: netem/0 is not connected (no liveliness token: starting after a restart, or stopped)"
+        )
+
+
+def test_fault_in_force_follows_the_record():
+    from dashboard.deps import fault_in_force
+
+    def f(i, op, state="applied", target="netem/0"):
+        return {"id": f"f{i}", "op": op, "state": state, "target": target}
+
+    assert fault_in_force([], "netem/0") is None
+    assert fault_in_force([f(1, "pause")], "netem/0") == (
+        'netem/0 is paused by fault f1; POST /api/faults {"op": "resume"} brings it back'
+    )
+    assert fault_in_force([f(1, "pause"), f(2, "resume")], "netem/0") is None
+    assert fault_in_force([f(1, "pause"), f(1, "pause", "expired")], "netem/0") is None
+    assert "killed by fault f1" in fault_in_force([f(1, "kill")], "netem/0")
+    assert fault_in_force([f(1, "kill"), f(2, "restart")], "netem/0") is None
+    assert fault_in_force([f(1, "kill", target="agent/3")], "netem/0") is None
+    died = {**f(3, "died", "died"), "detail": "exit code -9; the run goes on without it (--on-failure continue)"}
+    assert fault_in_force([died], "netem/0").startswith("netem/0 died (exit code -9")
 
 
 # ---- network -----------------------------------------------------------------------------------
@@ -523,3 +555,22 @@ def test_an_agent_lagging_behind_does_not_restart_the_series(sc):
     src.store.agent_t[2] = 0.04  # agent 3 has only reached t = 0.04 (it lags the others by ~3 s)
     src.store.add_telemetry(late)
     assert src.store.epoch == 0 and max(src.store.series()["t"]) == pytest.approx(2.99)
+
+
+def test_zenohs_timeout_reply_is_silence_not_a_refusal(sc):
+    """A paused netem's queryable still matches: Zenoh answers the query with the error "Timeout";
+    that is no refusal by netem (409 "netem refused: Timeout" was the answer)."""
+
+    class Paused(FakeSource):
+        def command(self, role, payload, timeout_s=2.0):
+            if role == "netem":
+                return {"ok": False, "error": "Timeout", "data": {}}
+            return super().command(role, payload, timeout_s)
+
+    src = Paused(sc)
+    src.store.alive["netem/0"] = True
+    app = create_app(sc, src, token=TOKEN, design_json={})
+    with TestClient(app) as c:
+        r = c.post("/api/network", json={"topology": "G2"}, headers=AUTH)
+        assert r.status_code == 503 and r.headers["Retry-After"] == "2"
+        assert r.json()["detail"] == "netem: its queryable did not answer on ctl/netem within 2 s"
