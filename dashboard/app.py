@@ -27,10 +27,13 @@ from typing import Any
 
 import orjson
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.responses import Response
 
 from dashboard.deps import Dash, DesignCache
 from dashboard.models import RequestError
@@ -188,6 +191,7 @@ def create_app(
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)
     app.add_exception_handler(RequestValidationError, _on_validation)  # type: ignore[arg-type]
     app.add_exception_handler(RequestError, _on_request_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StarletteHTTPException, _on_http_error)  # type: ignore[arg-type]
     routers = (
         read.router,
         attacks.router,
@@ -226,6 +230,17 @@ async def _on_validation(request: Request, err: RequestValidationError) -> JSONR
 
 async def _on_request_error(request: Request, err: RequestError) -> JSONResponse:
     return JSONResponse({"detail": str(err), "field": err.field}, status_code=422)
+
+
+FASTAPI_BODY_UNREADABLE = "There was an error parsing the body"  # FastAPI's 400 for a non-UTF-8 body
+
+
+async def _on_http_error(request: Request, err: StarletteHTTPException) -> Response:
+    """A body FastAPI cannot even decode (not UTF-8) is refused like any body that is not JSON:
+    422 with the one-line error, not a 400 in another shape."""
+    if err.status_code == 400 and err.detail == FASTAPI_BODY_UNREADABLE:
+        return JSONResponse({"detail": "body: invalid JSON (not UTF-8)", "field": "body"}, status_code=422)
+    return await http_exception_handler(request, err)
 
 
 # --------------------------------------------------------------------------------------------

@@ -4,11 +4,11 @@ answer right).
 FastAPI documents its own validation error (``HTTPValidationError``: ``detail`` an array) for every
 route with a body or parameters; this API answers every refusal with one line,
 ``{"detail": "<field path>: <what is wrong>", "field": ...}`` (:class:`dashboard.models.ErrorResponse`).
-:func:`schema` post-processes FastAPI's schema: every 422 (and the 400 of a body that is not JSON)
-refers to ``ErrorResponse``, FastAPI's two models are gone, and the rules that need the running
-scenario but not the running swarm are put into the schema where a client can read them: an attack
-``signal`` is one of the installed attacks' parameter models (``kind`` a constant, every output
-vector of exactly p numbers). What only the run knows (an agent id of this swarm, a topology's
+:func:`schema` post-processes FastAPI's schema: every 422 (a body that is not JSON, or not even
+UTF-8, is one too) refers to ``ErrorResponse``, FastAPI's two models are gone, and the rules that
+need the running scenario but not the running swarm are put into the schema where a client can
+read them: an attack ``signal`` is one of the installed attacks' parameter models (``kind`` a
+constant, every output vector of exactly p numbers). What only the run knows (an agent id of this swarm, a topology's
 name, a process that is running) stays a documented 422 or 409.
 
 :class:`AllowHeader` answers a method a path does not take with ``405`` and an ``Allow`` header that
@@ -25,10 +25,6 @@ from phalanx.core.attack import _fields_marked, _OutputVector, _OutputVectors, a
 from phalanx.core.scenario import Scenario
 
 ERROR_REF = {"$ref": "#/components/schemas/ErrorResponse"}
-NOT_JSON = {
-    "description": "the body is not JSON (or not UTF-8)",
-    "content": {"application/json": {"schema": ERROR_REF}},
-}
 
 
 def _signal_schema(p: int) -> dict[str, Any]:
@@ -90,8 +86,6 @@ def schema(base: dict[str, Any], *, sc: Scenario) -> dict[str, Any]:
                     "description": responses["422"].get("description", "invalid request; detail names the field"),
                     "content": {"application/json": {"schema": ERROR_REF}},
                 }
-            if "requestBody" in op:
-                responses.setdefault("400", NOT_JSON)
     for name in ("HTTPValidationError", "ValidationError"):
         comps.pop(name, None)
     attack = comps.get("AttackRequest")

@@ -574,3 +574,11 @@ def test_zenohs_timeout_reply_is_silence_not_a_refusal(sc):
         r = c.post("/api/network", json={"topology": "G2"}, headers=AUTH)
         assert r.status_code == 503 and r.headers["Retry-After"] == "2"
         assert r.json()["detail"] == "netem: its queryable did not answer on ctl/netem within 2 s"
+
+
+def test_a_body_not_utf8_is_the_one_line_422_like_any_body_not_json(client, src):
+    for body in (b"\xff\xfe{", b"not json"):
+        r = client.post("/api/network", content=body, headers={**AUTH, "Content-Type": "application/json"})
+        assert r.status_code == 422, body
+        assert r.json()["field"] == "body" and r.json()["detail"].startswith("body: invalid JSON")
+    assert src.sent == []
