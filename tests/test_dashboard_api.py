@@ -582,3 +582,15 @@ def test_a_body_not_utf8_is_the_one_line_422_like_any_body_not_json(client, src)
         assert r.status_code == 422, body
         assert r.json()["field"] == "body" and r.json()["detail"].startswith("body: invalid JSON")
     assert src.sent == []
+
+
+def test_a_random_walk_redrawn_faster_than_a_millisecond_is_refused(client, src):
+    """hold_s 6e-306 was accepted and its table (t / hold_s rows) killed the adversary."""
+    body = {"agents": [1], "signal": {"kind": "random_walk", "max_rate": [0.5, 0.5], "hold_s": 6e-306}}
+    r = client.post("/api/attacks", json=body, headers=AUTH)
+    assert r.status_code == 422
+    assert r.json()["detail"].startswith("signal.hold_s: Input should be greater than or equal to 0.001")
+    spec = client.get("/openapi.json").json()["components"]["schemas"]["AttackRequest"]
+    walk = next(o for o in spec["properties"]["signal"]["oneOf"] if o["title"] == "Signal_random_walk")
+    assert walk["properties"]["hold_s"]["minimum"] == 0.001
+    assert src.sent == []

@@ -18,6 +18,7 @@ from phalanx.core.attack import AttackParams, OutputVector, Signal
 from phalanx.core.errors import ScenarioError
 
 STREAM = "attack/random_walk"
+MIN_HOLD_S = 1e-3
 
 
 class RandomWalkParams(AttackParams):
@@ -26,7 +27,9 @@ class RandomWalkParams(AttackParams):
         examples=[[0.5, 0.5]],
         json_schema_extra={"items": {"type": "number", "minimum": 0}},  # (check() enforces it)
     )
-    hold_s: float = Field(0.5, gt=0, description="the rate is redrawn every hold_s")
+    # at least 1 ms: a redraw faster than the fastest tick (1 kHz) is below the run's resolution, and
+    # the walk's table grows as t / hold_s (hold_s 6e-306 from a REST client killed the adversary)
+    hold_s: float = Field(0.5, ge=MIN_HOLD_S, description="the rate is redrawn every hold_s (>= 1 ms)")
     seed: int = 0
 
 
