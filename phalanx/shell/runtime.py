@@ -190,15 +190,15 @@ class LockstepRole:
 
     def take(self, k: int, item: Item) -> None:
         """One input message while tick k waits."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} declares no take() (a role must)")
 
     def ready(self, k: int, waited_s: float, since_start_s: float) -> bool:
         """May tick k go on (its inputs are in, or the role's timeouts decided)?"""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} declares no ready() (a role must)")
 
     def step(self, k: int) -> int:
         """Compute tick k; the tick to go to (k + 1, or further on a jump)."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} declares no step() (a role must)")
 
     def after(self, k: int) -> None:
         """Off the critical path, once the outputs of tick k (the next one) are out: telemetry, status."""
@@ -297,7 +297,7 @@ class RealtimeRole:
         """One input message while tick k waits."""
 
     def step(self, k: int) -> None:
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} declares no step() (a role must)")
 
     def after(self, k: int) -> None:
         """Once tick k's deadline is judged (status)."""
