@@ -40,9 +40,6 @@ ERR_RESPONSES: dict[int | str, dict[str, Any]] = {
         },
     },
 }
-# the error reply Zenoh sends for a queryable that exists but did not reply in time (a paused
-# process): silence, not a refusal (shell.node.ask passes it on as a refusal's text)
-ZENOH_TIMEOUT = "Timeout"
 ROLE_PROCESS = {"netem": "netem/0", "adversary": "adversary/0"}  # ctl/<role> -> the process that answers it
 DENIAL_COUNTERS = ("acl_denied", "acl_withheld", "tls_refused")
 
@@ -110,10 +107,7 @@ class Dash:
         with ``Retry-After`` (alive but not answering in time: an overloaded machine)."""
         timeout_s = timeout_s or self.command_timeout_s
         try:
-            reply = await asyncio.to_thread(self.source.command, role, payload, timeout_s)
-            if reply.get("ok") is False and reply.get("error") == ZENOH_TIMEOUT:
-                raise SourceUnavailable(f"{role}: its queryable did not answer on ctl/{role} within {timeout_s:g} s")
-            return reply
+            return await asyncio.to_thread(self.source.command, role, payload, timeout_s)
         except SourceUnavailable as err:
             held = await self.why_down(ROLE_PROCESS.get(role))
             if held is not None:

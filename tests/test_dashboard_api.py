@@ -557,23 +557,28 @@ def test_an_agent_lagging_behind_does_not_restart_the_series(sc):
     assert src.store.epoch == 0 and max(src.store.series()["t"]) == pytest.approx(2.99)
 
 
-def test_zenohs_timeout_reply_is_silence_not_a_refusal(sc):
+def test_zenohs_timeout_reply_is_silence_not_a_refusal():
     """A paused netem's queryable still matches: Zenoh answers the query with the error "Timeout";
-    that is no refusal by netem (409 "netem refused: Timeout" was the answer)."""
+    that is no refusal by netem (409 "netem refused: Timeout" was the answer): ``ask`` says
+    nobody answered, which the dashboard turns into a 503 (test_swarm_not_answering_is_503_not_a_crash)."""
+    from types import SimpleNamespace
 
-    class Paused(FakeSource):
-        def command(self, role, payload, timeout_s=2.0):
-            if role == "netem":
-                return {"ok": False, "error": "Timeout", "data": {}}
-            return super().command(role, payload, timeout_s)
+    from phalanx.shell.node import NoAnswer, ask
 
-    src = Paused(sc)
-    src.store.alive["netem/0"] = True
-    app = create_app(sc, src, token=TOKEN, design_json={})
-    with TestClient(app) as c:
-        r = c.post("/api/network", json={"topology": "G2"}, headers=AUTH)
-        assert r.status_code == 503 and r.headers["Retry-After"] == "2"
-        assert r.json()["detail"] == "netem: its queryable did not answer on ctl/netem within 2 s"
+    def session(*replies):
+        return SimpleNamespace(get=lambda key, payload, timeout: iter(replies))
+
+    def err(text):
+        return SimpleNamespace(ok=None, err=SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: text.encode())))
+
+    with pytest.raises(NoAnswer, match=r"^nobody answered on phalanx/r/ctl/netem within 2 s$"):
+        ask(session(err("Timeout")), "phalanx/r/ctl/netem", b"{}", 2.0)
+    with pytest.raises(NoAnswer):
+        ask(session(), "phalanx/r/ctl/netem", b"{}", 2.0)
+    refused = ask(session(err("denied by policy")), "phalanx/r/ctl/netem", b"{}", 2.0)
+    assert (refused.ok, refused.error) == (False, "denied by policy")
+    ok = SimpleNamespace(ok=SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: b'{"ok": true}')), err=None)
+    assert ask(session(ok), "phalanx/r/ctl/netem", b"{}", 2.0).ok is True
 
 
 def test_a_body_not_utf8_is_the_one_line_422_like_any_body_not_json(client, src):
