@@ -72,6 +72,16 @@ class Up:
                 self.proc.kill()
 
 
+def completed(rc: int, res: dict, err: str) -> None:
+    """The run completed: exit 0, or, in realtime on a machine too slow for its rate that day, exit 3
+    with the overrun flagged in the --json (its numbers are then no valid realtime run; what these
+    tests check, the fault and the rejoin, is not about keeping the rate: a slow day made 25 Hz miss
+    6-11 % of the ticks)."""
+    flagged = res.get("realtime") is not None and res["realtime"]["overrun"] and res["realtime"]["invalid"]
+    assert rc == 0 or (rc == 3 and flagged), err[-3000:]
+    assert res["run"]["exit_code"] == rc
+
+
 @pytest.mark.timeout(500)
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_a_killed_agent_is_restarted_and_the_run_completes(tmp_path, mode):
@@ -98,8 +108,8 @@ def test_a_killed_agent_is_restarted_and_the_run_completes(tmp_path, mode):
     finally:
         up.close()
     err = up.stderr()
-    assert rc == 0, err[-3000:]
     res = json.loads(up.json.read_text())
+    completed(rc, res, err)
     died = [f for f in res["faults"] if f["op"] == "died" and f["target"] == "agent/3"]
     assert died and died[0]["state"] == "restarted" and "exit code -9" in died[0]["detail"], res["faults"]
     # agent 3 rejoined: its telemetry goes on past the fault, to the end of the run
@@ -159,8 +169,8 @@ def test_faults_from_the_dashboard_kill_with_expiry_and_bad_requests(tmp_path):
         rc = up.proc.wait(400)
     finally:
         up.close()
-    assert rc == 0, up.stderr()[-3000:]
     res = json.loads(up.json.read_text())
+    completed(rc, res, up.stderr())
     assert [(f["op"], f["state"]) for f in res["faults"] if f["target"] == "agent/3"] == [
         ("kill", "applied"),
         ("kill", "expired"),

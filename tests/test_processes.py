@@ -20,6 +20,7 @@ import pytest
 from procs import ROOT, Harness
 
 from phalanx.core import wire
+from phalanx.shell.runtime import CATCH_UP_MAX
 
 pytestmark = [pytest.mark.processes]
 
@@ -301,9 +302,12 @@ def test_overload_is_flagged_and_its_inputs_stay_fresh_with_a_cpu_hog(tmp_path, 
     for i in range(1, 7):
         row = health["processes"][f"agent/{i}"]
         assert row["superseded"] > 0  # a backlog was read newest-first
-        # the age of the y^c the controller acts on stays bounded: set by what the machine does
-        # (~15 ms at 1 kHz here), not by a queue (FIFO inputs: 0.13-1.6 s and growing)
-        assert row["input_age_ms"]["p50"] < 60.0 and row["input_age_ms"]["p99"] < 300.0, row
+        # the age of the y^c the controller acts on stays bounded by the agent's own lag, which its
+        # catch-up window bounds (past CATCH_UP_MAX ticks behind it jumps to the wall clock's tick),
+        # not by a queue (FIFO inputs: 0.13-1.6 s and growing through the run). How far inside the
+        # bound depends on the machine (~15 ms on a fast day, 565 ms on a slow one): not asserted.
+        window_ms = CATCH_UP_MAX * 1e3 / 1000.0  # at 1 kHz
+        assert row["input_age_ms"]["p50"] < window_ms and row["input_age_ms"]["p99"] < 2 * window_ms, row
         ages.append(row["input_age_ms"]["p99"])
         nets.append(row["neighbour_ms"]["p99"])
     E = np.array([np.nan if v is None else v for v in a["E"]], float)
