@@ -48,15 +48,16 @@ def serve(node: Node, ctx: SwarmContext, settings: AdversarySettings, *, realtim
     node.queryable(wire.control_key(node.run, "adversary"), on_command)
     node.ready()
     if realtime:
-        adv.epoch, adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)
+        adv.ctx = realtime_start(node, ctx, settings)  # (--rate auto: the rate picked)
+        adv.epoch = adv.ctx.timing.epoch
         with adv.lock:
-            adv.book.retime(adv.ctx.dt)  # attacks prepared at the run's dt (worst-case's frequency)
+            adv.book.retime(adv.ctx.timing.dt)  # attacks prepared at the run's dt (worst-case's frequency)
     _loop(node, adv, adv.ctx, settings, realtime=realtime)
     adv.status(force=True)  # the final one: `phalanx up` prints the last status of every process
 
 
 def _loop(node: Node, adv: Adversary, ctx: SwarmContext, settings: AdversarySettings, *, realtime: bool) -> None:
-    end_s = ctx.last_tick * ctx.dt if ctx.last_tick is not None else None
+    end_s = ctx.timing.end_s
     final: set[int] = set()
     t_end = None if end_s is None or not realtime else time.monotonic() + end_s + 60.0
     while not node.stop.is_set():

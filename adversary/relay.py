@@ -24,7 +24,7 @@ class Adversary:
         # attacks are prepared for this run: its dt, the method in force, the design `phalanx up`
         # hands over (read only when an attack asks for it: worst-case)
         self.book = AttackBook(
-            sc, self.p, dt=ctx.dt, method=ctx.method, design=lambda: load_design(sc, settings.design)
+            sc, self.p, dt=ctx.timing.dt, method=ctx.method, design=lambda: load_design(sc, settings.design)
         )
         self.lock = threading.Lock()
         self.now_s = 0.0
@@ -60,7 +60,7 @@ class Adversary:
         if len(m.y) != self.p:
             self.node.drops.drop(key, f"y has {len(m.y)} entries, expected {self.p}")
             return None
-        problem = wire.stamp_problem(m, self.ctx.dt, self.latest_ok_t())
+        problem = wire.stamp_problem(m, self.ctx.timing.dt, self.latest_ok_t())
         if problem is not None:
             # "now" (for attacks started by command) is the newest sensor time: one message
             # stamped far ahead would postpone every such attack
@@ -78,7 +78,7 @@ class Adversary:
         )
         # the truth for evaluation: on the sample grid, at the end, and whenever the set of attacks
         # in force changes (so a short attack is never missed)
-        if self.ctx.on_grid(m.tick) or active != self.last_active.get(m.agent):
+        if self.ctx.timing.on_grid(m.tick) or active != self.last_active.get(m.agent):
             self.pub_a[m.agent].put(
                 wire.encode_fields(wire.AttackMsg, agent=m.agent, tick=m.tick, t=m.t, ya=ya.tolist(), active=active)
             )
@@ -96,4 +96,4 @@ class Adversary:
         return self.now_s + 1.0 if self.seen_sensor else None
 
     def status(self, force: bool = False) -> None:
-        self.node.status(int(round(self.now_s / self.ctx.dt)), self.now_s, force=force)
+        self.node.status(self.ctx.timing.tick_at(self.now_s), self.now_s, force=force)

@@ -66,8 +66,8 @@ def serve(node: Node, ctx: SwarmContext, settings: AgentSettings, *, realtime: b
     node.ready()
     if not realtime:
         role = Lockstep(node, ctx, settings, out)
-        run_lockstep(role, node.inbox, ctx.last_tick, counters=node.counters, stop=node.stop, join_s=JOIN_S)
+        run_lockstep(role, node.inbox, ctx.timing.last_tick, counters=node.counters, stop=node.stop, join_s=JOIN_S)
         return
-    epoch, ctx = realtime_start(node, ctx, settings)
-    ticker = Ticker(epoch, ctx.dt)
-    run_realtime(Realtime(node, ctx, settings, out, ticker), node.inbox, ticker, ctx.last_tick, stop=node.stop)
+    ctx = realtime_start(node, ctx, settings)
+    ticker = Ticker.of(ctx.timing)
+    run_realtime(Realtime(node, ctx, settings, out, ticker), node.inbox, ticker, ctx.timing.last_tick, stop=node.stop)

@@ -36,7 +36,7 @@ class _Agent:
 
     def __init__(self, node: Node, ctx: SwarmContext, settings: AgentSettings, out: Outputs):
         self.node, self.ctx, self.settings, self.out = node, ctx, settings, out
-        self.agent = AgentLogic(ctx.scenario, ctx.design, ctx.method, ctx.dt, settings.id)  # type: ignore[arg-type]
+        self.agent = AgentLogic(ctx.scenario, ctx.design, ctx.method, ctx.timing.dt, settings.id)  # type: ignore[arg-type]
         self.c = node.counters
         for c in ("dropped_bad", "stale", "fallback_ticks", "net_timeouts", "resends", "measured", "deliveries"):
             self.c.setdefault(c, 0)
@@ -57,7 +57,7 @@ class _Agent:
         if self.agent.diverged:
             self.c["diverged"] = self.agent.diverged
         load = self.ticker.load if self.ticker else None
-        self.node.status(k, k * self.ctx.dt, load=load, stats=self._stats, force=force)
+        self.node.status(k, self.ctx.timing.t(k), load=load, stats=self._stats, force=force)
 
     def _stats(self) -> dict[str, float]:
         return {
@@ -99,7 +99,7 @@ class Lockstep(_Agent, LockstepRole):
         return self.k0
 
     def send(self, k: int) -> None:
-        t = k * self.ctx.dt  # ζ first: netem waits for every agent's, the longer path of a tick
+        t = self.ctx.timing.t(k)  # ζ first: netem waits for every agent's, the longer path of a tick
         self.out.estimate.put(self.agent.estimate(k, t))
         self.out.sensor.put(self.agent.sensor(k, t))
 
@@ -136,11 +136,11 @@ class Lockstep(_Agent, LockstepRole):
     def step(self, k: int) -> int:
         ctx, agent = self.ctx, self.agent
         if self.jump is not None:
-            jump = self.jump if ctx.last_tick is None else min(self.jump, ctx.last_tick)
+            jump = self.jump if ctx.timing.last_tick is None else min(self.jump, ctx.timing.last_tick)
             self.jump = None
             self.c["skipped_ticks"] = self.c.get("skipped_ticks", 0) + jump - k
             return jump
-        t = k * ctx.dt
+        t = ctx.timing.t(k)
         m, dl = self.measured.pop(k, None), self.delivered.pop(k, None)
         if m is None:
             self.c["fallback_ticks"] += 1
@@ -148,7 +148,7 @@ class Lockstep(_Agent, LockstepRole):
             self.c["net_timeouts"] += 1
         yc = agent.output() if m is None else np.asarray(m.yc, float)  # no y^c: the raw sensor
         agent.set_inputs_seen(dl, fallback=m is None)
-        self.tel = agent.telemetry(k, t, self.c) if ctx.on_grid(k) else None
+        self.tel = agent.telemetry(k, t, self.c) if ctx.timing.on_grid(k) else None
         agent.step(t, yc, dl)
         return k + 1
 
@@ -162,7 +162,7 @@ class Lockstep(_Agent, LockstepRole):
                 del book[old]
 
     def finish(self, k: int) -> None:
-        self.out.telemetry.put(self.agent.telemetry(k, k * self.ctx.dt, self.c))
+        self.out.telemetry.put(self.agent.telemetry(k, self.ctx.timing.t(k), self.c))
         self.status(k, force=True)
 
 
@@ -175,7 +175,7 @@ class Realtime(_Agent, RealtimeRole):
 
     def __init__(self, node: Node, ctx: SwarmContext, settings: AgentSettings, out: Outputs, ticker: Ticker):
         super().__init__(node, ctx, settings, out)
-        s, dt = settings, ctx.dt
+        s, dt = settings, ctx.timing.dt
         self.ticker = ticker
         self.epoch = ticker.epoch
         cfg = PolicyConfig(
@@ -191,7 +191,7 @@ class Realtime(_Agent, RealtimeRole):
         self.estimate_sent = -1
 
     def begin(self, k: int) -> bool:
-        agent, t, last = self.agent, k * self.ctx.dt, self.ctx.last_tick
+        agent, t, last = self.agent, self.ctx.timing.t(k), self.ctx.timing.last_tick
         self.absorb(self.node.inbox.newest(), k)  # a backlog: the newest per key, the rest superseded
         self.sent_at[k] = time.time()  # the sensor is sampled now
         if len(self.sent_at) > 256:
@@ -213,7 +213,7 @@ class Realtime(_Agent, RealtimeRole):
 
     def step(self, k: int) -> None:
         self.tick(k)
-        dt = self.ctx.dt
+        dt = self.ctx.timing.dt
         self.out.estimate.put(self.agent.estimate(k + 1, (k + 1) * dt))
         self.estimate_sent = k + 1
 
@@ -234,7 +234,7 @@ class Realtime(_Agent, RealtimeRole):
         self.status(k, force=True)
 
     def absorb(self, items: list[Item], k: int) -> None:
-        dt = self.ctx.dt
+        dt = self.ctx.timing.dt
         for item in items:
             msg = self.parse(item)
             if msg is None:
@@ -262,11 +262,11 @@ class Realtime(_Agent, RealtimeRole):
         inp = policy.inputs(k, now, agent.predicted_output(), agent.output(), self.node.alive.is_alive("adversary"))
         j = policy.latest_measured_tick
         if j is not None:
-            self.input_age.add(now - (self.epoch + j * ctx.dt))
+            self.input_age.add(now - (self.epoch + j * ctx.timing.dt))
         if inp.fallback != self.was_fallback and (j is not None or not inp.fallback):
             log(self.node.who, "no y^c from the adversary: using the raw sensor" if inp.fallback else "y^c is back")
             self.was_fallback = inp.fallback
         agent.set_inputs_seen(inp.delivery, fallback=inp.fallback)
-        if ctx.on_grid(k):
-            self.out.telemetry.put(agent.telemetry(k, k * ctx.dt, self.c))
-        agent.step(k * ctx.dt, inp.yc, inp.delivery)
+        if ctx.timing.on_grid(k):
+            self.out.telemetry.put(agent.telemetry(k, ctx.timing.t(k), self.c))
+        agent.step(ctx.timing.t(k), inp.yc, inp.delivery)

@@ -49,18 +49,18 @@ def serve(node: Node, ctx: SwarmContext, s: LeaderSettings, *, realtime: bool) -
         node.subscribe(wire.topology_key(node.run), "topology")
     node.ready()
     if not realtime:
-        role = Lockstep(node, LeaderLogic(ctx.scenario, ctx.dt, s.id), pub, ctx, s)
-        run_lockstep(role, node.inbox, ctx.last_tick, counters=node.counters, stop=node.stop)
+        role = Lockstep(node, LeaderLogic(ctx.scenario, ctx.timing.dt, s.id), pub, ctx, s)
+        run_lockstep(role, node.inbox, ctx.timing.last_tick, counters=node.counters, stop=node.stop)
         return
-    epoch, ctx = realtime_start(node, ctx, s)
-    ticker = Ticker(epoch, ctx.dt)
-    role_rt = Realtime(node, LeaderLogic(ctx.scenario, ctx.dt, s.id), pub, ctx, ticker)
-    run_realtime(role_rt, node.inbox, ticker, ctx.last_tick, stop=node.stop)
+    ctx = realtime_start(node, ctx, s)
+    ticker = Ticker.of(ctx.timing)
+    role_rt = Realtime(node, LeaderLogic(ctx.scenario, ctx.timing.dt, s.id), pub, ctx, ticker)
+    run_realtime(role_rt, node.inbox, ticker, ctx.timing.last_tick, stop=node.stop)
 
 
 class _Leader:
     def __init__(self, node: Node, leader: LeaderLogic, pub: CountedPublisher, ctx: SwarmContext):
-        self.node, self.leader, self.pub, self.dt = node, leader, pub, ctx.dt
+        self.node, self.leader, self.pub, self.dt = node, leader, pub, ctx.timing.dt
         self.ticker: Ticker | None = None
 
     def status(self, force: bool = False) -> None:
@@ -117,7 +117,7 @@ class Realtime(_Leader, RealtimeRole):
 
     def __init__(self, node: Node, leader: LeaderLogic, pub: CountedPublisher, ctx: SwarmContext, ticker: Ticker):
         super().__init__(node, leader, pub, ctx)
-        self.ticker, self.last = ticker, ctx.last_tick
+        self.ticker, self.last = ticker, ctx.timing.last_tick
         self.first = True
 
     def first_tick(self, now: int) -> int:

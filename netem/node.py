@@ -56,10 +56,10 @@ def serve(node: Node, ctx: SwarmContext, settings: NetemSettings, *, realtime: b
     node.queryable(wire.control_key(node.run, "netem"), on_command)
     node.ready()
     if not realtime:
-        run_lockstep(Lockstep(net, settings), node.inbox, ctx.last_tick, stop=node.stop)
+        run_lockstep(Lockstep(net, settings), node.inbox, ctx.timing.last_tick, stop=node.stop)
         return
-    epoch, rt = realtime_start(node, ctx, settings)
-    if rt.dt != ctx.dt:  # --rate auto: the schedule in ticks of the rate picked, the commands so far kept
+    rt = realtime_start(node, ctx, settings)
+    if rt.timing.dt != ctx.timing.dt:  # --rate auto: the schedule in ticks of the rate picked, the commands kept
         net.retime(rt)
-    ticker = Ticker(epoch, rt.dt)
-    run_realtime(Realtime(net, ticker), node.inbox, ticker, rt.last_tick, stop=node.stop)
+    ticker = Ticker.of(rt.timing)
+    run_realtime(Realtime(net, ticker), node.inbox, ticker, rt.timing.last_tick, stop=node.stop)

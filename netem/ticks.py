@@ -46,12 +46,14 @@ class Netem:
 
     def retime(self, ctx: SwarmContext) -> None:
         """The schedule in ticks of ``ctx``'s dt (``--rate auto`` fixes it late), the commands so far kept."""
-        horizon = ctx.last_tick * ctx.dt if ctx.last_tick is not None else ctx.scenario.timing.duration_s
-        logic = NetemLogic(ctx.scenario, build_schedule(ctx.scenario, horizon), self.seed, dt=ctx.dt)
+        horizon = ctx.timing.end_s or ctx.scenario.timing.duration_s
+        logic = NetemLogic(
+            ctx.scenario, build_schedule(ctx.scenario, horizon, dt=ctx.timing.dt), self.seed, dt=ctx.timing.dt
+        )
         with self.lock:
             for cmd in self.applied:
                 logic.command(cmd)
-            self.logic, self.dt = logic, ctx.dt
+            self.logic, self.dt = logic, ctx.timing.dt
 
     def parse(self, tag: str, key: str, payload: bytes) -> tuple[int, Any, list[float]] | None:
         msg: wire.EstimateMsg | wire.LeaderMsg

@@ -108,7 +108,7 @@ class Harness:
                 wire.key(self.run, "alive", "**"), self._on_alive, history=True
             )
         )
-        self._pub_epoch = self.session.declare_publisher(wire.status_key(self.run, "up", 0))
+        self._pub_epoch = self.session.declare_publisher(wire.epoch_key(self.run))
         self._token = self.session.liveliness().declare_token(wire.alive_key(self.run, "up", 0))
         self._thread = threading.Thread(target=self._epoch_loop, daemon=True)
         self._thread.start()
@@ -149,7 +149,7 @@ class Harness:
     def _epoch_loop(self) -> None:
         while not self._stop.wait(0.5):
             if self.mode == "realtime" and self.epoch is not None:
-                self._pub_epoch.put(wire.encode(wire.StatusMsg(role="up", stats={"epoch": self.epoch})))
+                self._pub_epoch.put(wire.encode(wire.EpochMsg(epoch=self.epoch)))
 
     # ---- processes ----------------------------------------------------------------------------
     def argv(self, role: str, ident: int | None = None) -> list[str]:
@@ -214,7 +214,7 @@ class Harness:
 
     def begin_realtime(self, delay_s: float = 0.5) -> None:
         self.epoch = time.time() + delay_s
-        self._pub_epoch.put(wire.encode(wire.StatusMsg(role="up", stats={"epoch": self.epoch})))
+        self._pub_epoch.put(wire.encode(wire.EpochMsg(epoch=self.epoch)))
 
     def log(self, name: str) -> str:
         try:

@@ -106,8 +106,6 @@ def test_per_key_counts_equal_what_every_process_says_it_published(lockstep_run)
                 said[key] += c
     assert speakers == {("agent", i) for i in range(1, 7)} | {("leader", 0), ("netem", 0), ("adversary", 0)}
     recorded = {t: c for t, c in rec.counts.items() if t.split("/")[2] not in ("alive", "status") or t in said}
-    # `phalanx up`'s own status/up/0 (the epoch) is not a swarm process's: leave it out
-    recorded.pop("phalanx/lockstep-rec/status/up/0", None)
     assert recorded == dict(said)
 
 

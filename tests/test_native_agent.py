@@ -415,16 +415,10 @@ def test_an_epoch_of_another_protocol_version_is_refused(seed, case1_design):
     )
     try:
         wait_for(lambda: f"phalanx/{run}/alive/agent/1" in alive, 30, "the agent's token")
-        msg = {
-            "kind": "status",
-            "role": "up",
-            "ident": 0,
-            "stats": {"epoch": time.time() + 1, "rate_hz": 1000.0},
-            "protocol": 2,
-        }
+        msg = {"kind": "epoch", "source": "up", "epoch": time.time() + 1, "rate_hz": 1000.0, "dt": 0.001, "protocol": 3}
         end = time.monotonic() + 20
         while p.poll() is None and time.monotonic() < end:
-            s.put(f"phalanx/{run}/status/up/0", orjson.dumps(msg))
+            s.put(f"phalanx/{run}/epoch", orjson.dumps(msg))
             time.sleep(0.2)
         rc = p.wait(5)
     finally:
@@ -433,7 +427,8 @@ def test_an_epoch_of_another_protocol_version_is_refused(seed, case1_design):
     lines = [ln for ln in (p.stderr.read() if p.stderr else "").splitlines() if ln.strip()]
     assert rc == 2, lines
     assert lines == [
-        "phalanx-agent: error: up/0 speaks protocol version 2; this swarm speaks version 1: refused (docs/protocol.md)"
+        "phalanx-agent: error: the epoch's sender (up) speaks protocol version 3; this swarm speaks version 2: "
+        "refused (docs/protocol.md)"
     ]
 
 

@@ -76,8 +76,24 @@ def test_the_policy_table_replays_on_the_policy():
 
 @pytest.mark.processes
 @pytest.mark.timeout(300)
-def test_a_process_of_another_protocol_version_is_refused(tmp_path):
-    """A leader handed an epoch by an `up` of version 99 exits 2 with one line naming both."""
+@pytest.mark.parametrize(
+    "epoch, line",
+    [
+        (
+            {"rate_hz": 20.0, "dt": 0.05, "protocol": 99},
+            "the epoch's sender (up) speaks protocol version 99; this swarm speaks version 2: refused (docs/protocol.md)",
+        ),
+        (
+            {"rate_hz": 50.0, "dt": 0.02},
+            "the epoch from `phalanx up` is for a run at 50 Hz (dt = 0.02 s) but this process ticks at 20 Hz "
+            "(dt = 0.05 s): give every process the same --rate",
+        ),
+    ],
+    ids=["another-version", "another-rate"],
+)
+def test_an_epoch_the_process_cannot_tick_by_is_refused(epoch, line):
+    """A leader at --rate 20 handed an epoch by an `up` of version 99, or one for a run at 50 Hz,
+    exits 2 with one line naming both (a swarm ticking at two rates would compute nonsense)."""
     import zenoh
     from procs import free_port
 
@@ -88,7 +104,7 @@ def test_a_process_of_another_protocol_version_is_refused(tmp_path):
     cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     run = f"proto{os.getpid()}"
     with zenoh.open(cfg) as s:
-        pub = s.declare_publisher(wire.status_key(run, "up", 0))
+        pub = s.declare_publisher(wire.epoch_key(run))
         p = subprocess.Popen(
             [
                 sys.executable,
@@ -112,19 +128,17 @@ def test_a_process_of_another_protocol_version_is_refused(tmp_path):
             env=ENV,
         )
         try:
-            future = wire.StatusMsg(role="up", stats={"epoch": time.time() + 1.0, "rate_hz": 20.0}, protocol=99)
+            msg = wire.EpochMsg(epoch=time.time() + 1.0, **epoch)
             end = time.monotonic() + 120
             while p.poll() is None and time.monotonic() < end:
-                pub.put(wire.encode(future))
+                pub.put(wire.encode(msg))
                 time.sleep(0.2)
             _, err = p.communicate(timeout=30)
         finally:
             if p.poll() is None:
                 p.kill()
     assert p.returncode == 2, err
-    assert err.strip().splitlines()[-1] == (
-        "phalanx: error: up/0 speaks protocol version 99; this swarm speaks version 1: refused (docs/protocol.md)"
-    ), err
+    assert err.strip().splitlines()[-1] == f"phalanx: error: {line}", err
 
 
 def test_phalanx_up_refuses_a_process_of_another_version():
@@ -137,7 +151,7 @@ def test_phalanx_up_refuses_a_process_of_another_version():
     col.latest_status["a"] = wire.encode(wire.StatusMsg(role="agent", ident=1))
     sup = SimpleNamespace(collector=col)
     assert Supervisor.refused(sup) is None  # type: ignore[arg-type]
-    col.latest_status["b"] = wire.encode(wire.StatusMsg(role="agent", ident=3, protocol=2))
+    col.latest_status["b"] = wire.encode(wire.StatusMsg(role="agent", ident=3, protocol=1))
     assert Supervisor.refused(sup) == (  # type: ignore[arg-type]
-        "agent/3 speaks protocol version 2; this swarm speaks version 1: refused (docs/protocol.md)"
+        "agent/3 speaks protocol version 1; this swarm speaks version 2: refused (docs/protocol.md)"
     )

@@ -36,7 +36,7 @@ def test_each_role_puts_only_what_it_owns():
         _k("published", "agent", "2"),
     }
     assert g["agent-2"].token == (_k("alive", "agent", "2"),)
-    assert set(g["agent-2"].subscribe) == {_k("measured", "2"), _k("net", "2"), _k("status", "up", "0")}
+    assert set(g["agent-2"].subscribe) == {_k("measured", "2"), _k("net", "2"), _k("epoch")}
     assert {_k("measured", "*"), _k("attack", "*")} <= set(g["adversary"].put)
     assert {_k("net", "*"), _k("netem", "topology")} <= set(g["netem"].put)
     assert g["leader-0"].put[0] == _k("leader", "0")

@@ -238,6 +238,7 @@ def test_every_message_kind_round_trips_through_its_encoders():
         ),
         wire.AttackMsg(agent=4, tick=6, t=0.006, ya=[0.1, 0.2], active=["a1"]),
         wire.FaultMsg(id="f1", op="kill", target="agent/3", t=1.5, state="applied", duration_s=2.0),
+        wire.EpochMsg(epoch=1.7e9, rate_hz=40.0, dt=0.025, probe_ticks_per_s=301.5, probe_ticks=300),
         wire.TelemetryMsg(
             agent=5,
             tick=7,

@@ -297,4 +297,4 @@ def test_one_sample_grid_rule_every_tick_when_dt_is_longer_than_sample_s(tmp_pat
     assert np.allclose(r.times, times)
     # phalanx up at 20 Hz (its children's context): the same grid
     ctx = SwarmContext.of(AgentSettings.build(scenario="paper-case1", id=1, mode="realtime", rate=20.0))
-    assert (ctx.every, ctx.sample_s) == (1, 0.05)
+    assert (ctx.timing.every, ctx.timing.sample_s) == (1, 0.05)

@@ -2,10 +2,11 @@
 
 Realtime processes tick from one epoch; someone has to fix it once they are all up, and, at
 ``--rate auto``, first time a short lockstep probe of the very processes of the run (each runs
-:data:`~phalanx.shell.context.PROBE_TICKS` lockstep ticks under the run id ``<run>-probe``) and
+:data:`~phalanx.core.timing.PROBE_TICKS` lockstep ticks under the run id ``<run>-probe``) and
 pick 0.15 of the tick rate it sustained (:func:`auto_rate`). ``phalanx up`` plays that part on one machine; the compose
 router (``phalanx-zenoh-router --scenario S``) plays it in containers. Both use :class:`Conductor`.
-It broadcasts ``status/up/0`` with ``stats = {"epoch", "rate_hz"}`` every half second.
+It broadcasts the :class:`~phalanx.core.wire.EpochMsg` (epoch, rate, dt, the probe's result) on
+``epoch`` every half second.
 """
 
 from __future__ import annotations
@@ -13,12 +14,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import Any
+from dataclasses import replace
+from typing import Any, Literal
 
 import orjson
 
 from phalanx.core import wire
-from phalanx.shell.context import PROBE_TICKS, probe_run
+from phalanx.core.timing import PROBE_TICKS, RunTiming
+from phalanx.shell.context import probe_run
 from phalanx.shell.node import CountedPublisher, Node
 
 # Realtime keeps its deadlines (< 1 % misses) up to about this share of the lockstep tick rate of
@@ -77,59 +80,92 @@ class Probe:
 
 class Conductor:
     """Fix (and at ``--rate auto`` measure) the rate, then the epoch once every expected process is
-    alive; call :meth:`poll` in a loop. ``rate`` is Hz or "auto"; ``epoch`` a given one or None."""
+    alive, and broadcast them as one :class:`~phalanx.core.wire.EpochMsg`; call :meth:`poll` in a
+    loop. ``timing`` is the run's (None: a router that knows no scenario and no rate: the
+    processes tick at their own dt); ``epoch`` a given one or None."""
 
     def __init__(
         self,
         node: Node,
+        timing: RunTiming | None,
         *,
-        rate: float | str,
+        auto: bool = False,
         expected: list[tuple[str, str]],
         epoch: float | None = None,
         delay_s: float = 1.0,
         start_timeout_s: float = 120.0,
-        on_rate: Callable[[float], None] | None = None,
+        on_rate: Callable[[RunTiming], None] | None = None,
+        source: Literal["up", "router"] = "up",
     ):
+        if auto and timing is None:
+            raise ValueError("--rate auto needs the run's timing (the scenario)")
         self.node = node
+        self.timing = timing
         self.expected = expected
         self.delay_s = delay_s
         self.start_timeout_s = start_timeout_s
+        self.source: Literal["up", "router"] = source
         self.t0 = time.monotonic()
-        self.probe = Probe(node) if rate == "auto" else None
-        self.rate_hz: float | None = None if rate == "auto" else float(rate)
+        self.probe = Probe(node) if auto else None
+        self.rate_known = not auto
         self.auto: dict[str, float] = {}
         self.epoch: float | None = epoch if self.probe is None else None
         self._given_epoch = epoch
         self._on_rate = on_rate  # called once the probe has picked the rate, before the epoch is fixed
-        self._pub: CountedPublisher = node.publisher(wire.status_key(node.run, "up", 0))
+        self._pub: CountedPublisher = node.publisher(wire.epoch_key(node.run))
         self._last_put = 0.0
+
+    @property
+    def rate_hz(self) -> float | None:
+        """The run's rate once known (None: not yet, or a router that knows none)."""
+        return self.timing.rate_hz if self.timing is not None and self.rate_known else None
+
+    def message(self) -> wire.EpochMsg:
+        assert self.epoch is not None
+        t = self.timing
+        return wire.EpochMsg(
+            source=self.source,
+            epoch=self.epoch,
+            rate_hz=t.rate_hz if t is not None else None,
+            dt=t.dt if t is not None else None,
+            probe_ticks_per_s=t.probe_ticks_per_s if t is not None else None,
+            probe_ticks=PROBE_TICKS if self.auto else None,
+        )
 
     def poll(self) -> str | None:
         """Advance; returns a one-line error when the start failed (nothing alive, no probe)."""
         now = time.monotonic()
-        if self.rate_hz is None and self.probe is not None:
+        if not self.rate_known and self.probe is not None and self.timing is not None:
             if self.probe.done():
                 measured = self.probe.rate()
-                self.rate_hz = auto_rate(measured)
-                self.auto = {"probe_ticks_per_s": measured, "probe_ticks": float(PROBE_TICKS), "rate_hz": self.rate_hz}
+                self.timing = replace(
+                    self.timing.at_rate(auto_rate(measured)),
+                    probe_ticks_per_s=measured if math.isfinite(measured) else None,
+                )
+                self.rate_known = True
+                self.auto = {
+                    "probe_ticks_per_s": measured,
+                    "probe_ticks": float(PROBE_TICKS),
+                    "rate_hz": self.timing.rate_hz,
+                }
                 if self._on_rate is not None:
-                    self._on_rate(self.rate_hz)
+                    self._on_rate(self.timing)
             elif now - self.t0 > self.start_timeout_s:
                 return (
                     f"--rate auto: the probe did not finish within {self.start_timeout_s:g} s "
                     f"({self.probe.ticks()} of {PROBE_TICKS} ticks)"
                 )
-        if self.epoch is None and self.rate_hz is not None:
+        if self.epoch is None and self.rate_known:
             snap = self.node.alive.snapshot()
             if all(w in snap for w in self.expected):
                 self.epoch = self._given_epoch if self._given_epoch is not None else time.time() + self.delay_s
             elif now - self.t0 > self.start_timeout_s:
                 missing = [f"{r}/{i}" for r, i in self.expected if (r, i) not in snap]
                 return f"not alive after {self.start_timeout_s:g} s: {', '.join(missing)}"
-        if self.epoch is not None and now - self._last_put > 0.5:
-            self._last_put = now
-            t = max(0.0, time.time() - self.epoch)
-            self._pub.put(
-                wire.encode(wire.StatusMsg(role="up", t=t, stats={"epoch": self.epoch, "rate_hz": self.rate_hz or 0.0}))
-            )
+        if self.epoch is not None:
+            if self.timing is not None and self.timing.epoch is None:
+                self.timing = self.timing.with_epoch(self.epoch)
+            if now - self._last_put > 0.5:
+                self._last_put = now
+                self._pub.put(wire.encode(self.message()))
         return None

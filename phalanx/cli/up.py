@@ -13,7 +13,7 @@ endpoints instead.
 
 It prints what runs where and a one-line progress status, stops everything on Ctrl-C/SIGTERM or
 at ``--duration``, and exits non-zero when a process failed. In realtime it broadcasts the shared
-epoch once every process is alive (``status/up/0``, ``stats.epoch``) and watches every process's
+epoch once every process is alive (``epoch``: an ``EpochMsg`` with the rate and dt) and watches every process's
 load: when one cannot keep the rate it prints one line naming it and the rate this machine
 sustains, and a run in which an agent missed more than 5 % of its ticks exits with code 3 (its
 numbers are not a valid realtime result). ``--json FILE`` writes the ``phalanx simulate --json``
@@ -46,6 +46,7 @@ from phalanx.cli.faults import Faults
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
 from phalanx.core.sampled import max_stable_dt
+from phalanx.core.timing import RunTiming
 from phalanx.shell.clock import Epoch
 from phalanx.shell.context import SwarmContext
 from phalanx.shell.node import Node, env_for_children
@@ -171,7 +172,7 @@ def external_instructions(p: Plan) -> list[str]:
             ),
             f"  design (per-tick law under tick_maps, docs/protocol.md): {p.design_file}",
             f"  reads {', '.join(keys_in)}; writes {', '.join(keys_out)}"
-            + ("; the realtime epoch comes on status/up/0" if s.mode == "realtime" else "; lockstep"),
+            + ("; the realtime epoch (and rate) comes on epoch" if s.mode == "realtime" else "; lockstep"),
         ]
     return lines
 
@@ -327,7 +328,7 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
     node_common = {**s.values(fields_of=NodeSettings), **zenoh_flags, "design": design_file}
     node_common.pop("await_for", None)
     if s.mode == "realtime":
-        node_common["rate"] = "auto" if s.rate == "auto" else 1.0 / ctx.dt
+        node_common["rate"] = "auto" if s.rate == "auto" else ctx.timing.rate_hz
     rec_wait = "recorder/0" if s.record else ""
     py = [sys.executable, "-m"]
     children: list[Child] = []
@@ -362,8 +363,8 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
             out=s.record,
             scenario=s.scenario,
             duration=s.duration,
-            dt=ctx.dt if ctx.dt != ctx.base_dt else None,
-            sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
+            dt=ctx.timing.dt if ctx.timing.retimed else None,
+            sample=ctx.timing.sample_s if not math.isclose(ctx.timing.sample_s, sc.timing.sample_s) else None,
             **run_common,
         )
         children.append(Child("recorder", None, py + ["recorder", *rec.argv()]))
@@ -382,7 +383,7 @@ def plan(s: UpSettings, workdir: Path) -> Plan:
             scenario=s.scenario,
             foxglove_port=s.foxglove_port,
             quiet=s.quiet,
-            sample=ctx.sample_s if not math.isclose(ctx.sample_s, sc.timing.sample_s) else None,
+            sample=ctx.timing.sample_s if not math.isclose(ctx.timing.sample_s, sc.timing.sample_s) else None,
             **run_common,
         )
         children.append(Child("foxglove", None, py + ["bridge", *fox.argv()]))
@@ -426,7 +427,7 @@ def write_design(p: Plan) -> None:
     d = design(p.ctx.scenario, method=p.ctx.method)  # (the run's method's own design step too)
     p.design = d
     assert p.design_file is not None
-    write_tick_maps(p, [p.ctx.dt])
+    write_tick_maps(p, [p.ctx.timing.dt])
     p.max_stable_dt = max_stable_dt(d, p.ctx.method)
 
 
@@ -475,7 +476,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(p: Plan) -> int:
     s, ctx = p.settings, p.ctx
-    sc, dt = ctx.scenario, ctx.dt
+    sc, dt = ctx.scenario, ctx.timing.dt
     essential = [c for c in p.children if c.role in ("agent", "leader", "netem", "adversary", "recorder")]
     collector = Collector()
     out_lines: list[str] = []
@@ -498,7 +499,7 @@ def _run(p: Plan) -> int:
         print(
             f"phalanx up: scenario {sc.name}, run '{run_id}', mode {s.mode}"
             + (
-                (" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {1.0 / dt:g} Hz")
+                (" at a rate the probe decides (--rate auto)" if s.rate == "auto" else f" at {ctx.timing.rate_hz:g} Hz")
                 if s.mode == "realtime"
                 else f", dt = {dt:g} s"
             )
@@ -544,13 +545,15 @@ def _run(p: Plan) -> int:
                 rc = rc or EXIT_FAILED
         time.sleep(0.2)
         statuses = collector.statuses()
+        if sup.conductor is not None and sup.conductor.timing is not None:  # its epoch, the rate --rate auto picked
+            p.ctx = p.ctx.retimed(sup.conductor.timing)
     print("", file=sys.stderr)
     for line in out_lines:
         print(line, file=sys.stderr)
     for line in _summary(statuses):
         print(line, file=sys.stderr)
-    dt = p.ctx.dt  # the rate --rate auto picked
-    health = realtime_health(statuses, 1.0 / dt, sup.cpu.load) if s.mode == "realtime" else None
+    timing = p.ctx.timing  # at the rate --rate auto picked
+    health = realtime_health(statuses, timing.rate_hz, sup.cpu.load) if s.mode == "realtime" else None
     if health is not None and sup.auto:
         health["auto"] = sup.auto
     if health is not None:
@@ -565,7 +568,7 @@ def _run(p: Plan) -> int:
         )
         print(
             f"phalanx up: realtime overrun: {worst[0]} missed {100 * worst[1]['miss_ratio']:.1f} % of its ticks "
-            f"(> {100 * OVERRUN_EXIT_RATIO:g} %) at {1.0 / dt:g} Hz: the results are not a valid realtime run"
+            f"(> {100 * OVERRUN_EXIT_RATIO:g} %) at {timing.rate_hz:g} Hz: the results are not a valid realtime run"
             + ("" if stopped_by_signal else f" (exit code {EXIT_OVERRUN})")
             + "; --rate auto picks a rate this machine sustains",
             file=sys.stderr,
@@ -619,7 +622,8 @@ class Supervisor:
             epoch = Epoch.parse(s.epoch)
             self.conductor = Conductor(
                 node,
-                rate="auto" if s.rate == "auto" else 1.0 / p.ctx.dt,
+                p.ctx.timing,
+                auto=s.rate == "auto",
                 expected=expected,
                 epoch=epoch,
                 delay_s=1.0,
@@ -641,13 +645,13 @@ class Supervisor:
         if self.epoch is not None:
             return max(0.0, time.time() - self.epoch)
         ticks = [m.tick for n, m in self.collector.statuses().items() if n.startswith("agent/")]
-        return max(ticks, default=0) * self.p.ctx.dt
+        return self.p.ctx.timing.t(max(ticks, default=0))
 
-    def _rate_picked(self, rate_hz: float) -> None:
+    def _rate_picked(self, timing: RunTiming) -> None:
         """--rate auto decided: the per-tick law at that rate goes into the design file before the
         epoch is broadcast (an agent in another language reads it when the epoch comes)."""
         if self.p.design is not None:
-            write_tick_maps(self.p, [1.0 / rate_hz])
+            write_tick_maps(self.p, [timing.dt])
 
     @property
     def epoch(self) -> float | None:
@@ -684,7 +688,7 @@ class Supervisor:
                     return EXIT_FAILED
                 if self.auto and not self._rate_said:
                     self._rate_said = True
-                    self.p.ctx = self.p.ctx.at_rate(self.auto["rate_hz"])
+                    self.p.ctx = self.p.ctx.retimed(self.conductor.timing or self.p.ctx.timing)
                     print(
                         f"\nphalanx up: --rate auto: the swarm's lockstep probe ran {self.auto['probe_ticks_per_s']:.0f} "
                         f"ticks/s on this machine now; realtime at {self.auto['rate_hz']:g} Hz "
@@ -692,7 +696,7 @@ class Supervisor:
                         file=sys.stderr,
                         flush=True,
                     )
-                    warn = stability_warning(self.p.ctx.method, self.p.ctx.dt, self.p.max_stable_dt)
+                    warn = stability_warning(self.p.ctx.method, self.p.ctx.timing.dt, self.p.max_stable_dt)
                     if warn:
                         print(f"phalanx up: {warn}", file=sys.stderr, flush=True)
                 if self.epoch is not None and s.duration is not None and time.time() > self.epoch + s.duration + 15.0:
@@ -730,7 +734,7 @@ class Supervisor:
         for name, m in sorted(statuses.items(), key=lambda kv: kv[1].t):
             if m.stats.get("overrun", 0.0) >= 1.0 and name not in self.overrun_said:
                 self.overrun_said.add(name)
-                rate = 1.0 / self.p.ctx.dt
+                rate = self.p.ctx.timing.rate_hz
                 miss = m.stats.get("window_miss_ratio", 0.0)
                 print(
                     f"\nphalanx up: overrun: {name} missed {100 * miss:.0f} % of its deadlines in the last 0.5 s: "
@@ -752,18 +756,18 @@ class Supervisor:
             )
 
     def progress(self) -> str:
-        s, dt = self.p.settings, self.p.ctx.dt
+        s, timing = self.p.settings, self.p.ctx.timing
         snap = self.node.alive.snapshot()
         agents = sum(1 for r, _ in snap if r == "agent")
         leaders = sum(1 for r, _ in snap if r == "leader")
         others = ",".join(sorted(r for r, _ in snap if r not in ("agent", "leader", "up")))
         ticks = [m.tick for n, m in self.collector.statuses().items() if n.startswith("agent/")]
         tick = max(ticks, default=0)
-        total = f"/{int(round(s.duration / dt))}" if s.duration else ""
+        total = f"/{timing.last_tick}" if timing.last_tick is not None else ""
         state = (
             "waiting for the epoch"
             if s.mode == "realtime" and self.epoch is None
-            else f"tick {tick}{total} t={tick * dt:.2f} s"
+            else f"tick {tick}{total} t={timing.t(tick):.2f} s"
         )
         over = f"  OVERRUN: {', '.join(sorted(self.overrun_said))}" if self.overrun_said else ""
         return f"[{s.mode}] {state}  alive: {agents} agents, {leaders} leaders, {others}{over}"
@@ -874,18 +878,30 @@ def _write_json(
     lead, _ = collector.decoded("leader", wire.LeaderMsg)
     att, _ = collector.decoded("attack", wire.AttackMsg)
     top, _ = collector.decoded("topology", wire.TopologyMsg)
-    last_tick = None
-    if s.duration is not None:
-        last_tick = int(round(s.duration / ctx.dt))
+    timing = ctx.timing
+    last_tick = timing.last_tick
+    if last_tick is not None:
         tel = [m for m in tel if m.tick <= last_tick]
         if tel and s.mode == "realtime":
             last_tick = min(last_tick, max(m.tick for m in tel))
     res = results_from_messages(
-        ctx.scenario, tel, lead, att, top, method=ctx.method, dt=ctx.dt, sample_s=ctx.sample_s, last_tick=last_tick
+        ctx.scenario,
+        tel,
+        lead,
+        att,
+        top,
+        method=ctx.method,
+        dt=timing.dt,
+        sample_s=timing.sample_s,
+        last_tick=last_tick,
     )
     res["run"] = {
         "mode": s.mode,
-        "rate_hz": 1.0 / ctx.dt,
+        "rate_hz": timing.rate_hz,
+        "dt": timing.dt,
+        "sample_s": timing.sample_s,
+        "epoch": timing.epoch,
+        "probe_ticks_per_s": timing.probe_ticks_per_s,
         "telemetry_messages": len(tel),
         "bad_messages": bad_t,
         "processes": {c.name: c.rc for c in p.children},

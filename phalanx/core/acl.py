@@ -241,12 +241,12 @@ CHANNELS: tuple[Channel, ...] = (
         every=_status_every,
     ),
     Channel(
-        "status/up/0",
+        "epoch",
         "data",
-        lambda r, role, i: wire.status_key(r, "up", 0),
+        lambda r, role, i: wire.epoch_key(r),
         writers=(("up", ALL), ("router", ALL)),
         readers=(("agent", ALL), ("leader", ALL), ("netem", ALL), ("adversary", ALL)),
-        message="`StatusMsg` whose `stats.epoch` is the realtime epoch",
+        message="`EpochMsg` the realtime run's epoch, rate and dt (and `--rate auto`'s probe result)",
         reader_note=" (realtime)",
     ),
     Channel(

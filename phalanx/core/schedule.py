@@ -75,13 +75,18 @@ class TickSchedule:
 
 
 def build_schedule(
-    sc: Scenario, horizon_s: float | None = None, *, connected: dict[str, bool] | None = None
+    sc: Scenario,
+    horizon_s: float | None = None,
+    *,
+    connected: dict[str, bool] | None = None,
+    dt: float | None = None,
 ) -> TickSchedule:
     """The scenario's σ in ticks. A generated schedule is drawn (seeded) to cover the horizon.
 
-    ``connected`` (membership of Ξ_c per topology) is computed when not given.
+    ``connected`` (membership of Ξ_c per topology) is computed when not given; ``dt`` is the run's
+    step (a realtime rate's), by default the scenario's.
     """
-    dt = sc.timing.dt
+    dt = dt if dt is not None else sc.timing.dt
     s = sc.schedule
     if s.segments is not None:
         seg_names = tuple(n for n, _ in s.segments)

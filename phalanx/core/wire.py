@@ -33,7 +33,7 @@ ROOT = "phalanx"
 DEFAULT_RUN = "default"
 # The version of the protocol these keys and messages make (docs/protocol.md). Every process says
 # it in its status; a process of another version is refused by the one that reads it.
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: the realtime epoch and rate on ``epoch`` (EpochMsg), no longer in status/up/0
 MAX_PAYLOAD_BYTES = 64 * 1024
 
 
@@ -98,6 +98,10 @@ def published_key(run: str, role: str, ident: int | str = 0) -> str:
 
 def fault_key(run: str) -> str:
     return key(run, "faults")
+
+
+def epoch_key(run: str) -> str:
+    return key(run, "epoch")
 
 
 def all_keys(run: str) -> str:
@@ -243,6 +247,35 @@ class StatusMsg(Message):
     protocol: int = Field(PROTOCOL_VERSION, description="the protocol version the process speaks")
 
 
+class EpochMsg(Message):
+    """The realtime run's timing, fixed once by ``phalanx up`` (or the compose router) when every
+    process is alive, and broadcast every half second: tick k is due at ``epoch + k·dt``
+    (:class:`phalanx.core.timing.RunTiming`). At ``--rate auto`` it carries the rate the swarm's
+    lockstep probe led to, and what the probe sustained. Without ``rate_hz`` and ``dt`` (a compose
+    router given no scenario and no rate) the processes tick at their own dt."""
+
+    kind: Literal["epoch"] = "epoch"
+    source: Literal["up", "router"] = Field("up", description="who fixed it: `phalanx up` or the compose router")
+    epoch: float = Field(description="Unix seconds of tick 0")
+    rate_hz: float | None = Field(None, gt=0, description="ticks per second of the run (1/dt)")
+    dt: float | None = Field(None, gt=0, description="the run's step, s")
+    probe_ticks_per_s: float | None = Field(None, gt=0, description="--rate auto: lockstep ticks/s the probe sustained")
+    probe_ticks: int | None = Field(None, ge=0, description="--rate auto: the probe's length in ticks")
+    protocol: int = Field(PROTOCOL_VERSION, description="the protocol version the sender speaks")
+
+    @model_validator(mode="after")
+    def _rate_is_one_over_dt(self) -> EpochMsg:
+        if (self.rate_hz is None) != (self.dt is None):
+            raise ValueError("rate_hz and dt come together (or neither: the processes' own dt)")
+        if (
+            self.rate_hz is not None
+            and self.dt is not None
+            and not math.isclose(self.rate_hz * self.dt, 1.0, rel_tol=1e-9)
+        ):
+            raise ValueError(f"rate_hz {self.rate_hz:g} is not 1/dt (dt = {self.dt:g} s)")
+        return self
+
+
 class PublishedMsg(Message):
     """A process's last word: how many messages it put on each key (this one included).
 
@@ -285,6 +318,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         AttackMsg,
         TelemetryMsg,
         StatusMsg,
+        EpochMsg,
         PublishedMsg,
         FaultMsg,
     )
@@ -300,6 +334,7 @@ CHANNEL_KINDS: dict[str, type[Message]] = {
     "attack": AttackMsg,
     "netem": TopologyMsg,
     "status": StatusMsg,
+    "epoch": EpochMsg,
     "published": PublishedMsg,
     "faults": FaultMsg,
 }
@@ -414,14 +449,29 @@ def stamp_problem(msg: Any, dt: float, latest_ok_t: float | None) -> str | None:
     return None
 
 
-def protocol_problem(msg: StatusMsg) -> str | None:
+def protocol_problem(msg: StatusMsg | EpochMsg) -> str | None:
     """One line when a process speaks another protocol version than this one, else None."""
     if msg.protocol == PROTOCOL_VERSION:
         return None
+    who = f"{msg.role}/{msg.ident}" if isinstance(msg, StatusMsg) else f"the epoch's sender ({msg.source})"
     return (
-        f"{msg.role}/{msg.ident} speaks protocol version {msg.protocol}; this swarm speaks version "
+        f"{who} speaks protocol version {msg.protocol}; this swarm speaks version "
         f"{PROTOCOL_VERSION}: refused (docs/protocol.md)"
     )
+
+
+def other_protocol(payload: bytes) -> str | None:
+    """A message that failed to decode: one line when it says it speaks another protocol version
+    (its fields may have changed with it), else None (it is merely malformed)."""
+    try:
+        obj = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return None
+    version = obj.get("protocol") if isinstance(obj, dict) else None
+    if not isinstance(version, int) or version == PROTOCOL_VERSION:
+        return None
+    who = f"{obj.get('role')}/{obj.get('ident', 0)}" if "role" in obj else f"the {obj.get('kind', 'message')}'s sender"
+    return f"{who} speaks protocol version {version}; this swarm speaks version {PROTOCOL_VERSION}: refused (docs/protocol.md)"
 
 
 def error_line(err: Exception) -> str:

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from phalanx.core.timing import RunTiming
+
 LOAD_WINDOW_S = 0.5  # the window over which a process judges its own load
 WARMUP_S = 1.0  # the first second of ticking is not judged (the first messages on fresh routes are slow)
 OVERRUN_MISS_RATIO = 0.05  # more misses than this in the window: the process cannot keep its rate
@@ -38,6 +40,13 @@ class Ticker:
         self.clock = clock if clock is not None else time.time  # the wall clock (or a test's fake one)
         self._sleep = sleep if sleep is not None else time.sleep
         self.load = Load(dt, clock=clock)
+
+    @classmethod
+    def of(cls, timing: RunTiming) -> Ticker:
+        """The ticker of a started realtime run (its epoch fixed: :meth:`RunTiming.started`)."""
+        if timing.epoch is None:
+            raise ValueError("a realtime run ticks from an epoch; this timing has none yet")
+        return cls(timing.epoch, timing.dt)
 
     @property
     def misses(self) -> int:

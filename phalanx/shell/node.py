@@ -569,39 +569,41 @@ class Node:
         self._status_pub.put(wire.encode(msg))
 
     # ---- realtime epoch ----------------------------------------------------------------------
-    def epoch(self, spec: str, wait_s: float) -> tuple[float, dict[str, float]]:
-        """The shared time origin: ``--epoch`` as given, else the one `phalanx up` broadcasts on
-        ``status/up/0`` (with the stats it carries, e.g. the rate it picked), else now (warned)."""
+    def epoch(self, spec: str, wait_s: float) -> wire.EpochMsg | float:
+        """The shared time origin: ``--epoch`` as given (a float), else the run's
+        :class:`~phalanx.core.wire.EpochMsg` that `phalanx up` broadcasts on ``epoch`` (epoch, rate,
+        dt), else now (a float, warned). An epoch of another protocol version is refused."""
         given = Epoch.parse(spec)
         if given is not None:
-            return given, {}
-        box: queue.Queue[dict[str, float] | str] = queue.Queue()
+            return given
+        box: queue.Queue[wire.EpochMsg | str] = queue.Queue()
 
         def cb(sample: Any) -> None:
+            payload = sample.payload.to_bytes()
             try:
-                msg = wire.decode(sample.payload.to_bytes(), wire.StatusMsg)
-            except wire.BadMessage:
-                return
-            problem = wire.protocol_problem(msg)
-            if problem is not None:
-                box.put_nowait(problem)
-                return
-            e = msg.stats.get("epoch")
-            if e is not None and math.isfinite(e):
-                box.put_nowait(dict(msg.stats))
+                box.put_nowait(wire.decode(payload, wire.EpochMsg))
+            except wire.BadMessage as err:
+                other = wire.other_protocol(payload)
+                if other is not None:
+                    box.put_nowait(other)
+                else:
+                    self.drops.drop(str(sample.key_expr), str(err))
 
-        sub = self.session.declare_subscriber(wire.status_key(self.run, "up", 0), cb)
+        sub = self.session.declare_subscriber(wire.epoch_key(self.run), cb)
         try:
-            stats = box.get(timeout=wait_s)
-            if isinstance(stats, str):  # the epoch came from a process of another protocol version
-                raise PhalanxError(stats)
-            return float(stats["epoch"]), stats
+            got = box.get(timeout=wait_s)
+            if isinstance(got, str):
+                raise PhalanxError(got)
+            problem = wire.protocol_problem(got)
+            if problem is not None:
+                raise PhalanxError(problem)
+            return got
         except queue.Empty:
             log(
                 self.who,
                 f"no epoch from `phalanx up` within {wait_s:g} s: using this process's clock (give --epoch to share one)",
             )
-            return time.time(), {}
+            return time.time()
         finally:
             sub.undeclare()
 
@@ -610,16 +612,25 @@ class NoAnswer(PhalanxError):
     """Nobody answered a control command within its timeout."""
 
 
+# The error reply Zenoh itself sends when a queryable matched but did not reply in time (a paused or
+# overloaded process): silence, not a refusal by the process.
+ZENOH_TIMEOUT = "Timeout"
+
+
 def ask(session: Any, key: str, payload: bytes, timeout_s: float) -> wire.CommandReply:
     """The first reply to one control command on ``key`` (a ``ctl/<role>`` queryable).
 
     A refusal (an error reply) comes back as ``ok=False`` with its text; a malformed reply raises
-    :class:`wire.BadMessage`; silence raises :class:`NoAnswer`.
+    :class:`wire.BadMessage`; silence raises :class:`NoAnswer` — no reply at all, or Zenoh's own
+    ``Timeout`` error reply for a queryable that matched but did not answer in time (it was taken
+    for the process's refusal: "netem refused: Timeout").
     """
     for reply in session.get(key, payload=payload, timeout=timeout_s):
         if reply.ok is not None:
             return wire.decode(reply.ok.payload.to_bytes(), wire.CommandReply)
         text = reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err is not None else "error"
+        if text == ZENOH_TIMEOUT:
+            break
         return wire.CommandReply(ok=False, error=text)
     raise NoAnswer(f"nobody answered on {key} within {timeout_s:g} s")
 

@@ -93,8 +93,9 @@ fn load_agent(s: &Settings, ctx: &Ctx) -> Result<Agent, Fail> {
     Ok(Agent::new(law, &ctx.scenario, &ctx.method))
 }
 
-/// The realtime epoch: `--epoch`, else the one `phalanx up` broadcasts on `status/up/0` (with
-/// the rate it picked), else now (warned). A `phalanx up` of another protocol version is refused.
+/// The realtime epoch: `--epoch`, else the one `phalanx up` broadcasts on `epoch` (an `EpochMsg`,
+/// with the run's rate and dt), else now (warned). A `phalanx up` of another protocol version is
+/// refused.
 fn epoch(node: &Node, s: &Settings) -> Result<(f64, Option<f64>), Fail> {
     match s.epoch {
         Epoch::At(e) => return Ok((e, None)),
@@ -104,19 +105,18 @@ fn epoch(node: &Node, s: &Settings) -> Result<(f64, Option<f64>), Fail> {
     let (tx, rx) = mpsc::channel::<Result<(f64, Option<f64>), String>>();
     let sub = node
         .session
-        .declare_subscriber(node.key(&["status", "up", "0"]))
-        .callback(move |smp: Sample| {
-            let Ok(m) = wire::status_in(&smp.payload().to_bytes()) else {
-                return;
-            };
-            if let Some(problem) = wire::protocol_problem(&m) {
-                let _ = tx.send(Err(problem));
-                return;
-            }
-            if let Some(e) = m.stats.get("epoch").copied().filter(|e| e.is_finite()) {
-                let _ = tx.send(Ok((e, m.stats.get("rate_hz").copied())));
-            }
-        })
+        .declare_subscriber(node.key(&["epoch"]))
+        .callback(
+            move |smp: Sample| match wire::epoch_in(&smp.payload().to_bytes()) {
+                Ok(m) => {
+                    let _ = tx.send(Ok((m.epoch, m.rate_hz)));
+                }
+                Err(problem) if problem.contains("speaks protocol version") => {
+                    let _ = tx.send(Err(problem));
+                }
+                Err(_) => {} // malformed: not an epoch
+            },
+        )
         .wait()
         .map_err(|e| Fail(format!("cannot subscribe to the epoch: {e}"), 1))?;
     let end = Instant::now() + Duration::from_secs_f64(s.start_timeout);
@@ -189,6 +189,17 @@ fn serve(
             )
         })?;
         lp.ctx = lp.ctx.at_rate(Some(rate), None);
+    } else if let Some(rate) = rate {
+        // `RunTiming.started`: a process given its rate refuses an epoch of another one
+        let dt = 1.0 / rate;
+        if (dt - lp.ctx.dt).abs() > 1e-9 * lp.ctx.dt.abs() {
+            return Err(usage(format!(
+                "the epoch from `phalanx up` is for a run at {rate} Hz (dt = {dt} s) but this process ticks at {} Hz \
+                 (dt = {} s): give every process the same --rate",
+                1.0 / lp.ctx.dt,
+                lp.ctx.dt
+            )));
+        }
     }
     lp.agent = load_agent(s, &lp.ctx)?;
     Ok(lp.realtime(epoch))

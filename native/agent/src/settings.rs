@@ -28,7 +28,7 @@ pub enum Rate {
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Epoch {
-    /// from `phalanx up` (`status/up/0`)
+    /// from `phalanx up` (`epoch`)
     Auto,
     Now,
     At(f64),

@@ -11,7 +11,7 @@ use crate::policy::Counters;
 
 pub const ROOT: &str = "phalanx";
 /// `wire.PROTOCOL_VERSION`
-pub const PROTOCOL_VERSION: i64 = 1;
+pub const PROTOCOL_VERSION: i64 = 2;
 pub const MAX_PAYLOAD_BYTES: usize = 64 * 1024;
 
 /// `phalanx/<run>/<parts...>`
@@ -40,11 +40,19 @@ enum DeliveryKind {
     Delivery,
 }
 
+#[cfg(test)]
 #[derive(Deserialize, Default, Debug, Clone, Copy, PartialEq)]
 enum StatusKind {
     #[default]
     #[serde(rename = "status")]
     Status,
+}
+
+#[derive(Deserialize, Default, Debug, Clone, Copy, PartialEq)]
+enum EpochKind {
+    #[default]
+    #[serde(rename = "epoch")]
+    Epoch,
 }
 
 /// y^c_i = y_i + φ_i y^a_i, from the adversary (`MeasuredMsg`).
@@ -87,7 +95,9 @@ pub struct Delivery {
     pub inputs: Vec<LinkInput>,
 }
 
-/// `status/up/0`: the epoch (`StatusMsg`; only what is read of it).
+/// A `StatusMsg` read back (the tests' round trip of [`Status`]; the agent reads no status since
+/// protocol version 2 moved the epoch to its own message).
+#[cfg(test)]
 #[derive(Deserialize, Debug, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct StatusIn {
@@ -107,9 +117,38 @@ pub struct StatusIn {
     #[allow(dead_code)]
     counters: BTreeMap<String, i64>,
     #[serde(default)]
+    #[allow(dead_code)]
     pub stats: BTreeMap<String, f64>,
     #[serde(default = "protocol_default")]
     pub protocol: i64,
+}
+
+/// `epoch`: the realtime run's epoch, rate and dt (`EpochMsg`), from `phalanx up` or the router.
+#[derive(Deserialize, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct EpochIn {
+    #[serde(default)]
+    #[allow(dead_code)]
+    kind: EpochKind,
+    #[serde(default = "source_default")]
+    pub source: String,
+    pub epoch: f64,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+    #[serde(default)]
+    pub dt: Option<f64>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    probe_ticks_per_s: Option<f64>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    probe_ticks: Option<i64>,
+    #[serde(default = "protocol_default")]
+    pub protocol: i64,
+}
+
+fn source_default() -> String {
+    "up".to_owned()
 }
 
 fn protocol_default() -> i64 {
@@ -231,18 +270,63 @@ pub fn stamp_problem(tick: u64, t: f64, dt: f64, latest_ok_t: Option<f64>) -> Op
 }
 
 /// `wire.protocol_problem`: one line when a process speaks another protocol version.
+#[cfg(test)]
 pub fn protocol_problem(m: &StatusIn) -> Option<String> {
     if m.protocol == PROTOCOL_VERSION {
         return None;
     }
-    Some(format!(
-        "{}/{} speaks protocol version {}; this swarm speaks version {PROTOCOL_VERSION}: refused (docs/protocol.md)",
-        m.role, m.ident, m.protocol
+    Some(other_version(
+        &format!("{}/{}", m.role, m.ident),
+        m.protocol,
     ))
 }
 
+#[cfg(test)]
 pub fn status_in(payload: &[u8]) -> Result<StatusIn, String> {
     decode(payload)
+}
+
+/// An `EpochMsg`, checked as `wire.EpochMsg` checks it: a finite epoch, rate and dt together and
+/// positive, rate = 1/dt. A message of another protocol version is `Err` with the refusal's line
+/// when it cannot be read as this one (its fields may have changed with its version).
+pub fn epoch_in(payload: &[u8]) -> Result<EpochIn, String> {
+    let m: EpochIn = match decode(payload) {
+        Ok(m) => m,
+        Err(e) => {
+            let version = serde_json::from_slice::<serde_json::Value>(payload)
+                .ok()
+                .and_then(|v| v.get("protocol").and_then(|p| p.as_i64()));
+            return Err(match version {
+                Some(v) if v != PROTOCOL_VERSION => other_version("the epoch's sender", v),
+                _ => e,
+            });
+        }
+    };
+    if m.protocol != PROTOCOL_VERSION {
+        return Err(other_version(
+            &format!("the epoch's sender ({})", m.source),
+            m.protocol,
+        ));
+    }
+    if !m.epoch.is_finite() {
+        return Err("epoch is not finite".to_owned());
+    }
+    match (m.rate_hz, m.dt) {
+        (None, None) => {}
+        (Some(r), Some(dt)) if r.is_finite() && dt.is_finite() && r > 0.0 && dt > 0.0 => {
+            if ((r * dt) - 1.0).abs() > 1e-9 {
+                return Err(format!("rate_hz {r} is not 1/dt (dt = {dt} s)"));
+            }
+        }
+        _ => return Err("rate_hz and dt come together, positive (or neither)".to_owned()),
+    }
+    Ok(m)
+}
+
+fn other_version(who: &str, v: i64) -> String {
+    format!(
+        "{who} speaks protocol version {v}; this swarm speaks version {PROTOCOL_VERSION}: refused (docs/protocol.md)"
+    )
 }
 
 // ---- out ---------------------------------------------------------------------------------
@@ -456,18 +540,44 @@ mod tests {
         });
         assert_eq!(
             b,
-            br#"{"kind":"status","role":"agent","ident":3,"tick":5,"t":0.005,"counters":{"dropped_bad":0},"stats":{"ticks":5.0},"protocol":1}"#
+            br#"{"kind":"status","role":"agent","ident":3,"tick":5,"t":0.005,"counters":{"dropped_bad":0},"stats":{"ticks":5.0},"protocol":2}"#
         );
         let st = status_in(&b).unwrap();
-        assert_eq!((st.role.as_str(), st.protocol), ("agent", 1));
+        assert_eq!((st.role.as_str(), st.protocol), ("agent", 2));
         assert!(protocol_problem(&st).is_none());
         let other = status_in(
-            br#"{"kind":"status","role":"up","ident":0,"stats":{"epoch":1.0},"protocol":2}"#,
+            br#"{"kind":"status","role":"agent","ident":4,"stats":{"ticks":1.0},"protocol":1}"#,
         )
         .unwrap();
         assert_eq!(
             protocol_problem(&other).unwrap(),
-            "up/0 speaks protocol version 2; this swarm speaks version 1: refused (docs/protocol.md)"
+            "agent/4 speaks protocol version 1; this swarm speaks version 2: refused (docs/protocol.md)"
+        );
+    }
+
+    #[test]
+    fn epoch_messages_are_checked_as_python_checks_them() {
+        let m = epoch_in(
+            br#"{"kind":"epoch","source":"up","epoch":1.5,"rate_hz":50.0,"dt":0.02,"probe_ticks_per_s":310.0,"probe_ticks":300,"protocol":2}"#,
+        )
+        .unwrap();
+        assert_eq!((m.epoch, m.rate_hz, m.dt), (1.5, Some(50.0), Some(0.02)));
+        let own =
+            epoch_in(br#"{"kind":"epoch","source":"router","epoch":2.0,"protocol":2}"#).unwrap();
+        assert_eq!((own.rate_hz, own.dt), (None, None));
+        assert!(
+            epoch_in(br#"{"kind":"epoch","epoch":1.0,"rate_hz":50.0,"dt":0.03,"protocol":2}"#)
+                .unwrap_err()
+                .contains("is not 1/dt")
+        );
+        assert!(
+            epoch_in(br#"{"kind":"epoch","epoch":1.0,"rate_hz":50.0,"protocol":2}"#)
+                .unwrap_err()
+                .contains("come together")
+        );
+        assert_eq!(
+            epoch_in(br#"{"kind":"epoch","epoch":1.0,"new_field":3,"protocol":3}"#).unwrap_err(),
+            "the epoch's sender speaks protocol version 3; this swarm speaks version 2: refused (docs/protocol.md)"
         );
     }
 }

@@ -5,7 +5,7 @@ and most multi-host setups have no multicast, so one well-known endpoint seeds t
 Phalanx node in Zenoh router mode (multicast scouting off).
 
 Realtime processes started with ``--epoch auto`` take their shared time origin from
-``phalanx/<run>/status/up/0``, which ``phalanx up`` publishes; without ``phalanx up`` (docker
+``phalanx/<run>/epoch`` (an :class:`~phalanx.core.wire.EpochMsg`), which ``phalanx up`` publishes; without ``phalanx up`` (docker
 compose) this router plays that part through the same :class:`~phalanx.cli.conductor.Conductor`:
 with ``--scenario`` it waits until every process of the run is alive, at ``--rate auto`` times their
 lockstep probe first and picks the rate, then fixes the epoch and re-publishes it (and the rate)
@@ -22,7 +22,8 @@ import time
 
 from phalanx.cli.conductor import Conductor
 from phalanx.core.errors import PhalanxError
-from phalanx.core.scenario import load_scenario
+from phalanx.core.scenario import Timing, load_scenario
+from phalanx.core.timing import RunTiming
 from phalanx.shell.clock import Epoch
 from phalanx.shell.node import Node, log
 from phalanx.shell.settings import RouterSettings, add_arguments
@@ -49,12 +50,20 @@ def run(args: argparse.Namespace) -> int:
                     + [("leader", str(k)) for k in sc.leader_ids]
                     + [("netem", "0"), ("adversary", "0")]
                 )
-                rate = s.rate if s.rate is not None else 1.0 / sc.timing.dt
-            else:
+                timing: RunTiming | None = RunTiming.of(sc.timing, mode="realtime", rate=s.rate)
+            else:  # no scenario: the rate if one is given, else the processes' own dt
                 expected = []
-                rate = s.rate if isinstance(s.rate, float) else 0.0
+                timing = RunTiming.of(Timing(), mode="realtime", rate=s.rate) if isinstance(s.rate, float) else None
                 given = given if given is not None else time.time() + s.epoch_delay
-            conductor = Conductor(node, rate=rate, expected=expected, epoch=given, start_timeout_s=s.start_timeout)
+            conductor = Conductor(
+                node,
+                timing,
+                auto=s.rate == "auto",
+                expected=expected,
+                epoch=given,
+                start_timeout_s=s.start_timeout,
+                source="router",
+            )
         said = False
         try:
             while True:
@@ -70,9 +79,11 @@ def run(args: argparse.Namespace) -> int:
                             if conductor.auto
                             else ""
                         )
+                        rate = f"{conductor.rate_hz:g} Hz" if conductor.rate_hz else "the processes' own rate"
                         print(
                             f"realtime epoch {conductor.epoch:.3f} (in {conductor.epoch - time.time():.1f} s) at "
-                            f"{conductor.rate_hz or 0:g} Hz{auto}",
+                            + rate
+                            + auto,
                             flush=True,
                         )
                 time.sleep(0.1)
