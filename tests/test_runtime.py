@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import pytest
+
 from phalanx.shell.clock import Ticker
 from phalanx.shell.runtime import (
+    POLL_S,
     RESEND_MAX_S,
     RESEND_MIN_S,
     Awaited,
     Pace,
+    ServiceRole,
     far_ahead,
     resend_delay,
     run_lockstep,
     run_realtime,
+    run_service,
 )
 
 
@@ -355,3 +360,84 @@ def test_the_realtime_ticker_flags_an_overrun_and_skips_or_catches_up():
     run_realtime(role, FakeInbox(clock), ticker, 100)
     assert role.behinds == [(21, 30)]
     assert ticker.load.worked == len(role.steps) + 9  # the 9 missed ticks counted as worked late
+
+
+# ---- the service loop -----------------------------------------------------------------------
+
+
+class FakeStop:
+    """A stop event on the fake clock: ``wait`` advances the clock; set at ``at`` (or never)."""
+
+    def __init__(self, clock: FakeClock, at: float | None = None):
+        self.clock, self.at = clock, at
+
+    def is_set(self) -> bool:
+        return self.at is not None and self.clock.t >= self.at
+
+    def wait(self, timeout=None) -> bool:
+        end = self.clock.t + (timeout or 0.0)
+        self.clock.t = end if self.at is None else min(end, max(self.clock.t, self.at))
+        return self.is_set()
+
+
+class Service(ServiceRole):
+    def __init__(self, clock: FakeClock, every_s: float = 0.5, work_s: float = 0.0, polls: int | None = None):
+        self.clock, self.every_s, self.work_s, self.polls = clock, every_s, work_s, polls
+        self.polled: list[float] = []
+        self.took: list[tuple[float, tuple]] = []
+        self.finished = 0
+
+    def poll(self) -> bool:
+        self.polled.append(self.clock.t)
+        self.clock.t += self.work_s
+        return self.polls is None or len(self.polled) < self.polls
+
+    def take(self, item) -> None:
+        self.took.append((self.clock.t, item))
+
+    def finish(self) -> None:
+        self.finished += 1
+
+
+def test_a_service_polls_on_its_period_until_the_stop_and_finishes_once():
+    clock = FakeClock(0.0)
+    role = Service(clock, every_s=0.5)
+    assert run_service(role, FakeStop(clock, at=2.2), clock=clock) == 5
+    assert role.polled == pytest.approx([0.0, 0.5, 1.0, 1.5, 2.0])  # the first at once
+    assert role.finished == 1 and clock.t == 2.2  # the stop ends the wait at once
+
+
+def test_a_service_that_says_it_is_done_ends_and_an_overrun_poll_is_not_followed_by_a_burst():
+    clock = FakeClock(0.0)
+    role = Service(clock, every_s=0.5, polls=3)
+    assert run_service(role, FakeStop(clock), clock=clock) == 3
+    assert role.polled == pytest.approx([0.0, 0.5, 1.0]) and role.finished == 1
+
+    clock = FakeClock(0.0)
+    role = Service(clock, every_s=0.5, work_s=1.7, polls=3)  # each poll takes 3.4 periods
+    run_service(role, FakeStop(clock), clock=clock)
+    assert role.polled == pytest.approx([0.0, 1.7, 3.4])  # one poll at once after each, not the missed ones
+
+
+def test_a_service_with_an_inbox_takes_its_messages_between_polls_and_sees_the_stop_within_50_ms():
+    clock = FakeClock(0.0)
+    inbox = FakeInbox(clock)
+    for t in (0.1, 0.7, 0.71, 1.3):
+        inbox.send_at(t, "data", int(t * 100))
+    role = Service(clock, every_s=1.0)
+    assert run_service(role, FakeStop(clock, at=1.5), inbox=inbox, clock=clock) == 2
+    assert [t for t, _ in role.took] == [0.1, 0.7, 0.71, 1.3]
+    assert role.polled == pytest.approx([0.0, 1.0])
+    assert role.finished == 1 and 1.5 <= clock.t <= 1.5 + POLL_S
+
+
+def test_a_service_finishes_when_its_poll_raises():
+    class Broken(Service):
+        def poll(self) -> bool:
+            raise RuntimeError("disk full")
+
+    clock = FakeClock(0.0)
+    role = Broken(clock)
+    with pytest.raises(RuntimeError, match="disk full"):
+        run_service(role, FakeStop(clock), clock=clock)
+    assert role.finished == 1

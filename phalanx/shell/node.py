@@ -385,9 +385,26 @@ class Node:
     token: a peer that sees the token has therefore also seen the subscriptions (same link, in
     order). :meth:`status` publishes ``status/<role>/<id>`` with the counters and, for a ticking
     process, its load (:class:`phalanx.shell.clock.Load`).
+
+    A stop signal sets :attr:`stop` and raises ``SystemExit`` in the main thread, so ``with``
+    blocks unwind; with ``raise_on_signal=False`` it only sets :attr:`stop` (a role whose loop
+    checks it and must end on its own terms: the recorder lingers, drains and finishes its file,
+    the dashboard shuts its HTTP server down: :func:`phalanx.shell.runtime.run_service`).
+    ``identity`` is the ``--secure`` identity when the settings' class does not say it, and
+    ``watch_alive=False`` leaves :attr:`alive` empty, for a role that may not read the run's
+    liveliness tokens (the replayer's identity may not).
     """
 
-    def __init__(self, settings: RunSettings, role: str, ident: Any = 0):
+    def __init__(
+        self,
+        settings: RunSettings,
+        role: str,
+        ident: Any = 0,
+        *,
+        raise_on_signal: bool = True,
+        identity: str | None = None,
+        watch_alive: bool = True,
+    ):
         self.settings = settings
         self.role = role
         self.ident = ident
@@ -406,17 +423,25 @@ class Node:
         self._last_status = 0.0
         self._owns_session = True
         self.stop = _STOP  # set by SIGTERM/SIGINT: every driver's loop checks it
+        self.raise_on_signal = raise_on_signal
+        self.identity = identity
+        self.watch_alive = watch_alive
 
     def __enter__(self) -> Node:
         import zenoh
 
         if self._owns_session:
-            install_signal_handlers()
+            if self.raise_on_signal:
+                install_signal_handlers()
+            else:  # the stop event alone: the role's loop ends on its own terms
+                for sig in (signal.SIGTERM, signal.SIGINT):
+                    signal.signal(sig, lambda signum, frame: _STOP.set())
             if isinstance(self.settings, NodeSettings):
                 # Zenoh's receive thread runs our callback under the GIL: a busy main thread holds
                 # it at most this long
                 sys.setswitchinterval(self.settings.switch_interval_s)
-            cfg = zenoh_config(self.settings)  # first: with --secure it sets Zenoh's log filter
+            # first: with --secure it sets Zenoh's log filter
+            cfg = zenoh_config(self.settings, identity=self.identity)
             zenoh.init_log_from_env_or("error")
             if self.settings.secure is not None:
                 from phalanx.shell.secure import denial_log
@@ -429,11 +454,12 @@ class Node:
             except Exception as err:  # a bad endpoint string, a port in use
                 raise PhalanxError(f"cannot open the Zenoh session: {_zerr(err)}") from None
             self._heartbeat.start()
-        self.keep(
-            self.session.liveliness().declare_subscriber(
-                wire.key(self.run, "alive", "**"), self.alive.handler(), history=True
+        if self.watch_alive:
+            self.keep(
+                self.session.liveliness().declare_subscriber(
+                    wire.key(self.run, "alive", "**"), self.alive.handler(), history=True
+                )
             )
-        )
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -458,7 +484,7 @@ class Node:
     def view(self, settings: RunSettings) -> Node:
         """Another run on this process's session (the ``--rate auto`` probe): its own inbox,
         liveliness, counters and publishers; leaving it undeclares them, not the session."""
-        v = Node(settings, self.role, self.ident)
+        v = Node(settings, self.role, self.ident, watch_alive=self.watch_alive)
         v.session = self.session
         v._owns_session = False
         return v

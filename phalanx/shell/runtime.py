@@ -382,3 +382,69 @@ def command_handler(
         query.reply(query.key_expr, wire.encode(reply))
 
     return on_query
+
+
+# ---- the service loop (the roles that do not tick) ------------------------------------------
+
+
+class StopLike(Protocol):
+    def is_set(self) -> bool: ...
+
+    def wait(self, timeout: float | None = None) -> bool: ...
+
+
+class ServiceRole:
+    """What a role that does not tick declares (recorder, dashboard, bridge, replay): a periodic
+    piece of work, what to do with one input message, and what to do at the end. The driver
+    (:func:`run_service`) owns the loop and the stop event, so a SIGTERM ends every such role the
+    same way: its loop ends at once and :meth:`finish` runs (in ``finally``) — the place to
+    linger, drain, flush and close."""
+
+    every_s: float = 0.5  # the period of :meth:`poll`
+
+    def poll(self) -> bool:
+        """The periodic work (the first at once); False: the role is done (as on a stop)."""
+        return True
+
+    def take(self, item: Item) -> None:
+        """One input message, when the role is run with an inbox."""
+
+    def finish(self) -> None:
+        """Called once, last, however the loop ended (a stop, :meth:`poll` done, an exception)."""
+
+
+def run_service(
+    role: ServiceRole,
+    stop: StopLike,
+    *,
+    inbox: InboxLike | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> int:
+    """Run ``role`` until ``stop`` is set or its :meth:`~ServiceRole.poll` says it is done;
+    :meth:`~ServiceRole.finish` in ``finally``. Returns the number of polls made.
+
+    ``poll`` runs every ``role.every_s`` (one that overran its period is followed by one poll at
+    once, not by a burst of the missed ones). Between polls the driver waits on ``stop`` or, given
+    an ``inbox``, takes its messages one by one into :meth:`~ServiceRole.take` (looking at
+    ``stop`` at least every ``POLL_S``).
+    """
+    polls = 0
+    due = clock()
+    try:
+        while not stop.is_set():
+            now = clock()
+            if now >= due:
+                polls += 1
+                if role.poll() is False:
+                    break
+                due = max(due + role.every_s, clock())
+                continue
+            if inbox is None:
+                stop.wait(due - now)
+            else:
+                item = inbox.get(min(POLL_S, due - now))
+                if item is not None:
+                    role.take(item)
+    finally:
+        role.finish()
+    return polls
