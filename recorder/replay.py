@@ -22,20 +22,19 @@ given by --start/--end; ``step`` publishes the next n messages while paused (and
 playing). In a terminal: space pause/resume, ``s`` or ``.`` step, ←/→ seek ∓/± 5 s,
 ``+``/``-`` rate ×2/÷2, ``q`` quit.
 
-Messages of the window are read into memory up front (a time-window read is cheap, chunks are
-skipped), which gives random access for seek and the lowest lateness.
+The timeline and its player are :mod:`recorder.player`'s (no Zenoh); this runs them on the shell's
+node and service loop (:class:`phalanx.shell.node.Node`, :func:`phalanx.shell.runtime.run_service`):
+a SIGTERM/SIGINT or ``q`` sets the node's stop event, which ends the player, and then the last
+puts are let out before the token and the queryable go.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import threading
 import time
-from collections import Counter, deque
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,281 +42,21 @@ import numpy as np
 import orjson
 
 from phalanx.core import mcapio, wire
-from phalanx.core.errors import PhalanxError
-from phalanx.shell.settings import ReplaySettings, add_arguments
-from recorder.node import install_stop_handlers, open_session, write_heartbeat
+from phalanx.shell.node import Node
+from phalanx.shell.runtime import ServiceRole, run_service
+from phalanx.shell.settings import ReplaySettings, RunSettings, ZenohSettings, add_arguments
+from recorder.player import (  # (the replay's API: tests and benchmarks use it from here)
+    Player,
+    ReplayError,
+    Timeline,
+    keyboard,
+    load_timeline,
+    remap_key,
+)
+from recorder.writer import write_heartbeat
 
-
-class ReplayError(PhalanxError):
-    pass
-
-
-NS = 1_000_000_000
-
-
-def remap_key(topic: str, run: str) -> str | None:
-    """The recorded key ``phalanx/<old>/<rest>`` on run ``run``; None for non-data keys."""
-    parts = topic.split("/", 2)
-    if len(parts) < 3 or parts[0] != wire.ROOT or not mcapio.is_recorded_key(topic):
-        return None
-    if parts[2] == "alive":
-        return None
-    return wire.key(run, parts[2])
-
-
-@dataclass
-class Timeline:
-    """The messages to replay: log times (ns from the recording start), keys, payloads."""
-
-    offsets_ns: np.ndarray
-    topics: list[str]
-    payloads: list[bytes]
-    start_ns: int  # absolute log time of the first data message (t = 0)
-    window_ns: tuple[int, int]  # [from, to] offsets of the window
-
-    def __len__(self) -> int:
-        return len(self.topics)
-
-    @property
-    def duration_s(self) -> float:
-        return (self.window_ns[1] - self.window_ns[0]) / NS
-
-
-def load_timeline(
-    path: str | Path, *, start_s: float | None = None, end_s: float | None = None, topics: list[str] | None = None
-) -> Timeline:
-    rec = mcapio.open_recording(path)
-    if rec.message_count == 0:
-        raise ReplayError(f"{path}: the recording holds no message")
-    for name, v in (("--start", start_s), ("--end", end_s)):
-        if v is not None and not (math.isfinite(v) and v >= 0):
-            raise ReplayError(f"{name} must be a number of seconds >= 0, got {v}")
-    keep = mcapio.topic_filter(topics)
-    wanted = [t for t in rec.channels if keep(t) and remap_key(t, "x") is not None]
-    if not wanted:
-        raise ReplayError(f"{path}: no recorded topic matches {', '.join(topics or [])}")
-    logs: list[int] = []
-    tops: list[str] = []
-    pays: list[bytes] = []
-    for m in rec.messages(topics=wanted):
-        logs.append(m.log_time_ns)
-        tops.append(m.topic)
-        pays.append(m.data)
-    if not logs:
-        raise ReplayError(f"{path}: no data message to replay")
-    base = logs[0]  # t = 0 is the first data message (not the recorder's start)
-    offs = np.array(logs, dtype=np.int64) - base
-    dur_ns = int(offs[-1])
-    a = int(round((start_s or 0.0) * NS))
-    b = dur_ns if end_s is None else min(dur_ns, int(round(end_s * NS)))
-    if a > dur_ns:
-        raise ReplayError(f"--start {start_s} is past the end of the recording ({dur_ns / NS:.3f} s)")
-    if b < a:
-        raise ReplayError(f"--end {end_s} is before --start {start_s}")
-    i0 = int(np.searchsorted(offs, a, side="left"))
-    i1 = int(np.searchsorted(offs, b, side="right"))
-    offs, tops, pays = offs[i0:i1], tops[i0:i1], pays[i0:i1]
-    return Timeline(offs, tops, pays, base, (a, b))
-    return Timeline(np.array(offs, dtype=np.int64), tops, pays, rec.start_ns, (a, b))
-
-
-@dataclass
-class PlayerState:
-    paused: bool
-    rate: float  # math.inf = as fast as possible
-    index: int = 0
-    position_ns: int = 0
-    published: int = 0
-    loops: int = 0
-    done: bool = False
-    lateness_ns: list[int] = field(default_factory=list)
-    counts: Counter[str] = field(default_factory=Counter)
-
-
-class Player:
-    """The replay clock and cursor; :meth:`command` is thread-safe (queryable, keyboard)."""
-
-    def __init__(self, tl: Timeline, publish, *, rate: float, loop: bool, paused: bool):
-        self.tl = tl
-        self.publish = publish  # publish(original_topic, payload)
-        self.loop = loop
-        self.st = PlayerState(paused=paused, rate=rate, position_ns=tl.window_ns[0])
-        self.cv = threading.Condition()
-        self.cmds: deque[dict[str, Any]] = deque()
-        self._step = 0
-        self._anchor_wall = 0.0
-        self._anchor_pos = tl.window_ns[0]
-        self.stop = threading.Event()
-
-    # ---- control ----
-    def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        """Validate and queue a command; returns the reply data (raises ReplayError on bad input)."""
-        op = cmd.get("op")
-        if op not in wire.REPLAY_OPS:
-            raise ReplayError(f"unknown op {op!r} ({', '.join(wire.REPLAY_OPS)})")
-        if op == "seek":
-            t = cmd.get("t")
-            if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
-                raise ReplayError("seek needs a finite number 't' (seconds from the recording start)")
-        if op == "step":
-            n = cmd.get("n", 1)
-            if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-                raise ReplayError("step 'n' must be an integer >= 1")
-        if op == "rate":
-            r = cmd.get("rate")
-            if not isinstance(r, (int, float)) or isinstance(r, bool) or not (r > 0):
-                raise ReplayError("rate needs a number 'rate' > 0 (or a very large one for as fast as possible)")
-        if op != "status":
-            with self.cv:
-                self.cmds.append(dict(cmd))
-                self.cv.notify_all()
-        return self.state()
-
-    def state(self) -> dict[str, Any]:
-        st = self.st
-        rate = st.rate if math.isfinite(st.rate) else None
-        return {
-            "state": "done" if st.done else ("paused" if st.paused else "playing"),
-            "position_s": round(st.position_ns / NS, 6),
-            "start_s": self.tl.window_ns[0] / NS,
-            "end_s": self.tl.window_ns[1] / NS,
-            "duration_s": self.tl.duration_s,
-            "rate": rate,
-            "published": st.published,
-            "total": len(self.tl),
-            "index": st.index,
-            "loops": st.loops,
-        }
-
-    def _anchor(self) -> None:
-        self._anchor_wall = time.perf_counter()
-        self._anchor_pos = self.st.position_ns
-
-    def _apply(self, cmd: dict[str, Any]) -> None:
-        st, tl = self.st, self.tl
-        op = cmd["op"]
-        if op == "pause":
-            st.paused = True
-        elif op == "resume":
-            st.paused = False
-            self._step = 0
-            self._anchor()
-        elif op == "step":
-            st.paused = True
-            self._step += int(cmd.get("n", 1))
-        elif op == "seek":
-            pos = int(round(float(cmd["t"]) * NS))
-            pos = min(max(pos, tl.window_ns[0]), tl.window_ns[1])
-            st.index = int(np.searchsorted(tl.offsets_ns, pos, side="left"))
-            st.position_ns = pos
-            st.done = False
-            self._anchor()
-        elif op == "rate":
-            r = float(cmd["rate"])
-            st.rate = math.inf if r >= 1e9 else r
-            self._anchor()
-
-    # ---- the loop ----
-    def run(self) -> None:
-        st, tl = self.st, self.tl
-        offs = tl.offsets_ns
-        n = len(tl)
-        self._anchor()
-        cv = self.cv
-        while not self.stop.is_set():
-            with cv:
-                while self.cmds:
-                    self._apply(self.cmds.popleft())
-                if st.index >= n:
-                    if self.loop and n:
-                        st.index = 0
-                        st.position_ns = tl.window_ns[0]
-                        st.loops += 1
-                        self._anchor()
-                        continue
-                    st.done = True
-                    st.position_ns = tl.window_ns[1]
-                    return
-                if st.paused and self._step == 0:
-                    cv.wait(0.1)
-                    continue
-                if st.paused:  # stepping: one message at a time
-                    end, timed = st.index + 1, False
-                elif not math.isfinite(st.rate):
-                    end, timed = min(n, st.index + 256), False
-                else:
-                    timed = True
-                    rate, aw, ap = st.rate, self._anchor_wall, self._anchor_pos
-                    now_pos = ap + (time.perf_counter() - aw) * rate * NS
-                    end = min(n, st.index + 1024, int(np.searchsorted(offs, now_pos, side="right")))
-                    if end == st.index:  # nothing due yet: sleep, then spin the last 2 ms
-                        due = aw + (int(offs[st.index]) - ap) / NS / rate
-                        delay = due - time.perf_counter()
-                        if delay > 0.002:
-                            cv.wait(min(delay - 0.0015, 0.1))
-                        else:
-                            while time.perf_counter() < due:
-                                pass
-                        continue
-                begin = st.index
-            # publish the due batch outside the lock (commands may arrive meanwhile)
-            pub, topics, payloads, counts, lat = self.publish, tl.topics, tl.payloads, st.counts, st.lateness_ns
-            for i in range(begin, end):
-                pub(topics[i], payloads[i])
-                if timed:
-                    lat.append(int((time.perf_counter() - aw - (int(offs[i]) - ap) / NS / rate) * NS))
-                counts[topics[i]] += 1
-            st.published += end - begin
-            with cv:
-                if st.index == begin:  # no seek happened meanwhile
-                    st.index = end
-                    st.position_ns = int(offs[end - 1])
-                if self._step:
-                    self._step = max(0, self._step - (end - begin))
-
-
-# --------------------------------------------------------------------------------------------
-# Keyboard (only when stdin is a terminal)
-
-
-def _keyboard(player: Player, quit_: threading.Event) -> None:
-    import select
-    import termios
-    import tty
-
-    fd = sys.stdin.fileno()
-    old = termios.tcgetattr(fd)
-    try:
-        tty.setcbreak(fd)
-        buf = b""
-        while not quit_.is_set() and not player.st.done:
-            r, _, _ = select.select([fd], [], [], 0.2)
-            if not r:
-                continue
-            buf += os.read(fd, 16)
-            while buf:
-                if buf.startswith(b"\x1b[C") or buf.startswith(b"\x1b[D"):
-                    dt = 5.0 if buf[2:3] == b"C" else -5.0
-                    player.command({"op": "seek", "t": player.st.position_ns / NS + dt})
-                    buf = buf[3:]
-                    continue
-                if buf.startswith(b"\x1b") and len(buf) < 3:
-                    break
-                c, buf = buf[:1], buf[1:]
-                if c == b" ":
-                    player.command({"op": "resume" if player.st.paused else "pause"})
-                elif c in (b"s", b"."):
-                    player.command({"op": "step", "n": 1})
-                elif c == b"+":
-                    rate = player.st.rate
-                    player.command({"op": "rate", "rate": 1e9 if not math.isfinite(rate) else rate * 2})
-                elif c == b"-":
-                    rate = player.st.rate
-                    player.command({"op": "rate", "rate": 1e3 if not math.isfinite(rate) else rate / 2})
-                elif c == b"q":
-                    quit_.set()
-    finally:
-        termios.tcsetattr(fd, termios.TCSADRAIN, old)
+STATUS_EVERY_S = 0.5
+LINGER_S = 0.2  # let the last puts leave before the token and the queryable go
 
 
 # --------------------------------------------------------------------------------------------
@@ -354,112 +93,137 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", nargs="?", action=_RateIsNowSpeed, help=argparse.SUPPRESS)
 
 
-def run(cli_args: argparse.Namespace) -> int:
-    import zenoh
+def _node_settings(args: ReplaySettings, run: str) -> RunSettings:
+    """The node's settings: the replay's Zenoh settings on ``run`` (no heartbeat: the replay's
+    ``--heartbeat`` is a JSON status of its own)."""
+    zs = {k: getattr(args, k) for k in ZenohSettings.model_fields}
+    given = (args.model_fields_set & set(ZenohSettings.model_fields)) | {"run"}
+    return RunSettings.model_construct(_fields_set=given, **zs, run=run, config=None, heartbeat=None)
 
+
+class Replaying(ServiceRole):
+    """The player's thread, watched every 0.1 s: the progress bar, ``status/replay/0`` every
+    0.5 s and the heartbeat; done when the player is."""
+
+    every_s = 0.1
+
+    def __init__(self, player: Player, status_pub: Any, run_id: str, heartbeat: str | None, bar: Any):
+        self.player, self.status_pub, self.run_id, self.heartbeat, self.bar = player, status_pub, run_id, heartbeat, bar
+        self.thread = threading.Thread(target=player.run, name="replay", daemon=True)
+        self.t0 = time.perf_counter()
+        self.elapsed = 0.0
+        self.last_status = 0.0
+        self.thread.start()
+
+    def poll(self) -> bool:
+        if not self.thread.is_alive():
+            return False
+        s = self.player.state()
+        if self.bar is not None:
+            self.bar.n = round(s["position_s"] - s["start_s"], 3)
+            self.bar.set_postfix_str(f"{s['state']} ×{s['rate'] or 'max'} {s['published']} msgs", refresh=True)
+        now = time.perf_counter()
+        if now - self.last_status >= STATUS_EVERY_S:
+            self.last_status = now
+            stats = {
+                "position_s": s["position_s"],
+                "duration_s": s["duration_s"],
+                "rate": s["rate"] or 0.0,
+                "paused": float(s["state"] == "paused"),
+            }
+            counters = {"published": s["published"], "loops": s["loops"]}
+            self.status_pub.put(wire.encode(wire.StatusMsg(role="replay", counters=counters, stats=stats)))
+            write_heartbeat(self.heartbeat, {"role": "replay", "run": self.run_id, **s})
+        return True
+
+    def finish(self) -> None:
+        player = self.player
+        player.stop.set()  # (the node's stop event: the process ends)
+        with player.cv:
+            player.cv.notify_all()
+        self.thread.join(2.0)
+        if self.bar is not None:
+            self.bar.close()
+        self.elapsed = time.perf_counter() - self.t0
+        time.sleep(LINGER_S)
+
+
+def run(cli_args: argparse.Namespace) -> int:
     args = ReplaySettings.from_args(cli_args)
     globs = [g.strip() for item in (args.topics or []) for g in item.split(",") if g.strip()] or None
     tl = load_timeline(args.file, start_s=args.start, end_s=args.end, topics=globs)
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    with open_session(args) as session:
-        run_id = args.replay_run or free_replay_run(session)
+    identity = None
+    if args.secure is not None:
+        from phalanx.shell.secure import identity_of
+
+        identity = identity_of(args)
+    # the replayer may not read the run's liveliness tokens (--secure): no watch of them
+    base = _node_settings(args, args.replay_run or wire.DEFAULT_RUN)
+    with Node(base, "replay", raise_on_signal=False, identity=identity, watch_alive=False) as node:
+        run_id = args.replay_run or free_replay_run(node.session)
         try:
             wire.key(run_id)
         except ValueError as err:
             raise ReplayError(str(err)) from None
-        pubs: dict[str, Any] = {}
-        keys = {t: remap_key(t, run_id) for t in set(tl.topics)}
-        for t, k in keys.items():
-            pubs[t] = session.declare_publisher(
-                k, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
-            )
+        with node.view(_node_settings(args, run_id)) as out:
+            pubs = {t: out.publisher(remap_key(t, run_id) or "") for t in set(tl.topics)}
 
-        def publish(topic: str, payload: bytes) -> None:
-            pubs[topic].put(payload)
+            def publish(topic: str, payload: bytes) -> None:
+                pubs[topic].put(payload)
 
-        player = Player(tl, publish, rate=args.speed_factor, loop=args.loop, paused=args.paused)
-
-        def on_query(query) -> None:
-            try:
-                raw = query.payload.to_bytes() if query.payload is not None else b"{}"
-                cmd = orjson.loads(raw or b"{}")
-                if not isinstance(cmd, dict):
-                    raise ReplayError("the command must be a JSON object")
-                reply = wire.CommandReply(ok=True, data=player.command(cmd))
-            except (ReplayError, orjson.JSONDecodeError) as err:
-                reply = wire.CommandReply(ok=False, error=str(err), data=player.state())
-            query.reply(query.key_expr, wire.encode(reply))
-
-        qbl = session.declare_queryable(wire.control_key(run_id, "replay"), on_query)
-        token = session.liveliness().declare_token(wire.alive_key(run_id, "replay"))
-        status_pub = session.declare_publisher(wire.status_key(run_id, "replay"))
-        src = mcapio.open_recording(args.file).run or "?"
-        speed_s = "max" if not math.isfinite(args.speed_factor) else f"{args.speed_factor:g}"
-        print(
-            f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at speed {speed_s}"
-            f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
-            file=sys.stderr,
-            flush=True,
-        )
-        if args.wait_s > 0:
-            stop.wait(args.wait_s)
-        quit_ = threading.Event()
-        if sys.stdin.isatty():
-            threading.Thread(target=_keyboard, args=(player, quit_), daemon=True).start()
-        bar = None
-        if sys.stderr.isatty() and args.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(
-                total=round(tl.duration_s, 3),
-                unit="s",
-                desc=f"replay {run_id}",
+            player = Player(tl, publish, rate=args.speed_factor, loop=args.loop, paused=args.paused, stop=node.stop)
+            out.queryable(wire.control_key(run_id, "replay"), _on_query(player))
+            out.ready()  # alive/replay/0
+            status_pub = out.keep(node.session.declare_publisher(wire.status_key(run_id, "replay")))
+            src = mcapio.open_recording(args.file).run or "?"
+            speed_s = "max" if not math.isfinite(args.speed_factor) else f"{args.speed_factor:g}"
+            print(
+                f"replay: {len(tl)} messages of run '{src}' ({tl.duration_s:.3f} s) onto run '{run_id}' at speed {speed_s}"
+                f"{' (paused)' if args.paused else ''}; control: {wire.control_key(run_id, 'replay')}",
                 file=sys.stderr,
-                bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}",
+                flush=True,
             )
-        th = threading.Thread(target=player.run, name="replay", daemon=True)
-        t0 = time.perf_counter()
-        th.start()
-        last_status = 0.0
+            if args.wait_s > 0:
+                node.stop.wait(args.wait_s)
+            if sys.stdin.isatty():
+                threading.Thread(target=keyboard, args=(player, node.stop), daemon=True).start()
+            heartbeat = str(args.heartbeat) if args.heartbeat else None
+            role = Replaying(player, status_pub, run_id, heartbeat, _progress_bar(args, tl, run_id))
+            run_service(role, node.stop)
+    _report(args, player, run_id, role.elapsed)
+    return 0
+
+
+def _on_query(player: Player) -> Any:
+    def on_query(query: Any) -> None:
         try:
-            while th.is_alive() and not stop.is_set() and not quit_.is_set():
-                th.join(0.1)
-                now = time.perf_counter()
-                s = player.state()
-                if bar is not None:
-                    bar.n = round(s["position_s"] - s["start_s"], 3)
-                    bar.set_postfix_str(f"{s['state']} ×{s['rate'] or 'max'} {s['published']} msgs", refresh=True)
-                if now - last_status >= 0.5:
-                    last_status = now
-                    status_pub.put(
-                        wire.encode(
-                            wire.StatusMsg(
-                                role="replay",
-                                counters={"published": s["published"], "loops": s["loops"]},
-                                stats={
-                                    "position_s": s["position_s"],
-                                    "duration_s": s["duration_s"],
-                                    "rate": s["rate"] or 0.0,
-                                    "paused": float(s["state"] == "paused"),
-                                },
-                            )
-                        )
-                    )
-                    write_heartbeat(
-                        str(args.heartbeat) if args.heartbeat else None, {"role": "replay", "run": run_id, **s}
-                    )
-        finally:
-            player.stop.set()
-            with player.cv:
-                player.cv.notify_all()
-            th.join(2.0)
-            if bar is not None:
-                bar.close()
-            elapsed = time.perf_counter() - t0
-            time.sleep(0.2)  # let the last puts leave
-            token.undeclare()
-            qbl.undeclare()
+            raw = query.payload.to_bytes() if query.payload is not None else b"{}"
+            cmd = orjson.loads(raw or b"{}")
+            if not isinstance(cmd, dict):
+                raise ReplayError("the command must be a JSON object")
+            reply = wire.CommandReply(ok=True, data=player.command(cmd))
+        except (ReplayError, orjson.JSONDecodeError) as err:
+            reply = wire.CommandReply(ok=False, error=str(err), data=player.state())
+        query.reply(query.key_expr, wire.encode(reply))
+
+    return on_query
+
+
+def _progress_bar(args: ReplaySettings, tl: Timeline, run_id: str) -> Any:
+    if not (sys.stderr.isatty() and args.progress):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(
+        total=round(tl.duration_s, 3),
+        unit="s",
+        desc=f"replay {run_id}",
+        file=sys.stderr,
+        bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}",
+    )
+
+
+def _report(args: ReplaySettings, player: Player, run_id: str, elapsed: float) -> None:
     st = player.st
     lat = np.array(st.lateness_ns, dtype=float) / 1e6
     p50, p99 = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99))) if lat.size else (math.nan, math.nan)
@@ -482,4 +246,3 @@ def run(cli_args: argparse.Namespace) -> int:
                 }
             ).decode()
         )
-    return 0

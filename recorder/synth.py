@@ -19,8 +19,8 @@ from collections import Counter
 import orjson
 
 from phalanx.core import wire
+from phalanx.shell.node import Node
 from phalanx.shell.settings import RunSettings, add_arguments
-from recorder.node import open_session
 
 
 def messages_of_tick(k: int, dt: float, agents: list[int], leaders: list[int]) -> list[tuple[str, wire.Message]]:
@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
 
     agents = list(range(1, args.agents + 1))
     counts: Counter[str] = Counter()
-    with open_session(zs) as s:
+    with Node(zs, "synth") as node:
+        s = node.session
         if args.wait_recorder:
             deadline = time.monotonic() + 90  # a loaded machine starts the recorder slowly
             while time.monotonic() < deadline:

@@ -1,0 +1,299 @@
+"""The replay's player: a recording's messages as a timeline, and the clock and cursor that
+publish them with their recorded timing (:mod:`recorder.replay` puts them on Zenoh).
+
+No Zenoh here: :class:`Player` calls ``publish(recorded topic, payload)``; its :meth:`Player.command`
+(pause, resume, step, seek, rate, status) is thread-safe, for the queryable and the keyboard.
+Messages of the window are read into memory up front (a time-window read is cheap, chunks are
+skipped), which gives random access for seek and the lowest lateness.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phalanx.core import mcapio, wire
+from phalanx.core.errors import PhalanxError
+
+
+class ReplayError(PhalanxError):
+    pass
+
+
+NS = 1_000_000_000
+
+
+def remap_key(topic: str, run: str) -> str | None:
+    """The recorded key ``phalanx/<old>/<rest>`` on run ``run``; None for non-data keys."""
+    parts = topic.split("/", 2)
+    if len(parts) < 3 or parts[0] != wire.ROOT or not mcapio.is_recorded_key(topic):
+        return None
+    if parts[2] == "alive":
+        return None
+    return wire.key(run, parts[2])
+
+
+@dataclass
+class Timeline:
+    """The messages to replay: log times (ns from the recording start), keys, payloads."""
+
+    offsets_ns: np.ndarray
+    topics: list[str]
+    payloads: list[bytes]
+    start_ns: int  # absolute log time of the first data message (t = 0)
+    window_ns: tuple[int, int]  # [from, to] offsets of the window
+
+    def __len__(self) -> int:
+        return len(self.topics)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.window_ns[1] - self.window_ns[0]) / NS
+
+
+def load_timeline(
+    path: str | Path, *, start_s: float | None = None, end_s: float | None = None, topics: list[str] | None = None
+) -> Timeline:
+    rec = mcapio.open_recording(path)
+    if rec.message_count == 0:
+        raise ReplayError(f"{path}: the recording holds no message")
+    for name, v in (("--start", start_s), ("--end", end_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ReplayError(f"{name} must be a number of seconds >= 0, got {v}")
+    keep = mcapio.topic_filter(topics)
+    wanted = [t for t in rec.channels if keep(t) and remap_key(t, "x") is not None]
+    if not wanted:
+        raise ReplayError(f"{path}: no recorded topic matches {', '.join(topics or [])}")
+    logs: list[int] = []
+    tops: list[str] = []
+    pays: list[bytes] = []
+    for m in rec.messages(topics=wanted):
+        logs.append(m.log_time_ns)
+        tops.append(m.topic)
+        pays.append(m.data)
+    if not logs:
+        raise ReplayError(f"{path}: no data message to replay")
+    base = logs[0]  # t = 0 is the first data message (not the recorder's start)
+    offs = np.array(logs, dtype=np.int64) - base
+    dur_ns = int(offs[-1])
+    a = int(round((start_s or 0.0) * NS))
+    b = dur_ns if end_s is None else min(dur_ns, int(round(end_s * NS)))
+    if a > dur_ns:
+        raise ReplayError(f"--start {start_s} is past the end of the recording ({dur_ns / NS:.3f} s)")
+    if b < a:
+        raise ReplayError(f"--end {end_s} is before --start {start_s}")
+    i0 = int(np.searchsorted(offs, a, side="left"))
+    i1 = int(np.searchsorted(offs, b, side="right"))
+    offs, tops, pays = offs[i0:i1], tops[i0:i1], pays[i0:i1]
+    return Timeline(offs, tops, pays, base, (a, b))
+
+
+@dataclass
+class PlayerState:
+    paused: bool
+    rate: float  # math.inf = as fast as possible
+    index: int = 0
+    position_ns: int = 0
+    published: int = 0
+    loops: int = 0
+    done: bool = False
+    lateness_ns: list[int] = field(default_factory=list)
+    counts: Counter[str] = field(default_factory=Counter)
+
+
+class Player:
+    """The replay clock and cursor; :meth:`command` is thread-safe (queryable, keyboard)."""
+
+    def __init__(
+        self, tl: Timeline, publish, *, rate: float, loop: bool, paused: bool, stop: threading.Event | None = None
+    ):
+        self.tl = tl
+        self.publish = publish  # publish(original_topic, payload)
+        self.loop = loop
+        self.st = PlayerState(paused=paused, rate=rate, position_ns=tl.window_ns[0])
+        self.cv = threading.Condition()
+        self.cmds: deque[dict[str, Any]] = deque()
+        self._step = 0
+        self._anchor_wall = 0.0
+        self._anchor_pos = tl.window_ns[0]
+        self.stop = stop if stop is not None else threading.Event()  # the process's: its node's stop event
+
+    # ---- control ----
+    def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        """Validate and queue a command; returns the reply data (raises ReplayError on bad input)."""
+        op = cmd.get("op")
+        if op not in wire.REPLAY_OPS:
+            raise ReplayError(f"unknown op {op!r} ({', '.join(wire.REPLAY_OPS)})")
+        if op == "seek":
+            t = cmd.get("t")
+            if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
+                raise ReplayError("seek needs a finite number 't' (seconds from the recording start)")
+        if op == "step":
+            n = cmd.get("n", 1)
+            if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+                raise ReplayError("step 'n' must be an integer >= 1")
+        if op == "rate":
+            r = cmd.get("rate")
+            if not isinstance(r, (int, float)) or isinstance(r, bool) or not (r > 0):
+                raise ReplayError("rate needs a number 'rate' > 0 (or a very large one for as fast as possible)")
+        if op != "status":
+            with self.cv:
+                self.cmds.append(dict(cmd))
+                self.cv.notify_all()
+        return self.state()
+
+    def state(self) -> dict[str, Any]:
+        st = self.st
+        rate = st.rate if math.isfinite(st.rate) else None
+        return {
+            "state": "done" if st.done else ("paused" if st.paused else "playing"),
+            "position_s": round(st.position_ns / NS, 6),
+            "start_s": self.tl.window_ns[0] / NS,
+            "end_s": self.tl.window_ns[1] / NS,
+            "duration_s": self.tl.duration_s,
+            "rate": rate,
+            "published": st.published,
+            "total": len(self.tl),
+            "index": st.index,
+            "loops": st.loops,
+        }
+
+    def _anchor(self) -> None:
+        self._anchor_wall = time.perf_counter()
+        self._anchor_pos = self.st.position_ns
+
+    def _apply(self, cmd: dict[str, Any]) -> None:
+        st, tl = self.st, self.tl
+        op = cmd["op"]
+        if op == "pause":
+            st.paused = True
+        elif op == "resume":
+            st.paused = False
+            self._step = 0
+            self._anchor()
+        elif op == "step":
+            st.paused = True
+            self._step += int(cmd.get("n", 1))
+        elif op == "seek":
+            pos = int(round(float(cmd["t"]) * NS))
+            pos = min(max(pos, tl.window_ns[0]), tl.window_ns[1])
+            st.index = int(np.searchsorted(tl.offsets_ns, pos, side="left"))
+            st.position_ns = pos
+            st.done = False
+            self._anchor()
+        elif op == "rate":
+            r = float(cmd["rate"])
+            st.rate = math.inf if r >= 1e9 else r
+            self._anchor()
+
+    # ---- the loop ----
+    def run(self) -> None:
+        st, tl = self.st, self.tl
+        offs = tl.offsets_ns
+        n = len(tl)
+        self._anchor()
+        cv = self.cv
+        while not self.stop.is_set():
+            with cv:
+                while self.cmds:
+                    self._apply(self.cmds.popleft())
+                if st.index >= n:
+                    if self.loop and n:
+                        st.index = 0
+                        st.position_ns = tl.window_ns[0]
+                        st.loops += 1
+                        self._anchor()
+                        continue
+                    st.done = True
+                    st.position_ns = tl.window_ns[1]
+                    return
+                if st.paused and self._step == 0:
+                    cv.wait(0.1)
+                    continue
+                if st.paused:  # stepping: one message at a time
+                    end, timed = st.index + 1, False
+                elif not math.isfinite(st.rate):
+                    end, timed = min(n, st.index + 256), False
+                else:
+                    timed = True
+                    rate, aw, ap = st.rate, self._anchor_wall, self._anchor_pos
+                    now_pos = ap + (time.perf_counter() - aw) * rate * NS
+                    end = min(n, st.index + 1024, int(np.searchsorted(offs, now_pos, side="right")))
+                    if end == st.index:  # nothing due yet: sleep, then spin the last 2 ms
+                        due = aw + (int(offs[st.index]) - ap) / NS / rate
+                        delay = due - time.perf_counter()
+                        if delay > 0.002:
+                            cv.wait(min(delay - 0.0015, 0.1))
+                        else:
+                            while time.perf_counter() < due:
+                                pass
+                        continue
+                begin = st.index
+            # publish the due batch outside the lock (commands may arrive meanwhile)
+            pub, topics, payloads, counts, lat = self.publish, tl.topics, tl.payloads, st.counts, st.lateness_ns
+            for i in range(begin, end):
+                pub(topics[i], payloads[i])
+                if timed:
+                    lat.append(int((time.perf_counter() - aw - (int(offs[i]) - ap) / NS / rate) * NS))
+                counts[topics[i]] += 1
+            st.published += end - begin
+            with cv:
+                if st.index == begin:  # no seek happened meanwhile
+                    st.index = end
+                    st.position_ns = int(offs[end - 1])
+                if self._step:
+                    self._step = max(0, self._step - (end - begin))
+
+
+# --------------------------------------------------------------------------------------------
+# Keyboard (only when stdin is a terminal)
+
+
+def keyboard(player: Player, quit_: threading.Event) -> None:
+    """The terminal's keys as commands (space, s/., arrows, +/-); ``q`` sets ``quit_``."""
+    import select
+    import termios
+    import tty
+
+    fd = sys.stdin.fileno()
+    old = termios.tcgetattr(fd)
+    try:
+        tty.setcbreak(fd)
+        buf = b""
+        while not quit_.is_set() and not player.st.done:
+            r, _, _ = select.select([fd], [], [], 0.2)
+            if not r:
+                continue
+            buf += os.read(fd, 16)
+            while buf:
+                if buf.startswith(b"\x1b[C") or buf.startswith(b"\x1b[D"):
+                    dt = 5.0 if buf[2:3] == b"C" else -5.0
+                    player.command({"op": "seek", "t": player.st.position_ns / NS + dt})
+                    buf = buf[3:]
+                    continue
+                if buf.startswith(b"\x1b") and len(buf) < 3:
+                    break
+                c, buf = buf[:1], buf[1:]
+                if c == b" ":
+                    player.command({"op": "resume" if player.st.paused else "pause"})
+                elif c in (b"s", b"."):
+                    player.command({"op": "step", "n": 1})
+                elif c == b"+":
+                    rate = player.st.rate
+                    player.command({"op": "rate", "rate": 1e9 if not math.isfinite(rate) else rate * 2})
+                elif c == b"-":
+                    rate = player.st.rate
+                    player.command({"op": "rate", "rate": 1e3 if not math.isfinite(rate) else rate / 2})
+                elif c == b"q":
+                    quit_.set()
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, old)
