@@ -19,7 +19,6 @@ import argparse
 import contextlib
 import re
 import secrets
-import signal
 import socket
 import sys
 from collections.abc import AsyncIterator, Callable
@@ -270,12 +269,9 @@ def _bind(host: str, port: int) -> socket.socket:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from dashboard.node import DashboardNode
+    from dashboard.node import serve
     from dashboard.store import Store, SwarmShape
     from phalanx.core.scenario import load_scenario
-    from phalanx.shell.node import Heartbeat, zenoh_config
     from phalanx.shell.settings import DashboardSettings
 
     settings = DashboardSettings.from_args(args)
@@ -295,51 +291,29 @@ def run(args: argparse.Namespace) -> int:
     token = env_token or secrets.token_urlsafe(24)
     sock = _bind(settings.host, settings.port)
     host, port = sock.getsockname()[:2]
-    store = Store(SwarmShape.of(sc), sample_s=settings.sample)
-    cfg = zenoh_config(settings)
-    server: uvicorn.Server | None = None
+    loopback = host in ("127.0.0.1", "::1", "localhost")
 
-    def on_signal(signum: int, frame: Any) -> None:  # uvicorn re-raises it after its shutdown
-        if server is not None:
-            server.should_exit = True
-
-    # SIGTERM (docker stop, phalanx up) and SIGINT end the server, then the `with` closes Zenoh
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    with DashboardNode(store, cfg, run=settings.run, mode=settings.mode) as node:
-        loopback = host in ("127.0.0.1", "::1", "localhost")
-        app = create_app(
+    def make_app(source: Source, stopping: Callable[[], bool]) -> FastAPI:
+        return create_app(
             sc,
-            node,
+            source,
             token=token,
-            stopping=lambda: server is not None and server.should_exit,
+            stopping=stopping,
             allowed_hosts=["127.0.0.1", "localhost", "[::1]", "::1"] if loopback else None,
             secure=settings.secure is not None,
         )
+
+    def on_ready() -> None:  # the session is open, the app made: the address
         shown = f"[{host}]" if ":" in host else host
         url = f"{'https' if tls else 'http'}://{shown}:{port}/"
         if env_token:
             print(f"dashboard: {url}  (token from PHALANX_TOKEN)", flush=True)
         else:
             print(f"dashboard: {url}#token={token}", flush=True)
-        if host not in ("127.0.0.1", "::1", "localhost"):
+        if not loopback:
             print(f"dashboard: warning: serving on {host}, reachable from other machines", file=sys.stderr, flush=True)
-        beat = Heartbeat(settings.heartbeat)
-        beat.start()
-        server = uvicorn.Server(
-            uvicorn.Config(
-                app,
-                log_level="warning",
-                timeout_graceful_shutdown=1,
-                lifespan="on",
-                access_log=False,
-                ssl_certfile=str(tls[0]) if tls else None,
-                ssl_keyfile=str(tls[1]) if tls else None,
-            )
-        )
-        try:
-            server.run(sockets=[sock])
-        finally:
-            beat.stop()
-            sock.close()
-    return 0
+
+    # SIGTERM (docker stop, phalanx up) and SIGINT set the node's stop event: the server shuts
+    # down, then the session closes (dashboard.node.serve)
+    store = Store(SwarmShape.of(sc), sample_s=settings.sample)
+    return serve(settings, store, make_app, sock, tls=tls, on_ready=on_ready)

@@ -296,43 +296,32 @@ class FakeSwarm:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import json
-    import signal
+    from phalanx.shell.node import Node
+    from phalanx.shell.settings import RunSettings, add_arguments
 
     ap = argparse.ArgumentParser(prog="python -m dashboard.fake")
     ap.add_argument("scenario")
-    ap.add_argument("--run", default="default")
-    ap.add_argument("--listen", default=None)
-    ap.add_argument("--connect", default=None)
+    add_arguments(ap, RunSettings)  # --run, --listen, --connect, ... as every process has them
     ap.add_argument("--rate", type=float, default=100.0, help="ticks per wall second")
     ap.add_argument("--dt", type=float, default=0.01, help="run seconds per tick")
     ap.add_argument("--method", default="resilient", help="the method its telemetry names")
     ap.add_argument("--no-attack-estimate", action="store_true", help="no ŷ^a: E grows with the attack")
     args = ap.parse_args(argv)
+    settings = RunSettings.from_args(args)
     sc = load_scenario(args.scenario)
-    cfg = zenoh.Config()
-    if args.listen:
-        cfg.insert_json5("listen/endpoints", json.dumps(args.listen.split(",")))
-    if args.connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(args.connect.split(",")))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("open/return_conditions/declares", "false")
-    zenoh.init_log_from_env_or("error")
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *a: stop.set())
-    signal.signal(signal.SIGINT, lambda *a: stop.set())
-    with zenoh.open(cfg) as s:
+    # the shell's node: the session (Phalanx's Zenoh defaults and flags), the stop event of SIGTERM/SIGINT
+    with Node(settings, "fake", raise_on_signal=False) as node:
         fake = FakeSwarm(
             sc,
-            s,
-            run=args.run,
+            node.session,
+            run=settings.run,
             dt=args.dt,
             rate_hz=args.rate,
             method=args.method,
             attack_estimate=not args.no_attack_estimate,
         ).start()
         try:
-            stop.wait()
+            node.stop.wait()
         finally:
             fake.close()
     return 0

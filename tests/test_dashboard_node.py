@@ -180,7 +180,7 @@ def test_overload_coalescing_serves_what_every_message_would(tmp_path):
     fed every message (the recorded run of tests/test_mcap.py's synthetic swarm)."""
     import numpy as np
 
-    from dashboard import node as dnode
+    from dashboard import feed as dfeed
     from dashboard.store import Store, SwarmShape
     from phalanx.core import wire
 
@@ -219,17 +219,18 @@ def test_overload_coalescing_serves_what_every_message_would(tmp_path):
         sinks[kind](m, 0) if kind == "telemetry" else sinks[kind](m)
 
     store = Store(shape, sample_s=0.02)
-    dn = dnode.DashboardNode(store, None, run="c")  # no session: the worker alone
+    feed = dfeed.Feed(store)  # no session: the worker alone
     for kind, ke, payload in msgs:
-        dn._q.append((kind, ke, payload, 0))
-    assert len(dn._q) > 10 * dnode.COALESCE_ABOVE
-    worker = threading.Thread(target=dn._work, daemon=True)
+        feed.q.append((kind, ke, payload, 0))
+    assert len(feed.q) > 10 * dfeed.COALESCE_ABOVE
+    stop = threading.Event()
+    worker = threading.Thread(target=feed.work, args=(stop,), daemon=True)
     worker.start()
-    _wait(lambda: not dn._q and store.last_tick == 2999, 30)
-    dn._stop.set()
-    dn._wake.set()
+    _wait(lambda: not feed.q and store.last_tick == 2999, 30)
+    stop.set()
+    feed.wake.set()
     worker.join(5)
-    assert dn.coalesced > len(msgs) // 2  # it did skip most of the backlog
+    assert feed.coalesced > len(msgs) // 2  # it did skip most of the backlog
     got = store.series(None, max_points=20000, attack=True)
     want = direct.series(None, max_points=20000, attack=True)
     assert got == want
