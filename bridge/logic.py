@@ -2,12 +2,16 @@
 
 No Zenoh, no clock, no socket: :class:`BridgeLogic` wraps the one
 :class:`phalanx.core.foxglove.FoxgloveTap` (the recorder's too) and counts what it saw, so the
-live channels are the recorded ones, message for message.
+live channels are the recorded ones, message for message; :func:`write_layout` writes the
+``--layout`` file.
 """
 
 from __future__ import annotations
 
+import json
+import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from phalanx.core import wire
@@ -78,6 +82,20 @@ class BridgeLogic:
     def _count(self, outs: list[Out]) -> list[Out]:
         self.sent += len(outs)
         return outs
+
+
+def write_layout(path: Path, run: str, followers: list[int]) -> int:
+    """``--layout FILE``: docs/foxglove-layout.json's panels for another run id or swarm."""
+    from phalanx.core.foxglove import layout
+
+    if not followers:
+        raise PhalanxError("--layout: give --scenario (the layout plots each follower's error)")
+    try:
+        path.write_text(json.dumps(layout(run, followers), indent=2, ensure_ascii=False) + "\n")
+    except OSError as err:
+        raise PhalanxError(f"--layout {path}: cannot write ({err.strerror})") from None
+    print(f"wrote {path} (run '{run}', followers {', '.join(map(str, followers))})", file=sys.stderr)
+    return 0
 
 
 # --------------------------------------------------------------------------------------------

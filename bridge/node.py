@@ -23,27 +23,26 @@ Serves
     nothing on Zenoh but its liveliness token ``alive/foxglove/0``.
 
 The server (the SDK's, in its own threads) handles the clients: one that disconnects or sends
-garbage is dropped by it and the others keep their streams (tested). This is the only file of the
-bridge that touches Zenoh or the server.
+garbage is dropped by it and the others keep their streams (tested); the front door is
+:mod:`bridge.door`'s. This is the only file of the bridge that touches Zenoh or the server; it runs
+on the shell's node and service loop (:class:`phalanx.shell.node.Node`,
+:func:`phalanx.shell.runtime.run_service`: a stop signal sets the node's stop event).
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
-import json
-import sys
-import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import orjson
 
-from bridge.logic import MAX_HEAD_BYTES, BridgeLogic, rewrite_request, rewrite_response, shape_for, subscriptions
+from bridge.door import FrontDoor
+from bridge.logic import BridgeLogic, shape_for, subscriptions, write_layout
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
-from phalanx.shell.node import Node, attack_listing, log
+from phalanx.shell.node import Item, Node, attack_listing, log
+from phalanx.shell.runtime import ServiceRole, run_service
 from phalanx.shell.settings import FoxgloveSettings, add_arguments
 
 LISTING_EVERY_S = 0.5
@@ -83,123 +82,55 @@ def run(args: argparse.Namespace) -> int:
     door.start()
     print(f"foxglove: ws://{host}:{door.port} run '{settings.run}' ({', '.join(channels)})", flush=True)
     try:
-        with Node(settings, "foxglove", 0) as node:
-            serve(node, logic, channels, quiet=settings.quiet)
+        with Node(settings, "foxglove", 0, raise_on_signal=False) as node:
+            run_service(Bridging(node, logic, channels, quiet=settings.quiet), node.stop, inbox=node.inbox)
     finally:
         door.stop()
         server.stop()
     return 0
 
 
-class FrontDoor:
-    """``--host:--port`` for the clients: each connection is piped to the SDK's server on loopback,
-    its handshake rewritten for a client that offers only ``foxglove.websocket.v1`` (see
-    :func:`bridge.logic.rewrite_request`); nothing after the handshake is touched. Its own event
-    loop on a daemon thread; a connection that fails closes alone."""
+class Bridging(ServiceRole):
+    """The run's messages and liveliness (one inbox, in order) into the Foxglove channels; every
+    0.5 s, while the tap waits for an attack's parameters, the adversary's listing."""
 
-    def __init__(self, host: str, port: int, upstream_port: int):
-        self.upstream_port = upstream_port
-        self.loop = asyncio.new_event_loop()
-        self.server = self.loop.run_until_complete(asyncio.start_server(self._client, host, port, limit=MAX_HEAD_BYTES))
-        self.port = int(self.server.sockets[0].getsockname()[1])
-        self.thread = threading.Thread(target=self.loop.run_forever, name="front-door", daemon=True)
+    every_s = LISTING_EVERY_S
 
-    def start(self) -> None:
-        self.thread.start()
+    def __init__(self, node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bool = False):
+        import zenoh
 
-    def stop(self) -> None:
-        self.loop.call_soon_threadsafe(self.server.close)
-        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.node, self.logic, self.channels = node, logic, channels
+        for key in subscriptions(node.run):
+            node.subscribe(key, "data")
+        put = node.inbox.q.put_nowait
+        alive_kind = zenoh.SampleKind.PUT
 
-    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        up_w: asyncio.StreamWriter | None = None
-        try:
-            head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), timeout=10.0)
-            head, legacy = rewrite_request(head)
-            up_r, up_w = await asyncio.open_connection("127.0.0.1", self.upstream_port, limit=MAX_HEAD_BYTES)
-            up_w.write(head)
-            await up_w.drain()
-            if legacy:
-                answer = await asyncio.wait_for(up_r.readuntil(b"\r\n\r\n"), timeout=10.0)
-                writer.write(rewrite_response(answer))
-                await writer.drain()
-            pipes = [asyncio.ensure_future(_pipe(reader, up_w)), asyncio.ensure_future(_pipe(up_r, writer))]
-            _done, pending = await asyncio.wait(pipes, return_when=asyncio.FIRST_COMPLETED)
-            for task in pending:
-                task.cancel()
-        except (TimeoutError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, OSError):
-            pass  # not a WebSocket handshake, or gone: this connection only
-        finally:
-            for w in (writer, up_w):
-                if w is not None:
-                    w.close()
+        def on_alive(sample: Any) -> None:  # into the same queue as the data, in order
+            put(("alive", str(sample.key_expr), b"1" if sample.kind == alive_kind else b"", time.time_ns()))
 
-
-async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
-    try:
-        while data := await src.read(1 << 16):
-            dst.write(data)
-            await dst.drain()
-    except (OSError, asyncio.IncompleteReadError):
-        pass
-
-
-def write_layout(path: Path, run: str, followers: list[int]) -> int:
-    """``--layout FILE``: docs/foxglove-layout.json's panels for another run id or swarm."""
-    from phalanx.core.foxglove import layout
-
-    if not followers:
-        raise PhalanxError("--layout: give --scenario (the layout plots each follower's error)")
-    try:
-        path.write_text(json.dumps(layout(run, followers), indent=2, ensure_ascii=False) + "\n")
-    except OSError as err:
-        raise PhalanxError(f"--layout {path}: cannot write ({err.strerror})") from None
-    print(f"wrote {path} (run '{run}', followers {', '.join(map(str, followers))})", file=sys.stderr)
-    return 0
-
-
-def serve(node: Node, logic: BridgeLogic, channels: dict[str, Any], *, quiet: bool = False) -> None:
-    run = node.run
-    for key in subscriptions(run):
-        node.subscribe(key, "data")
-    import zenoh
-
-    put = node.inbox.q.put_nowait
-    alive_kind = zenoh.SampleKind.PUT
-
-    def on_alive(sample: Any) -> None:  # into the same queue as the data, in order
-        put(("alive", str(sample.key_expr), b"1" if sample.kind == alive_kind else b"", time.time_ns()))
-
-    node.keep(
-        node.session.liveliness().declare_subscriber(
-            wire.key(run, "alive", "**"), zenoh.handlers.Callback(on_alive, indirect=False), history=True
-        )
-    )
-    node.ready()
-    if not quiet:
-        log(node.who, f"serving {wire.key(run, '**')} as {len(channels)} Foxglove channels")
-    last_listing = 0.0
-    while not node.stop.is_set():
-        first = node.inbox.get(0.2)
-        items = ([first] if first is not None else []) + node.inbox.drain()
-        for tag, key, payload, recv_ns in items:
-            outs = (
-                logic.liveliness(key, bool(payload), recv_ns) if tag == "alive" else logic.handle(key, payload, recv_ns)
+        node.keep(
+            node.session.liveliness().declare_subscriber(
+                wire.key(node.run, "alive", "**"), zenoh.handlers.Callback(on_alive, indirect=False), history=True
             )
-            for o in outs:
-                channels[o.topic].log(o.data, log_time=o.log_ns)
-        if logic.wants_listing() and time.monotonic() - last_listing > LISTING_EVERY_S:
-            last_listing = time.monotonic()
-            data = _attack_listing(node.session, run)
-            if data is not None:
-                for o in logic.listing(data, time.time_ns()):
-                    channels[o.topic].log(o.data, log_time=o.log_ns)
+        )
+        node.ready()
+        if not quiet:
+            log(node.who, f"serving {wire.key(node.run, '**')} as {len(channels)} Foxglove channels")
 
+    def take(self, item: Item) -> None:
+        tag, key, payload, recv_ns = item
+        logic = self.logic
+        outs = logic.liveliness(key, bool(payload), recv_ns) if tag == "alive" else logic.handle(key, payload, recv_ns)
+        for o in outs:
+            self.channels[o.topic].log(o.data, log_time=o.log_ns)
 
-def _attack_listing(session: Any, run: str, timeout_s: float = 1.0) -> dict[str, Any] | None:
-    """The adversary's attacks, or None when it does not answer (the log then says "parameters unknown")."""
-    try:
-        return attack_listing(session, run, timeout_s)
-    except Exception as err:  # noqa: BLE001 - NoAnswer, BadMessage or a closed session
-        print(f"[foxglove] attack listing: {err}", file=sys.stderr)
-        return None
+    def poll(self) -> bool:
+        if self.logic.wants_listing():
+            try:
+                data = attack_listing(self.node.session, self.node.run, 1.0)  # None: the adversary refused
+            except Exception as err:  # noqa: BLE001 - NoAnswer, BadMessage or a closed session
+                log(self.node.who, f"attack listing: {err}")  # (the log then says "parameters unknown")
+                return True
+            for o in self.logic.listing(data, time.time_ns()) if data is not None else ():
+                self.channels[o.topic].log(o.data, log_time=o.log_ns)
+        return True
