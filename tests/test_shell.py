@@ -513,3 +513,20 @@ def test_the_string_import_scanner_follows_constant_names_and_flags_computed_one
         ("strpkg.a", None, 14),  # relative, without its package
         ("strpkg.a", None, 15),  # import_module handed on
     ], got
+
+
+def test_no_process_package_opens_a_session_or_handles_a_signal_of_its_own():
+    """One node runtime for every process: only :class:`phalanx.shell.node.Node` opens a Zenoh
+    session and installs the stop signal handlers (one stop event, that every role's loop checks)."""
+    import ast
+
+    found = []
+    for package in ("agents", "leader", "netem", "adversary", "dashboard", "recorder", "bridge"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                    owner = node.func.value
+                    name = f"{owner.id}.{node.func.attr}" if isinstance(owner, ast.Name) else ""
+                    if name in ("zenoh.open", "signal.signal", "signal.set_wakeup_fd"):
+                        found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {name}")
+    assert found == []
