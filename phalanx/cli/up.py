@@ -160,7 +160,7 @@ def external_instructions(p: Plan) -> list[str]:
             continue
         run = s.run
         ident = c.ident if c.ident is not None else 0
-        keys_in, keys_out = _keys_of(c.role, ident)
+        keys_in, keys_out = _keys_of(c.role, ident, realtime=s.mode == "realtime")
         lines += [
             f"external {c.key}: start it now (up waits for its token alive/{c.key}, at most {s.start_timeout:g} s)",
             f"  the reference it replaces: {shlex.join(c.argv)}",
@@ -177,8 +177,9 @@ def external_instructions(p: Plan) -> list[str]:
     return lines
 
 
-def _keys_of(role: str, ident: Any) -> tuple[list[str], list[str]]:
-    """The keys a role reads and writes, from the key table (phalanx.core.acl)."""
+def _keys_of(role: str, ident: Any, *, realtime: bool) -> tuple[list[str], list[str]]:
+    """The keys a role reads and writes in this mode, from the key table (phalanx.core.acl; a key
+    read only in realtime, the epoch, is not listed for a lockstep run)."""
     from phalanx.core import acl
 
     run = "<run>"
@@ -190,7 +191,7 @@ def _keys_of(role: str, ident: Any) -> tuple[list[str], list[str]]:
             if r == role:
                 writes.append(ch.key(run, role, str(ident) if scope == "own" else "*").split(f"{run}/", 1)[1])
         for r, scope in ch.readers:
-            if r == role:
+            if r == role and (realtime or "realtime" not in ch.reader_note):
                 reads.append(ch.key(run, role, str(ident) if scope == "own" else "*").split(f"{run}/", 1)[1])
     return sorted(set(reads)), sorted(set(writes))
 
