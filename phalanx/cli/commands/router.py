@@ -11,7 +11,7 @@ with ``--scenario`` it waits until every process of the run is alive, at ``--rat
 lockstep probe first and picks the rate, then fixes the epoch and re-publishes it (and the rate)
 every 0.5 s, so a process restarted later ticks on the same clock. Without ``--scenario``, the
 epoch is its start + ``--epoch-delay`` (or ``--epoch``). It touches ``--heartbeat`` every second;
-SIGTERM/SIGINT close the session and exit 0.
+SIGTERM/SIGINT end its service loop (:func:`~phalanx.shell.runtime.run_service`), close the session and exit 0.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from phalanx.core.scenario import Timing, load_scenario
 from phalanx.core.timing import RunTiming
 from phalanx.shell.clock import Epoch
 from phalanx.shell.node import Node, log
+from phalanx.shell.runtime import ServiceRole, run_service
 from phalanx.shell.settings import RouterSettings, add_arguments
 
 
@@ -33,12 +34,40 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_arguments(p, RouterSettings)
 
 
+class Starting(ServiceRole):
+    """The router's periodic work: drive the :class:`Conductor` (if it has a run to start) and say
+    the epoch once it is fixed. Run by :func:`run_service` on the node's stop event, as every
+    service role is: SIGTERM/SIGINT end the loop, and the session closes with the node."""
+
+    every_s = 0.1
+
+    def __init__(self, conductor: Conductor | None) -> None:
+        self.conductor = conductor
+        self.said = False
+        self.error: str | None = None
+
+    def poll(self) -> bool:
+        c = self.conductor
+        if c is None:
+            return True
+        self.error = c.poll()
+        if self.error is not None:
+            log("router", self.error)
+            return False
+        if c.epoch is not None and not self.said:
+            self.said = True
+            auto = f" (--rate auto: the probe ran {c.auto['probe_ticks_per_s']:.0f} ticks/s)" if c.auto else ""
+            rate = f"{c.rate_hz:g} Hz" if c.rate_hz else "the processes' own rate"
+            print(f"realtime epoch {c.epoch:.3f} (in {c.epoch - time.time():.1f} s) at {rate}{auto}", flush=True)
+        return True
+
+
 def run(args: argparse.Namespace) -> int:
     s = RouterSettings.from_args(args)
     sc = load_scenario(s.scenario) if s.scenario else None
     if s.rate == "auto" and sc is None:
         raise PhalanxError("--rate auto needs --scenario (the run's processes to probe)")
-    with Node(s, "router", 0) as node:
+    with Node(s, "router", 0, raise_on_signal=False) as node:
         print(f"zenoh router {node.session.zid()} listening on {', '.join(s.listen)}", flush=True)
         node.ready()
         conductor = None
@@ -64,30 +93,9 @@ def run(args: argparse.Namespace) -> int:
                 start_timeout_s=s.start_timeout,
                 source="router",
             )
-        said = False
-        try:
-            while True:
-                if conductor is not None:
-                    err = conductor.poll()
-                    if err is not None:
-                        log("router", err)
-                        return 1
-                    if conductor.epoch is not None and not said:
-                        said = True
-                        auto = (
-                            f" (--rate auto: the probe ran {conductor.auto['probe_ticks_per_s']:.0f} ticks/s)"
-                            if conductor.auto
-                            else ""
-                        )
-                        rate = f"{conductor.rate_hz:g} Hz" if conductor.rate_hz else "the processes' own rate"
-                        print(
-                            f"realtime epoch {conductor.epoch:.3f} (in {conductor.epoch - time.time():.1f} s) at "
-                            + rate
-                            + auto,
-                            flush=True,
-                        )
-                time.sleep(0.1)
-        except SystemExit:
-            pass
+        role = Starting(conductor)
+        run_service(role, node.stop)
+    if role.error is not None:
+        return 1
     print("zenoh router stopped", file=sys.stderr, flush=True)
     return 0
