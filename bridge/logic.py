@@ -43,11 +43,11 @@ def shape_for(scenario: str | None, sample_s: float | None) -> Shape:
         if d is None:
             raise BridgeError(f"--scenario {scenario}: the recording holds no scenario")
         sc = scenario_from_dict(d, f"{scenario}:{mcapio.ATT_SCENARIO}")
-    else:
-        from phalanx.core.scenario import load_scenario
+        # the run's grid as recorded (phalanx up --rate/--sample), not the scenario's own
+        return Shape.of(sc, dt=rec.timing_given("dt"), sample_s=sample_s or rec.timing_given("sample_s"))
+    from phalanx.core.scenario import load_scenario
 
-        sc = load_scenario(scenario)
-    return Shape.of(sc, sample_s=sample_s)
+    return Shape.of(load_scenario(scenario), sample_s=sample_s)
 
 
 @dataclass

@@ -26,7 +26,7 @@ from typing import Any
 import orjson
 
 from phalanx.core import mcapio, wire
-from phalanx.core.foxglove import FoxgloveTap, Shape
+from phalanx.core.foxglove import FoxgloveTap
 from phalanx.shell.node import Node, attack_listing, drain_thread
 from phalanx.shell.runtime import ServiceRole, run_service
 from phalanx.shell.settings import RecorderSettings, add_arguments
@@ -34,9 +34,9 @@ from recorder.writer import (
     Recorder,
     RecorderError,
     design_attachment,
-    effective_scenario,
     log,
     recording_meta,
+    scenario_and_shape,
     warm_simulator,
 )
 
@@ -97,10 +97,7 @@ def record(settings: RecorderSettings) -> int:
     out = Path(settings.out)
     if out.parent and not out.parent.exists():
         raise RecorderError(f"{out}: directory {out.parent} does not exist")
-    sc = None
-    if args.scenario:
-        sc = effective_scenario(args.scenario, dt=args.dt, duration_s=args.duration, sample_s=args.sample)
-    shape = Shape.of(sc) if sc is not None else Shape(dt=args.dt, sample_s=args.sample or 0.01)
+    sc, shape = scenario_and_shape(args.scenario, dt=args.dt, sample_s=args.sample)
     rec: Recorder | None = None
     try:
         # the heartbeat file is the recorder's own (a JSON status after every flush), not the node's
@@ -119,7 +116,7 @@ def record(settings: RecorderSettings) -> int:
                 rec.attach_later(mcapio.ATT_SCENARIO, orjson.dumps(sc.model_dump(mode="json")))
             designer = None
             if sc is not None:
-                designer = threading.Thread(target=design_attachment, args=(rec, sc), daemon=True)
+                designer = threading.Thread(target=design_attachment, args=(rec, sc, args.dt), daemon=True)
             role = Recording(rec, node, liveliness=args.liveliness, designer=designer)
             log.info("recording %s to %s", wire.all_keys(args.run), out)
             if not args.quiet:

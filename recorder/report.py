@@ -111,15 +111,16 @@ def results_from_recording(
         raise ReportError(f"{rec.path}: no valid telemetry message (channels phalanx/<run>/telemetry/<id>)")
     # the run's own step, from its stamps (t = tick·dt): a realtime run at a rate `--rate auto`
     # picked ticks at a dt no attachment knew when the recording began
-    dt = float(dt if dt is not None else (dt_of_telemetry(msgs.telemetry) or sc.timing.dt))
-    # the processes' grid: the scenario's sample_s, or every tick when dt is longer
-    sample = float(sample_s if sample_s is not None else sample_period(sc.timing.sample_s, dt))
+    dt = float(dt or dt_of_telemetry(msgs.telemetry) or rec.timing_given("dt") or sc.timing.dt)
+    # the processes' grid: the run's (phalanx up --sample), else the scenario's sample_s, or every
+    # tick when dt is longer
+    sample = float(sample_s or rec.timing_given("sample_s") or sample_period(sc.timing.sample_s, dt))
     if last_tick is None:
         # a run of a given duration (phalanx up --duration, passed to the recorder) ends at its last
         # tick, as `phalanx up --json` counts it; otherwise at the last telemetry recorded
-        dur = rec.metadata.get(mcapio.META_RECORDING, {}).get("duration_s", "")
+        dur = rec.timing_given("duration_s")
         if dur:
-            last_tick = int(round(float(dur) / dt))
+            last_tick = int(round(dur / dt))
     telemetry = [m for m in msgs.telemetry if last_tick is None or m.tick <= last_tick]
     by_method: dict[str, list[wire.TelemetryMsg]] = defaultdict(list)
     for m in telemetry:

@@ -27,7 +27,7 @@ import orjson
 from phalanx import __version__
 from phalanx.core import mcapio
 from phalanx.core.errors import PhalanxError
-from phalanx.core.foxglove import FoxgloveTap, Out
+from phalanx.core.foxglove import FoxgloveTap, Out, Shape
 
 log = logging.getLogger("phalanx.recorder")
 
@@ -54,16 +54,18 @@ def write_heartbeat(path: str | None, status: dict[str, Any]) -> None:
 # Scenario and design for the file's self-description
 
 
-def effective_scenario(
-    ref: str, *, dt: float | None = None, duration_s: float | None = None, sample_s: float | None = None
-):
-    from phalanx.core.scenario import load_scenario
+def scenario_and_shape(ref: str | None, *, dt: float | None, sample_s: float | None) -> tuple[Any, Shape]:
+    """The scenario as written (it is attached so: the run's dt, duration and sample period, when
+    ``phalanx up`` overrides them, go in the file's metadata, :func:`recording_meta`, where report
+    and replay read them) and the swarm's shape on the run's grid (learned without a scenario)."""
+    if not ref:
+        return None, Shape(dt=dt, sample_s=sample_s or 0.01)
+    from phalanx.core.scenario import load_scenario, sample_period
 
     sc = load_scenario(ref)
-    upd = {k: v for k, v in (("dt", dt), ("duration_s", duration_s), ("sample_s", sample_s)) if v is not None}
-    if upd:
-        sc = sc.model_copy(update={"timing": sc.timing.model_copy(update=upd)})
-    return sc
+    step = dt or sc.timing.dt
+    sample = sample_s if sample_s is not None else sample_period(sc.timing.sample_s, step)
+    return sc, Shape.of(sc, dt=step, sample_s=sample)
 
 
 def recording_meta(
@@ -266,12 +268,14 @@ class Recorder:
                 next_flush = time.monotonic() + self.flush_s
 
 
-def design_attachment(rec: Recorder, sc) -> None:
-    """Compute the design certificate off the hot path and attach it when ready."""
+def design_attachment(rec: Recorder, sc, dt: float | None = None) -> None:
+    """Compute the design certificate (its sampled loop at the run's ``dt``) off the hot path and
+    attach it when ready."""
     try:
         from phalanx.core.design import design
 
-        rec.attach_later(mcapio.ATT_DESIGN, orjson.dumps(design(sc).to_json(), option=orjson.OPT_SERIALIZE_NUMPY))
+        cert = design(sc, dt=dt).to_json()
+        rec.attach_later(mcapio.ATT_DESIGN, orjson.dumps(cert, option=orjson.OPT_SERIALIZE_NUMPY))
     except Exception as err:  # noqa: BLE001 - a design failure must not stop the recording
         rec.errors.append(f"design: {err}")
         log.warning("design certificate not attached: %s", err)

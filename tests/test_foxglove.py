@@ -402,6 +402,31 @@ def _write_recording(path: Path, case1, *, derived: bool) -> None:
     w.finish()
 
 
+def test_a_recording_holds_its_scenario_as_written_and_the_runs_grid_in_its_metadata(tmp_path, case1):
+    """phalanx up --rate 20 --record: the recorder attaches the scenario unchanged (its dt 0.001)
+    and says the run's dt and sample period in the file's metadata; the bridge's view of the file
+    (and the report) take the run's grid from there."""
+    from bridge.logic import shape_for
+
+    def recording(name: str, meta: dict[str, str]) -> str:
+        path = tmp_path / name
+        w = mcapio.RecordingWriter(path)
+        w.metadata(mcapio.META_RECORDING, {"run": RUN, **meta})
+        w.attach(mcapio.ATT_SCENARIO, orjson.dumps(case1.model_dump(mode="json")), T0)
+        w.finish()
+        return str(path)
+
+    at20 = recording("at20.mcap", {"dt": repr(0.05), "sample_s": repr(0.05), "duration_s": ""})
+    rec = mcapio.open_recording(at20)
+    assert (rec.timing_given("dt"), rec.timing_given("sample_s"), rec.timing_given("duration_s")) == (0.05, 0.05, None)
+    assert rec.scenario_dict()["timing"]["dt"] == case1.timing.dt  # not rewritten with the run's step
+    shape = shape_for(at20, None)
+    assert (shape.dt, shape.sample_s) == (0.05, 0.05)
+    assert shape_for(at20, 0.1).sample_s == 0.1  # the bridge's --sample wins
+    own = shape_for(recording("own.mcap", {"dt": "", "sample_s": ""}), None)  # nothing overridden
+    assert (own.dt, own.sample_s) == (case1.timing.dt, case1.timing.sample_s)
+
+
 def test_report_reads_recordings_made_before_and_after_the_derived_channels(tmp_path, case1):
     old, new = tmp_path / "old.mcap", tmp_path / "new.mcap"
     _write_recording(old, case1, derived=False)

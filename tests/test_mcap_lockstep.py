@@ -17,6 +17,7 @@ import pytest
 from mcap.reader import make_reader
 
 from phalanx.core import mcapio
+from phalanx.core.scenario import load_scenario
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -87,7 +88,10 @@ def test_every_tick_of_every_stream_is_recorded(lockstep_run):
         assert set(range(n)) <= ticks[topic], topic
     assert rec.counts == {t: c for t, c in rec.counts.items() if c > 0}
     assert sum(rec.counts.values()) == sum(1 for m in rec.messages() if not m.topic.endswith("/alive"))
-    assert rec.scenario_dict()["timing"]["duration_s"] == DURATION
+    # the scenario is attached as written; the run's --duration is the recording's own metadata
+    assert rec.timing_given("duration_s") == DURATION
+    assert rec.scenario_dict()["timing"] == load_scenario("paper-case1").timing.model_dump(mode="json")
+    assert rec.timing_given("dt") is None  # lockstep at the scenario's dt: nothing overridden
     assert rec.design_json() is None or rec.design_json()["scenario"] == "paper-case1"
 
 

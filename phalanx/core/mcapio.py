@@ -12,10 +12,12 @@ Layout of a recording (profile ``phalanx``):
   ``foxglove.Log``, ``phalanx.Metrics``; :mod:`phalanx.core.foxglove`), computed by the recorder from
   what it received; they are not keys: :meth:`Recording.messages` yields them only when asked,
   the per-key counts leave them out (their own are ``phalanx.derived``), a replay skips them;
-- metadata ``phalanx.recording`` (run, software version, start time, scenario name) at start,
-  ``phalanx.counts`` (messages per key) and ``phalanx.stats`` at finish;
-- attachments ``scenario.json`` (the scenario, loadable with ``scenario_from_dict``) and
-  ``design.json`` (the design certificate, ``phalanx design --json``).
+- metadata ``phalanx.recording`` (run, software version, start time, scenario name, and the
+  run's ``dt``, ``duration_s`` and ``sample_s`` where ``phalanx up`` overrode the scenario's:
+  :meth:`Recording.timing_given`) at start, ``phalanx.counts`` (messages per key) and
+  ``phalanx.stats`` at finish;
+- attachments ``scenario.json`` (the scenario as written, loadable with ``scenario_from_dict``)
+  and ``design.json`` (the design certificate at the run's dt, ``phalanx design --json``).
 
 :func:`salvage` rebuilds a readable file from a torn one (a SIGKILLed recorder), and
 :func:`recorded_sensor_series` serves the replay attack: an agent's recorded y_i(t) as a function.
@@ -256,6 +258,13 @@ class Recording:
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) / NS if self.message_count else 0.0
+
+    def timing_given(self, name: str) -> float | None:
+        """The run's ``dt``, ``duration_s`` or ``sample_s`` as ``phalanx up`` told the recorder
+        (None: not given, the attached scenario's own). The scenario is attached as the user
+        wrote it, never rewritten with the run's step."""
+        v = self.metadata.get(META_RECORDING, {}).get(name, "")
+        return float(v) if v else None
 
     def scenario_dict(self) -> dict[str, Any] | None:
         data = self.attachments.get(ATT_SCENARIO)
