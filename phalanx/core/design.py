@@ -1190,13 +1190,7 @@ def certify(
     notes = list(k0.notes)
     dt = float(dt if dt is not None else sc.timing.dt)
     A0, C0 = np.array(sc.leader_dynamics.A0, float), np.array(sc.leader_dynamics.C0, float)
-    sched = (
-        topo.schedule
-        if dt == sc.timing.dt
-        else build_schedule(
-            sc.model_copy(update={"timing": sc.timing.model_copy(update={"dt": dt})}), connected=topo.connected
-        )
-    )
+    sched = topo.schedule if dt == sc.timing.dt else build_schedule(sc, connected=topo.connected, dt=dt)
     n_ticks = max(1, int(round(sc.timing.duration_s / dt)))
     gains = method_gains or {}
     systems = {m: systems_of(sc, agents, k0.K0, m, gains.get(m)) for m in certified_methods(method)}

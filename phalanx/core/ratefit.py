@@ -58,8 +58,7 @@ def attack_events(sc: Scenario, t_end: float) -> list[float]:
 def switch_times(sc: Scenario, t_end: float, dt: float | None = None) -> tuple[list[float], float | None]:
     """Times in (0, t_end) at which the topology changes, and the schedule's period (None: not repeating)."""
     dt = float(dt if dt is not None else sc.timing.dt)
-    timing = sc.timing.model_copy(update={"dt": dt})
-    sched = build_schedule(sc.model_copy(update={"timing": timing}), t_end)
+    sched = build_schedule(sc, t_end, dt=dt)
     n = int(round(t_end / dt)) + 1
     seg = sched.topology_per_tick(n)
     names = np.array(sched.names)[seg]
