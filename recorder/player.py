@@ -5,6 +5,17 @@ No Zenoh here: :class:`Player` calls ``publish(recorded topic, payload)``; its :
 (pause, resume, step, seek, rate, status) is thread-safe, for the queryable and the keyboard.
 Messages of the window are read into memory up front (a time-window read is cheap, chunks are
 skipped), which gives random access for seek and the lowest lateness.
+
+Control (the dashboard's REST maps onto it) — the Zenoh queryable ``phalanx/<replay run>/ctl/replay``
+takes a JSON object and replies a :class:`~phalanx.core.wire.CommandReply` whose ``data`` is the state::
+
+    {"op": "pause"} | {"op": "resume"} | {"op": "step", "n": 1} | {"op": "seek", "t": 2.5}
+    | {"op": "rate", "rate": 4.0} | {"op": "status"}        (rate: the speed factor, as --speed)
+
+``t`` is seconds from the first recorded data message, clamped to the window
+given by --start/--end; ``step`` publishes the next n messages while paused (and pauses if
+playing). In a terminal: space pause/resume, ``s`` or ``.`` step, ←/→ seek ∓/± 5 s,
+``+``/``-`` rate ×2/÷2, ``q`` quit.
 """
 
 from __future__ import annotations
@@ -20,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
+from pydantic import ValidationError
 
 from phalanx.core import mcapio, wire
 from phalanx.core.errors import PhalanxError
@@ -128,28 +141,29 @@ class Player:
         self.stop = stop if stop is not None else threading.Event()  # the process's: its node's stop event
 
     # ---- control ----
-    def command(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        """Validate and queue a command; returns the reply data (raises ReplayError on bad input)."""
-        op = cmd.get("op")
-        if op not in wire.REPLAY_OPS:
-            raise ReplayError(f"unknown op {op!r} ({', '.join(wire.REPLAY_OPS)})")
-        if op == "seek":
-            t = cmd.get("t")
-            if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
-                raise ReplayError("seek needs a finite number 't' (seconds from the recording start)")
-        if op == "step":
-            n = cmd.get("n", 1)
-            if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-                raise ReplayError("step 'n' must be an integer >= 1")
-        if op == "rate":
-            r = cmd.get("rate")
-            if not isinstance(r, (int, float)) or isinstance(r, bool) or not (r > 0):
-                raise ReplayError("rate needs a number 'rate' > 0 (or a very large one for as fast as possible)")
-        if op != "status":
+    def command(self, cmd: dict[str, Any] | wire.ReplayCommand) -> dict[str, Any]:
+        """Queue a command (checked by its one model, :class:`~phalanx.core.wire.ReplayCommand`,
+        as the queryable and the REST body are); returns the state. Raises ReplayError on bad input."""
+        if not isinstance(cmd, wire.ReplayCommand):
+            try:
+                cmd = wire.ReplayCommand.model_validate(cmd)
+            except ValidationError as err:
+                raise ReplayError(wire.error_line(err)) from None
+        if cmd.op != "status":
             with self.cv:
-                self.cmds.append(dict(cmd))
+                self.cmds.append(cmd.model_dump(exclude_none=True))
                 self.cv.notify_all()
         return self.state()
+
+    def status_msg(self, s: dict[str, Any]) -> wire.StatusMsg:
+        """``status/replay/0`` of the state ``s``: position, duration, speed (0: max), paused."""
+        stats = {
+            "position_s": s["position_s"],
+            "duration_s": s["duration_s"],
+            "rate": s["rate"] or 0.0,
+            "paused": float(s["state"] == "paused"),
+        }
+        return wire.StatusMsg(role="replay", counters={"published": s["published"], "loops": s["loops"]}, stats=stats)
 
     def state(self) -> dict[str, Any]:
         st = self.st
@@ -277,7 +291,7 @@ def keyboard(player: Player, quit_: threading.Event) -> None:
             while buf:
                 if buf.startswith(b"\x1b[C") or buf.startswith(b"\x1b[D"):
                     dt = 5.0 if buf[2:3] == b"C" else -5.0
-                    player.command({"op": "seek", "t": player.st.position_ns / NS + dt})
+                    player.command({"op": "seek", "t": max(0.0, player.st.position_ns / NS + dt)})
                     buf = buf[3:]
                     continue
                 if buf.startswith(b"\x1b") and len(buf) < 3:
@@ -297,3 +311,44 @@ def keyboard(player: Player, quit_: threading.Event) -> None:
                     quit_.set()
     finally:
         termios.tcsetattr(fd, termios.TCSADRAIN, old)
+
+
+def progress_bar(tl: Timeline, run_id: str, *, wanted: bool) -> Any:
+    """A tqdm bar of the replay's position on a terminal (``--progress``); else None."""
+    if not (sys.stderr.isatty() and wanted):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(
+        total=round(tl.duration_s, 3),
+        unit="s",
+        desc=f"replay {run_id}",
+        file=sys.stderr,
+        bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}",
+    )
+
+
+def report(player: Player, run_id: str, elapsed: float, stats_json: Path | None) -> None:
+    """The replay's last line (messages, lateness) and its ``--stats-json``."""
+    st = player.st
+    lat = np.array(st.lateness_ns, dtype=float) / 1e6
+    p50, p99 = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99))) if lat.size else (math.nan, math.nan)
+    print(
+        f"replay: published {st.published} messages in {elapsed:.2f} s"
+        f"{f'; lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms' if lat.size else ''}",
+        file=sys.stderr,
+    )
+    if stats_json:
+        Path(stats_json).write_text(
+            orjson.dumps(
+                {
+                    "run": run_id,
+                    "published": st.published,
+                    "counts": dict(st.counts),
+                    "elapsed_s": elapsed,
+                    "lateness_ms_p50": p50 if lat.size else None,
+                    "lateness_ms_p99": p99 if lat.size else None,
+                    "loops": st.loops,
+                }
+            ).decode()
+        )

@@ -11,16 +11,9 @@ Subscribes to nothing. Publishes ``phalanx/<replay run>/<kind>/...`` (the record
 ``status/replay/0`` (a :class:`~phalanx.core.wire.StatusMsg` every 0.5 s: position, duration, rate,
 paused) and declares ``alive/replay/0``.
 
-Control (the dashboard's REST maps onto it) — the Zenoh queryable ``phalanx/<replay run>/ctl/replay``
-takes a JSON object and replies a :class:`~phalanx.core.wire.CommandReply` whose ``data`` is the state::
-
-    {"op": "pause"} | {"op": "resume"} | {"op": "step", "n": 1} | {"op": "seek", "t": 2.5}
-    | {"op": "rate", "rate": 4.0} | {"op": "status"}        (rate: the speed factor, as --speed)
-
-``t`` is seconds from the first recorded data message, clamped to the window
-given by --start/--end; ``step`` publishes the next n messages while paused (and pauses if
-playing). In a terminal: space pause/resume, ``s`` or ``.`` step, ←/→ seek ∓/± 5 s,
-``+``/``-`` rate ×2/÷2, ``q`` quit.
+Control: the queryable ``phalanx/<replay run>/ctl/replay`` takes a
+:class:`~phalanx.core.wire.ReplayCommand` (the dashboard's POST /api/replay forwards one); what the
+commands and the keys of a terminal do is :mod:`recorder.player`'s docstring.
 
 The timeline and its player are :mod:`recorder.player`'s (no Zenoh); this runs them on the shell's
 node and service loop (:class:`phalanx.shell.node.Node`, :func:`phalanx.shell.runtime.run_service`):
@@ -35,47 +28,26 @@ import math
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any
-
-import numpy as np
-import orjson
 
 from phalanx.core import mcapio, wire
 from phalanx.shell.node import Node
-from phalanx.shell.runtime import ServiceRole, run_service
-from phalanx.shell.settings import ReplaySettings, RunSettings, ZenohSettings, add_arguments
-from recorder.player import (  # (the replay's API: tests and benchmarks use it from here)
+from phalanx.shell.runtime import ServiceRole, command_handler, run_service
+from phalanx.shell.settings import ReplaySettings, add_arguments
+from recorder.player import (  # noqa: F401 - the replay's API: tests and benchmarks use it from here
     Player,
     ReplayError,
     Timeline,
     keyboard,
     load_timeline,
+    progress_bar,
     remap_key,
+    report,
 )
 from recorder.writer import write_heartbeat
 
 STATUS_EVERY_S = 0.5
 LINGER_S = 0.2  # let the last puts leave before the token and the queryable go
-
-
-# --------------------------------------------------------------------------------------------
-# The process
-
-
-def free_replay_run(session) -> str:
-    """``replay-<n>`` with the smallest n >= 1 whose replay token nobody holds."""
-    used: set[str] = set()
-    try:
-        for reply in session.liveliness().get(f"{wire.ROOT}/*/alive/replay/**", timeout=0.3):
-            if reply.ok is not None:
-                used.add(wire.run_of_key(str(reply.ok.key_expr)) or "")
-    except Exception:  # noqa: BLE001 - no answer is as good as nobody
-        pass
-    n = 1
-    while f"replay-{n}" in used:
-        n += 1
-    return f"replay-{n}"
 
 
 class _RateIsNowSpeed(argparse.Action):
@@ -91,14 +63,6 @@ class _RateIsNowSpeed(argparse.Action):
 def configure(parser: argparse.ArgumentParser) -> None:
     add_arguments(parser, ReplaySettings)
     parser.add_argument("--rate", nargs="?", action=_RateIsNowSpeed, help=argparse.SUPPRESS)
-
-
-def _node_settings(args: ReplaySettings, run: str) -> RunSettings:
-    """The node's settings: the replay's Zenoh settings on ``run`` (no heartbeat: the replay's
-    ``--heartbeat`` is a JSON status of its own)."""
-    zs = {k: getattr(args, k) for k in ZenohSettings.model_fields}
-    given = (args.model_fields_set & set(ZenohSettings.model_fields)) | {"run"}
-    return RunSettings.model_construct(_fields_set=given, **zs, run=run, config=None, heartbeat=None)
 
 
 class Replaying(ServiceRole):
@@ -125,14 +89,7 @@ class Replaying(ServiceRole):
         now = time.perf_counter()
         if now - self.last_status >= STATUS_EVERY_S:
             self.last_status = now
-            stats = {
-                "position_s": s["position_s"],
-                "duration_s": s["duration_s"],
-                "rate": s["rate"] or 0.0,
-                "paused": float(s["state"] == "paused"),
-            }
-            counters = {"published": s["published"], "loops": s["loops"]}
-            self.status_pub.put(wire.encode(wire.StatusMsg(role="replay", counters=counters, stats=stats)))
+            self.status_pub.put(wire.encode(self.player.status_msg(s)))
             write_heartbeat(self.heartbeat, {"role": "replay", "run": self.run_id, **s})
         return True
 
@@ -158,21 +115,20 @@ def run(cli_args: argparse.Namespace) -> int:
 
         identity = identity_of(args)
     # the replayer may not read the run's liveliness tokens (--secure): no watch of them
-    base = _node_settings(args, args.replay_run or wire.DEFAULT_RUN)
+    base = args.on_run(args.replay_run or wire.DEFAULT_RUN)
     with Node(base, "replay", raise_on_signal=False, identity=identity, watch_alive=False) as node:
-        run_id = args.replay_run or free_replay_run(node.session)
-        try:
-            wire.key(run_id)
-        except ValueError as err:
-            raise ReplayError(str(err)) from None
-        with node.view(_node_settings(args, run_id)) as out:
+        run_id = args.replay_run or node.free_run("replay", "replay")
+        with node.view(args.on_run(run_id)) as out:
             pubs = {t: out.publisher(remap_key(t, run_id) or "") for t in set(tl.topics)}
 
             def publish(topic: str, payload: bytes) -> None:
                 pubs[topic].put(payload)
 
             player = Player(tl, publish, rate=args.speed_factor, loop=args.loop, paused=args.paused, stop=node.stop)
-            out.queryable(wire.control_key(run_id, "replay"), _on_query(player))
+            apply = lambda cmd: wire.CommandReply(ok=True, data=player.command(cmd))  # noqa: E731
+            out.queryable(
+                wire.control_key(run_id, "replay"), command_handler(wire.ReplayCommand, apply, counters=node.counters)
+            )
             out.ready()  # alive/replay/0
             status_pub = out.keep(node.session.declare_publisher(wire.status_key(run_id, "replay")))
             src = mcapio.open_recording(args.file).run or "?"
@@ -188,61 +144,7 @@ def run(cli_args: argparse.Namespace) -> int:
             if sys.stdin.isatty():
                 threading.Thread(target=keyboard, args=(player, node.stop), daemon=True).start()
             heartbeat = str(args.heartbeat) if args.heartbeat else None
-            role = Replaying(player, status_pub, run_id, heartbeat, _progress_bar(args, tl, run_id))
+            role = Replaying(player, status_pub, run_id, heartbeat, progress_bar(tl, run_id, wanted=args.progress))
             run_service(role, node.stop)
-    _report(args, player, run_id, role.elapsed)
+    report(player, run_id, role.elapsed, args.stats_json)
     return 0
-
-
-def _on_query(player: Player) -> Any:
-    def on_query(query: Any) -> None:
-        try:
-            raw = query.payload.to_bytes() if query.payload is not None else b"{}"
-            cmd = orjson.loads(raw or b"{}")
-            if not isinstance(cmd, dict):
-                raise ReplayError("the command must be a JSON object")
-            reply = wire.CommandReply(ok=True, data=player.command(cmd))
-        except (ReplayError, orjson.JSONDecodeError) as err:
-            reply = wire.CommandReply(ok=False, error=str(err), data=player.state())
-        query.reply(query.key_expr, wire.encode(reply))
-
-    return on_query
-
-
-def _progress_bar(args: ReplaySettings, tl: Timeline, run_id: str) -> Any:
-    if not (sys.stderr.isatty() and args.progress):
-        return None
-    from tqdm import tqdm
-
-    return tqdm(
-        total=round(tl.duration_s, 3),
-        unit="s",
-        desc=f"replay {run_id}",
-        file=sys.stderr,
-        bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} s {postfix}",
-    )
-
-
-def _report(args: ReplaySettings, player: Player, run_id: str, elapsed: float) -> None:
-    st = player.st
-    lat = np.array(st.lateness_ns, dtype=float) / 1e6
-    p50, p99 = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99))) if lat.size else (math.nan, math.nan)
-    print(
-        f"replay: published {st.published} messages in {elapsed:.2f} s"
-        f"{f'; lateness p50 {p50:.3f} ms, p99 {p99:.3f} ms' if lat.size else ''}",
-        file=sys.stderr,
-    )
-    if args.stats_json:
-        Path(args.stats_json).write_text(
-            orjson.dumps(
-                {
-                    "run": run_id,
-                    "published": st.published,
-                    "counts": dict(st.counts),
-                    "elapsed_s": elapsed,
-                    "lateness_ms_p50": p50 if lat.size else None,
-                    "lateness_ms_p99": p99 if lat.size else None,
-                    "loops": st.loops,
-                }
-            ).decode()
-        )

@@ -317,11 +317,12 @@ def test_player_pause_step_seek_and_bad_commands(recording):
     assert not th.is_alive()
     first_after = int(np.searchsorted(tl.offsets_ns, 200_000_000))
     assert out[5:] == tl.topics[first_after:]
-    for cmd, msg in (
-        ({"op": "jump"}, "unknown op 'jump'"),
-        ({"op": "seek"}, "seek needs a finite number"),
-        ({"op": "step", "n": 0}, "step 'n' must be"),
-        ({"op": "rate", "rate": -1}, "rate needs"),
+    for cmd, msg in (  # the one model of a replay command (wire.ReplayCommand) says what is wrong
+        ({"op": "jump"}, "op: Input should be 'pause', 'resume', 'step', 'seek', 'rate' or 'status'"),
+        ({"op": "seek"}, "^t: required for op 'seek'$"),
+        ({"op": "step", "n": 0}, "n: Input should be greater than or equal to 1"),
+        ({"op": "rate", "rate": -1}, "rate: Input should be greater than 0"),
+        ({"op": "seek", "t": 1.0, "n": 2}, "n: only for op 'step', not 'seek'"),
     ):
         with pytest.raises(replay.ReplayError, match=msg):
             p.command(cmd)

@@ -368,7 +368,7 @@ def test_replay_control_protocol_pause_step_seek_resume(recorded, procs):
         assert state["ok"] and state["data"]["state"] == "paused"
         assert state["data"]["total"] == counts[wire.telemetry_key("live-a", 1)]
         bad = _query(s, key, {"op": "warp"})
-        assert not bad["ok"] and "unknown op 'warp'" in bad["error"]
+        assert not bad["ok"] and bad["error"].startswith("op: Input should be 'pause'"), bad
         assert _query(s, key, {"op": "step", "n": 3})["ok"]
         wait_for(lambda: len(got) >= 3, what="the three stepped messages")
         assert [t for _, t in got] == [0, 1, 2]

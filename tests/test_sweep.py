@@ -61,7 +61,7 @@ BAD = [
     ),
     (
         "random: {n: 3, params: {timing.dt: {uniform: [0.001, 0.002], normal: [0, 1]}}}",
-        r"random\.params\.timing\.dt: Value error, give exactly one of",
+        r"random\.params\.timing\.dt: give exactly one of",
     ),
     ("random: {n: 0, params: {seed: {randint: [0, 9]}}}", r"random\.n: Input should be greater than or equal to 1"),
     ("gird: {timing.dt: [0.001]}", r"gird: unknown field"),

@@ -599,6 +599,8 @@ def format_validation_error(err: ValidationError) -> tuple[str, str]:
         msg = "unknown field"
     elif first["type"] == "missing":
         msg = "field required"
+    elif first["type"] == "value_error":  # a validator's own words, without pydantic's prefix
+        msg = msg.removeprefix("Value error, ")
     more = len(err.errors()) - 1
     if more:
         msg += f" (and {more} more problem{'s' if more > 1 else ''})"

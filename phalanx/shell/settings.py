@@ -672,6 +672,13 @@ class ReplaySettings(ZenohSettings):
     def speed_factor(self) -> float:
         return math.inf if self.speed == "max" else float(self.speed)
 
+    def on_run(self, run: str) -> RunSettings:
+        """The replay's node settings: its Zenoh settings on ``run`` (no heartbeat: the replay's
+        ``--heartbeat`` is a JSON status of its own)."""
+        zs = {k: getattr(self, k) for k in ZenohSettings.model_fields}
+        given = (self.model_fields_set & set(ZenohSettings.model_fields)) | {"run"}
+        return RunSettings.model_construct(_fields_set=given, **zs, run=run, config=None, heartbeat=None)
+
 
 class RouterSettings(RunSettings):
     """``phalanx router`` (the image's ``phalanx-zenoh-router``): a Zenoh router for deployments
