@@ -54,7 +54,7 @@ class Adversary:
         except wire.BadMessage as err:
             self.node.drops.drop(key, str(err))
             return None
-        if m.agent not in self.pub_m or key.rsplit("/", 1)[-1] != str(m.agent):
+        if m.agent not in self.pub_m or wire.index_of_key(key) != str(m.agent):
             self.node.drops.drop(key, f"sensor message of agent {m.agent} on {key}")
             return None
         if len(m.y) != self.p:

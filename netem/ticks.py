@@ -63,7 +63,7 @@ class Netem:
             self.node.drops.drop(key, str(err))
             return None
         src = msg.agent if isinstance(msg, wire.EstimateMsg) else msg.leader
-        key_id = key.rsplit("/", 1)[-1]
+        key_id = wire.index_of_key(key)
         if key_id != str(src):
             self.node.drops.drop(key, f"message of {src} on the key of {key_id}")
             return None

@@ -380,6 +380,12 @@ def run_of_key(keyexpr: str) -> str | None:
     return k.run if k is not None else None
 
 
+def index_of_key(keyexpr: str) -> str:
+    """The last part of ``phalanx/<run>/<kind>/<i>``, as :attr:`Key.index` without the model: the
+    hot paths (netem, the adversary) check every message's key against its sender with it."""
+    return str(keyexpr).rsplit("/", 1)[-1]
+
+
 # --------------------------------------------------------------------------------------------
 # Encoding
 

@@ -336,10 +336,10 @@ class Alive:
         put = zenoh.SampleKind.PUT
 
         def cb(sample: Any) -> None:
-            parts = str(sample.key_expr).split("/")
-            if len(parts) < 5:
+            k = wire.parse_key(sample.key_expr)
+            who = k.who if k is not None and k.kind == "alive" else None
+            if who is None:
                 return
-            who = (parts[3], parts[4])
             with self.lock:
                 if sample.kind == put:
                     self.now.add(who)
@@ -535,6 +535,21 @@ class Node:
                 return missing
             self.alive.changed.wait(min(0.05, max(0.0, end - time.monotonic())))
             self.alive.changed.clear()
+
+    def free_run(self, role: str, prefix: str) -> str:
+        """``<prefix>-<n>`` with the smallest n >= 1 under which no ``role`` holds a token (the
+        run id ``phalanx replay`` takes when given none)."""
+        used: set[str] = set()
+        try:
+            for reply in self.session.liveliness().get(f"{wire.ROOT}/*/alive/{role}/**", timeout=0.3):
+                if reply.ok is not None:
+                    used.add(wire.run_of_key(str(reply.ok.key_expr)) or "")
+        except Exception:  # noqa: BLE001 - no answer is as good as nobody
+            pass
+        n = 1
+        while f"{prefix}-{n}" in used:
+            n += 1
+        return f"{prefix}-{n}"
 
     def linger(self) -> None:
         """Before closing: say what was published, and let the last messages leave the tx queues."""
