@@ -29,7 +29,6 @@ import argparse
 
 from agents.ticks import JOIN_S, Lockstep, Outputs, Realtime
 from phalanx.core import wire
-from phalanx.core.errors import PhalanxError
 from phalanx.shell.clock import Ticker
 from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import Node
@@ -44,12 +43,6 @@ def configure(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     settings = AgentSettings.from_args(args)
     ctx = SwarmContext.of(settings, with_design=True)
-    sc = ctx.scenario
-    if settings.id not in sc.follower_ids:
-        raise PhalanxError(
-            f"agent {settings.id}: not a follower of scenario '{sc.name}' "
-            f"(followers: {', '.join(map(str, sc.follower_ids))})"
-        )
     return run_node(settings, "agent", settings.id, ctx, serve)
 
 

@@ -19,7 +19,6 @@ import argparse
 
 from leader.logic import LeaderLogic
 from phalanx.core import wire
-from phalanx.core.errors import PhalanxError
 from phalanx.shell.clock import Ticker
 from phalanx.shell.context import SwarmContext, realtime_start, run_node
 from phalanx.shell.node import CountedPublisher, Item, Node
@@ -34,12 +33,6 @@ def configure(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     settings = LeaderSettings.from_args(args)
     ctx = SwarmContext.of(settings)
-    sc = ctx.scenario
-    if settings.id not in sc.leader_ids:
-        raise PhalanxError(
-            f"leader {settings.id}: not a leader of scenario '{sc.name}' "
-            f"(leaders: {', '.join(map(str, sc.leader_ids))})"
-        )
     return run_node(settings, "leader", settings.id, ctx, serve)
 
 

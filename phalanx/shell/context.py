@@ -85,10 +85,22 @@ def realtime_start(node: Node, ctx: SwarmContext, settings: NodeSettings) -> Swa
     return ctx.retimed(ctx.timing.started(msg, probing=settings.probing))
 
 
+# the roles with an id of the scenario's: which ids, and what the scenario calls them
+MEMBERS = {"agent": ("follower", "follower_ids"), "leader": ("leader", "leader_ids")}
+
+
 def run_node(settings: NodeSettings, role: str, ident: int, ctx: SwarmContext, serve: Callable[..., None]) -> int:
-    """A swarm process's life, the same for every role: open the node; at ``--rate auto`` first
-    serve the lockstep probe on ``<run>-probe``; serve the run; say what was published, close.
+    """A swarm process's life, the same for every role: check that the scenario has it (an agent's
+    or a leader's id); open the node; at ``--rate auto`` first serve the lockstep probe on
+    ``<run>-probe``; serve the run; say what was published, close.
     ``serve(node, ctx, settings, realtime=...)`` subscribes, declares the token and loops."""
+    if role in MEMBERS:
+        what, field = MEMBERS[role]
+        ids: list[int] = list(getattr(ctx.scenario, field))
+        if ident not in ids:
+            raise PhalanxError(
+                f"{role} {ident}: not a {what} of scenario '{ctx.scenario.name}' ({what}s: {', '.join(map(str, ids))})"
+            )
     with Node(settings, role, ident) as node:
         try:
             if settings.probing:
