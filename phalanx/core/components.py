@@ -22,7 +22,6 @@ process (``importlib.metadata``); it does it once per process and kind.
 
 from __future__ import annotations
 
-import importlib
 import importlib.metadata as md
 from dataclasses import dataclass
 from typing import Any
@@ -129,11 +128,9 @@ def names(kind: str) -> list[str]:
 
 
 def _import(target: str) -> Any:
-    module, _, attr = target.partition(":")
-    obj: Any = importlib.import_module(module)
-    for part in attr.split(".") if attr else []:
-        obj = getattr(obj, part)
-    return obj
+    """What ``module:attr.path`` names, loaded as the standard library loads an entry point (a
+    ``module:Name`` given in a scenario, or a built-in of a source tree not installed, the same way)."""
+    return md.EntryPoint(name=target, value=target, group="phalanx").load()
 
 
 def load(kind: str, ref: str, *, field: str, base: type, source: str | None = None) -> Any:

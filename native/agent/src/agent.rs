@@ -10,7 +10,7 @@
 //! stall (50 ms, doubling to 1 s); a process that is gone is not waited for, a silent one times
 //! out (the sensor after `--sensor-timeout`, netem after twice `--tick-timeout`); step; a
 //! delivery two slots ahead means netem went on without us: jump. Realtime: tick on the epoch,
-//! wait up to `--input-wait`·dt for the inputs, let [`crate::policy`] decide, step, send ζ(k+1)
+//! wait up to `--input-wait`·dt for the inputs, let [`crate::input_policy`] decide, step, send ζ(k+1)
 //! at once stamped k+1; a backlog is read newest-first; ticks missed are stepped without waiting.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -18,9 +18,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::clock::{self, Latency, Ticker};
+use crate::input_policy::{count, round_py, Counters, InputPolicy, PolicyConfig};
 use crate::law::Law;
 use crate::node::{log, Counted, Item, Node, Tag};
-use crate::policy::{count, round_py, Counters, InputPolicy, PolicyConfig};
 use crate::scenario::ScenarioInfo;
 use crate::settings::Settings;
 use crate::wire::{self, Checker, Delivery, Measured};

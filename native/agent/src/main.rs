@@ -16,9 +16,9 @@
 
 mod agent;
 mod clock;
+mod input_policy;
 mod law;
 mod node;
-mod policy;
 mod scenario;
 #[cfg(test)]
 mod scratch;

@@ -18,7 +18,7 @@ use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Config, Session, Wait};
 
 use crate::clock;
-use crate::policy::{count, Counters};
+use crate::input_policy::{count, Counters};
 use crate::settings::Settings;
 use crate::wire;
 

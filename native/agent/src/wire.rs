@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 
-use crate::policy::Counters;
+use crate::input_policy::Counters;
 
 pub const ROOT: &str = "phalanx";
 /// `wire.PROTOCOL_VERSION`
