@@ -148,11 +148,9 @@ def simulate(
     dt = float(dt if dt is not None else sc.timing.dt)
     duration = float(duration_s if duration_s is not None else sc.timing.duration_s)
     sample = float(sample_s if sample_s is not None else sc.timing.sample_s)
-    timing = sc.timing.model_copy(update={"dt": dt, "duration_s": duration, "sample_s": sample})
-    sc_t = sc.model_copy(update={"timing": timing})
     n_ticks = int(round(duration / dt))
     every = sample_every(sample, dt)
-    sched = build_schedule(sc_t, duration)
+    sched = build_schedule(sc, duration, dt=dt)
     seg_of_tick = sched.topology_per_tick(n_ticks + 1)
 
     swarm = Swarm(design, method, dt=dt, integrator=integrator)
