@@ -215,3 +215,61 @@ def test_denial_log_rate_limits_per_key(monkeypatch):
     assert counters["acl_denied"] == 52 and counters["acl_withheld"] == 0
     assert log.line(_line(f"{ZID} on {SUBJ} is unauthorized to Put (egress) on phalanx/r/leader/0"))
     assert counters["acl_withheld"] == 1 and len(out.getvalue().splitlines()) == 3  # counted, not logged
+
+
+_CAPTURE_PROBE = r"""
+import os, subprocess, sys, tempfile, time
+result, out = os.dup(1), tempfile.TemporaryFile()
+os.dup2(out.fileno(), 1)  # the "real stdout" the capture passes other lines on to
+from phalanx.shell import secure
+secure.ROTATE_BYTES = 32 << 10
+real = secure._capture_fd1(secure.DenialLog("t", out=sys.stderr))
+# Zenoh's appends race the reader: make one land in the worst instant, every time the reader
+# empties (truncates) or replaces (dup2) the file it reads
+raced, _dup2, _truncate = [], os.dup2, os.ftruncate
+def land(fd):
+    raced.append(b"line r%d" % len(raced))
+    os.write(fd, raced[-1] + b"\n")
+def dup2(fd, fd2):
+    old = os.dup(fd2)
+    _dup2(fd, fd2)
+    land(old)  # a write that began on the old file before dup2 returned
+    os.close(old)
+def ftruncate(fd, n):
+    land(fd)  # a write after the reader's last read
+    _truncate(fd, n)
+os.dup2, os.ftruncate = dup2, ftruncate
+# a writer outside this interpreter, as Zenoh's threads are; it opens this process's fd 1 afresh
+# for every line, as an in-process write(1, ...) follows a rotation
+n = int(sys.argv[1])
+child = f'''import os
+for i in range({n}):
+    fd = os.open("/proc/{os.getpid()}/fd/1", os.O_WRONLY | os.O_APPEND)
+    os.write(fd, b"line %d\\n" % i)
+    os.close(fd)
+'''
+subprocess.run([sys.executable, "-c", child], check=True)
+time.sleep(3 * secure.TAIL_S + 0.5)
+out.seek(0)
+got = [ln for ln in out.read().split(b"\n") if ln.startswith(b"line ")]
+os.write(result, b"%d %d %d" % (len(set(got)), len(got), len(raced)))
+"""
+
+
+def test_zenoh_log_capture_loses_no_line():
+    """Every line Zenoh writes reaches the denial parser or the real stdout, once, also when a write
+    lands in the instant the reader empties or replaces its file. A lost line is not only a lost
+    count: losing a cache computation's "caching permissions" line makes its decisions look like
+    denials (a healthy secure swarm reported "denied Query on .../alive/agent/2 from agent-2"). The
+    capture once truncated the file after each read, which lost exactly such writes."""
+    import subprocess
+    import sys
+
+    lines = 60_000
+    r = subprocess.run(
+        [sys.executable, "-c", _CAPTURE_PROBE, str(lines)], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
+    assert r.returncode == 0, r.stderr
+    distinct, total, raced = map(int, r.stdout.split())
+    assert raced > 0  # the race was run: the reader rotated (or truncated) at least once
+    assert (distinct, total) == (lines + raced, lines + raced)

@@ -51,7 +51,8 @@ ACL_TARGET = "zenoh::net::routing::interceptor::access_control"
 TLS_TARGET = "zenoh_link_tls"
 LOG_FILTER = f"error,{TLS_TARGET}=warn,{ACL_TARGET}=trace"
 TAIL_S = 0.1  # how often the log file is read
-MAX_LOG_BYTES = 256 << 20  # emptied unread beyond this (a reader starved for long)
+ROTATE_BYTES = 8 << 20  # the log file is replaced by a fresh one once this much of it was read
+MAX_LOG_BYTES = 256 << 20  # dropped unread beyond this (a reader starved for long)
 
 
 class SecureError(PhalanxError):
@@ -430,16 +431,20 @@ def _capture_fd1(log: DenialLog) -> int | None:
     A file, not a pipe: Zenoh writes its trace from its own threads (and from calls made with the
     interpreter lock held), so a full pipe whose reader waits for the interpreter would stall the
     session, or deadlock it. Appends to a file never wait; the reader takes what was written every
-    :data:`TAIL_S` and empties the file when it has read it all (a line written in the instant
-    between the last read and the truncation is lost: counts are a lower bound).
+    :data:`TAIL_S`.
+
+    The file is never truncated under a writer: a line appended between the reader's last read and
+    a truncation would be lost, and losing the "caching permissions" line of a cache computation
+    turns its decisions into false denials. Instead, once :data:`ROTATE_BYTES` are read, fd 1 is
+    pointed at a fresh file (``dup2`` is atomic: a write in progress finishes in the old file), the
+    old file is read to its end one :data:`TAIL_S` later and only then closed. A reader that falls
+    :data:`MAX_LOG_BYTES` behind (starved for long) rotates and drops the unread rest: the counts
+    are then a lower bound.
     """
     try:
         sys.stdout.flush()
         real = os.dup(1)
-        base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
-        path = os.path.join(base, f"phalanx-zenoh-log-{os.getpid()}-{threading.get_ident()}")
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o600)
-        os.unlink(path)
+        fd = _unlinked_log_file()
     except (OSError, ValueError):
         return None
     os.dup2(fd, 1)
@@ -464,24 +469,54 @@ def _capture_fd1(log: DenialLog) -> int | None:
                 pass
 
     def tail() -> None:
-        buf, offset = b"", 0
+        reader = _LogReader(fd, handle)
         while True:
             time.sleep(TAIL_S)
             try:
-                size = os.fstat(fd).st_size
-                while offset < size:
-                    chunk = os.pread(fd, min(1 << 20, size - offset), offset)
-                    if not chunk:
-                        break
-                    offset += len(chunk)
-                    buf += chunk
-                    *lines, buf = buf.split(b"\n")
-                    handle(lines)
-                if os.fstat(fd).st_size == offset or offset > MAX_LOG_BYTES:
-                    os.ftruncate(fd, 0)
-                    offset = 0
+                reader.read()
+                if reader.offset >= ROTATE_BYTES or reader.behind() > MAX_LOG_BYTES:
+                    fresh = _unlinked_log_file()
+                    os.dup2(fresh, 1)  # from here on Zenoh appends to the fresh file
+                    time.sleep(TAIL_S)  # writes already under way land in the old one
+                    if reader.behind() <= MAX_LOG_BYTES:
+                        reader.read()
+                    reader = reader.follow(fresh)
             except OSError:
                 return
 
     threading.Thread(target=tail, name="zenoh-log", daemon=True).start()
     return real
+
+
+def _unlinked_log_file() -> int:
+    base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+    path = os.path.join(base, f"phalanx-zenoh-log-{os.getpid()}-{threading.get_ident()}-{time.monotonic_ns()}")
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o600)
+    os.unlink(path)
+    return fd
+
+
+class _LogReader:
+    """Reads one log file's complete lines from where it left off; a partial last line is kept for
+    the next read (or the next file: a line is never split, but a rotation must not drop it)."""
+
+    def __init__(self, fd: int, handle: Any, carry: bytes = b""):
+        self.fd, self.handle, self.buf, self.offset = fd, handle, carry, 0
+
+    def behind(self) -> int:
+        return os.fstat(self.fd).st_size - self.offset
+
+    def read(self) -> None:
+        size = os.fstat(self.fd).st_size
+        while self.offset < size:
+            chunk = os.pread(self.fd, min(1 << 20, size - self.offset), self.offset)
+            if not chunk:
+                break
+            self.offset += len(chunk)
+            self.buf += chunk
+            *lines, self.buf = self.buf.split(b"\n")
+            self.handle(lines)
+
+    def follow(self, fd: int) -> _LogReader:
+        os.close(self.fd)
+        return _LogReader(fd, self.handle, self.buf)
