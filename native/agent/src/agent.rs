@@ -18,12 +18,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::clock::{self, Latency, Ticker};
-use crate::input_policy::{count, round_py, Counters, InputPolicy, PolicyConfig};
+use crate::input_policy::{round_py, InputPolicy, PolicyConfig};
 use crate::law::Law;
 use crate::node::{log, Counted, Item, Node, Tag};
 use crate::scenario::ScenarioInfo;
 use crate::settings::Settings;
-use crate::wire::{self, Checker, Delivery, Measured};
+use crate::wire::{self, count, Checker, Counters, Delivery, Measured};
 
 const RESEND_S: f64 = 0.05;
 const RESEND_MAX_S: f64 = 1.0;

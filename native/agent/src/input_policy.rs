@@ -13,13 +13,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-/// A process's counters (the `counters` of its status and telemetry).
-pub type Counters = BTreeMap<String, i64>;
-
-/// Add one to `name`.
-pub fn count(c: &mut Counters, name: &str) {
-    *c.entry(name.to_owned()).or_insert(0) += 1;
-}
+use crate::wire::{count, Counters};
 
 /// Python's `round` (ties to even), which every `int(round(x))` of the reference uses.
 pub fn round_py(x: f64) -> i64 {

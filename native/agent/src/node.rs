@@ -18,9 +18,8 @@ use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Config, Session, Wait};
 
 use crate::clock;
-use crate::input_policy::{count, Counters};
 use crate::settings::Settings;
-use crate::wire;
+use crate::wire::{self, count, Counters};
 
 /// Phalanx's Zenoh defaults, applied where neither `--zenoh-config` nor a flag says otherwise.
 const ZENOH_DEFAULTS: [(&str, &str); 4] = [

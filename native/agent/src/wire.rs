@@ -7,7 +7,13 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 
-use crate::input_policy::Counters;
+/// A process's counters (the `counters` of its status and telemetry).
+pub type Counters = BTreeMap<String, i64>;
+
+/// Add one to `name`.
+pub fn count(c: &mut Counters, name: &str) {
+    *c.entry(name.to_owned()).or_insert(0) += 1;
+}
 
 pub const ROOT: &str = "phalanx";
 /// `wire.PROTOCOL_VERSION`
