@@ -23,7 +23,7 @@ from phalanx.core.attacks import AttackSchedule
 from phalanx.core.dynamics import LeaderExosystem, Swarm
 from phalanx.core.gains import Design
 from phalanx.core.network import build_network
-from phalanx.core.policy import InputPolicy, PolicyConfig
+from phalanx.core.policy import INPUT_WAIT, InputPolicy, PolicyConfig
 from phalanx.core.scenario import Attack, sample_every
 from phalanx.core.schedule import build_schedule
 from phalanx.core.simulate import (
@@ -35,8 +35,6 @@ from phalanx.core.simulate import (
     _record,
     _result,
 )
-
-WAIT_FRACTION = 0.8  # a realtime agent decides at t_k + 0.8 dt
 
 
 @dataclass(frozen=True)
@@ -170,12 +168,12 @@ def simulate_arrivals(
                 if dd[n] >= 0:
                     pending[k + dd[n]].append((n, "d", k, _Delivery(k, s_now[n], float(d_now[n]))))
             for n, kind, tick, value in pending.pop(k, ()):
-                recv = (k + (0.5 * WAIT_FRACTION if tick == k else 0.0)) * dt  # late ones: at the tick's start
+                recv = (k + (0.5 * INPUT_WAIT if tick == k else 0.0)) * dt  # late ones: at the tick's start
                 if kind == "m":
                     policies[n].measured(tick, value, recv)  # type: ignore[arg-type]
                 else:
                     policies[n].delivered(tick, value, recv)
-            now = (k + WAIT_FRACTION) * dt
+            now = (k + INPUT_WAIT) * dt
             y_pred = np.matmul(swarm.Y, z[..., None])[..., 0]
             YC = np.empty_like(yc_now)
             Ssum = np.zeros_like(s_now)

@@ -35,6 +35,8 @@ import numpy as np
 
 Source = Literal["measured", "held", "predict", "raw"]
 
+INPUT_WAIT = 0.8  # the share of the period a realtime agent waits for its inputs (``--input-wait``)
+
 
 @dataclass(frozen=True)
 class PolicyConfig:

@@ -36,6 +36,8 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 
 from phalanx.core import wire
 from phalanx.core.errors import PhalanxError
+from phalanx.core.policy import INPUT_WAIT
+from phalanx.core.scenario import error_message
 
 ENV_PREFIX = "PHALANX_"
 
@@ -153,9 +155,7 @@ class Settings(BaseSettings):
             first = err.errors()[0]
             name = str(first["loc"][0]) if first["loc"] else ""
             f = cls.model_fields.get(name)
-            msg = str(first["msg"]).removeprefix("Value error, ")
-            if first["type"] == "missing":
-                msg = "is required"
+            msg = "is required" if first["type"] == "missing" else error_message(first)
             if f is None or not _meta(f)["cli"]:
                 raise SettingsError(f"{env_of(name) if name else 'settings'}: {msg}") from None
             if _meta(f)["positional"]:
@@ -437,7 +437,7 @@ class AgentSettings(NodeSettings):
         "(y^c(j) − ŷ(j)) for up to 20 ms instead of predicting only",
     )
     input_wait: float = setting(
-        0.8,
+        INPUT_WAIT,
         "realtime: how long a tick waits for its y^c(k) and its neighbours' delivery, as a share of "
         "the period (0..1; the rest is for the step and the sends)",
         gt=0.0,
