@@ -40,7 +40,7 @@ from dashboard.openapi import AllowHeader
 from dashboard.openapi import schema as openapi_schema
 from dashboard.routes import attacks, faults, network, page, read, replay, stream
 from dashboard.store import Source
-from phalanx.core.scenario import Scenario
+from phalanx.core.scenario import Scenario, error_message
 
 MAX_BODY_BYTES = 16 * 1024
 STATIC = page.STATIC
@@ -132,15 +132,8 @@ def _validation_message(err: RequestValidationError) -> tuple[str, str]:
     errors.sort(key=lambda e: any(isinstance(p, str) and p.startswith("literal[") for p in e.get("loc", ())))
     first = errors[0]
     field = _loc(tuple(first.get("loc", ())))
-    msg = str(first.get("msg", "invalid"))
-    kind = first.get("type", "")
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, ") :]
-    if kind == "extra_forbidden":
-        msg = "unknown field"
-    elif kind == "missing":
-        msg = "field required"
-    elif kind == "json_invalid":
+    msg = error_message(first)
+    if first.get("type") == "json_invalid":
         field, msg = "body", "invalid JSON"
     if not field and ":" in msg:  # a model-level check that names its field itself
         field, msg = msg.split(":", 1)

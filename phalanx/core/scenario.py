@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -590,17 +591,22 @@ def _loc(loc: tuple[Any, ...]) -> str:
     return out
 
 
+def error_message(e: Mapping[str, Any]) -> str:
+    """One of pydantic's errors (an item of ``ValidationError.errors()``) in the words Phalanx uses
+    for it: a validator's own text without pydantic's "Value error, " prefix."""
+    kind, msg = e.get("type", ""), str(e.get("msg", "invalid"))
+    if kind == "extra_forbidden":
+        return "unknown field"
+    if kind == "missing":
+        return "field required"
+    return msg.removeprefix("Value error, ") if kind == "value_error" else msg
+
+
 def format_validation_error(err: ValidationError) -> tuple[str, str]:
     """The first error of a pydantic ValidationError as (field path, message)."""
     first = err.errors()[0]
     loc = tuple(first["loc"])
-    msg = first["msg"]
-    if first["type"] == "extra_forbidden":
-        msg = "unknown field"
-    elif first["type"] == "missing":
-        msg = "field required"
-    elif first["type"] == "value_error":  # a validator's own words, without pydantic's prefix
-        msg = msg.removeprefix("Value error, ")
+    msg = error_message(first)
     more = len(err.errors()) - 1
     if more:
         msg += f" (and {more} more problem{'s' if more > 1 else ''})"
