@@ -18,8 +18,11 @@
    in each Zenoh layout (--layout mesh and star), with Python and native agents, beside the Python
    (``direct`` path) and the Rust raw chains at the same sizes.
 5. profile (--profile): py-spy of every process of a 100 Hz run, the top functions (GIL held).
+6. against (--against REV): the realtime --rate auto swarm of this checkout and of commit REV (a
+   git worktree), interleaved: the rate picked, the worst agent's misses, E(20), CPU, start-up.
 
     python bench/bench_processes.py [--quick] [--skip floor,realtime,cost,scale] [--profile] [--native-rates HZ,..]
+        [--against REV]
 """
 
 from __future__ import annotations
@@ -304,8 +307,9 @@ def realtime_stats(rate: float, seconds: float, tmp: Path) -> dict[str, float]:
         h.close()
 
 
-def up_json(tmp: Path, *args: str, timeout: float = 300) -> dict:
-    """`phalanx up paper-case1 ARGS --json` and its object (with the exit code)."""
+def up_json(tmp: Path, *args: str, timeout: float = 300, tree: Path = ROOT) -> dict:
+    """`phalanx up paper-case1 ARGS --json` and its object (with the exit code); ``tree``: the
+    checkout whose code runs (another commit's, for --against)."""
     out = tmp / f"up{time.monotonic_ns()}.json"
     r = subprocess.run(
         [
@@ -325,7 +329,8 @@ def up_json(tmp: Path, *args: str, timeout: float = 300) -> dict:
         capture_output=True,
         text=True,
         timeout=timeout,
-        cwd=ROOT,
+        cwd=tree,
+        env={**os.environ, "PYTHONPATH": str(tree)} if tree != ROOT else None,
     )
     j = json.loads(out.read_text()) if out.exists() else {}
     j["_rc"], j["_stderr"] = r.returncode, r.stderr
@@ -338,14 +343,15 @@ def _hog() -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", code])
 
 
-def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0, native: bool = False) -> dict:
-    """One realtime run of Case 1 at ``rate`` (Hz or "auto"), with Python agents or native ones."""
+def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0, native: bool = False, tree: Path = ROOT) -> dict:
+    """One realtime run of Case 1 at ``rate`` (Hz or "auto"), with Python agents or native ones,
+    of this checkout's code or ``tree``'s."""
     from phalanx.core.design import design
     from phalanx.core.scenario import load_scenario
     from phalanx.core.simulate import simulate
 
     agents_flag = ["--native", "agents"] if native else []
-    j = up_json(tmp, "--mode", "realtime", "--rate", str(rate), "--duration", str(seconds), *agents_flag)
+    j = up_json(tmp, "--mode", "realtime", "--rate", str(rate), "--duration", str(seconds), *agents_flag, tree=tree)
     h = j.get("realtime", {})
     r = h.get("rate_hz", float("nan"))
     agents = {k: v for k, v in h.get("processes", {}).items() if k.startswith("agent/")}
@@ -370,6 +376,49 @@ def realtime_row(tmp: Path, rate: float | str, seconds: float = 20.0, native: bo
         else float("nan"),
         "per_process_ms": {k: process_ms(v, r) for k, v in h.get("processes", {}).items()},
     }
+
+
+def against(tmp: Path, rev: str, runs: int = 2, seconds: float = 20.0) -> None:
+    """This checkout's realtime swarm against commit ``rev``'s, interleaved in one run: the rate
+    --rate auto picks, what the agents kept, E(20) against simulate, the CPU, start-up."""
+    tree = tmp / f"tree-{rev}"
+    subprocess.run(
+        ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev], check=True, capture_output=True
+    )
+    try:
+        here = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+        names = {ROOT: here.stdout.strip() + ("+" if _dirty() else ""), tree: rev}
+        rows: dict[Path, list[dict]] = {ROOT: [], tree: []}
+        for _ in range(runs):
+            for t in (tree, ROOT):
+                rows[t].append(realtime_row(tmp, "auto", seconds=seconds, tree=t))
+        print(f"\n## Realtime --rate auto, this checkout against {rev} (interleaved), load {os.getloadavg()[0]:.1f}")
+        print(
+            "| code | run | exit | probe ticks/s | rate picked | worst agent miss | E(20)/simulate | swarm CPU | agent ms/tick | start-up s |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for t, rs in rows.items():
+            for n, r in enumerate(rs, 1):
+                probe = (r["auto"] or {}).get("probe_ticks_per_s", float("nan"))
+                up = r["startup_s"]
+                print(
+                    f"| {names[t]} | {n} | {r['rc']} | {probe:.0f} | {r['rate']:g} Hz | {100 * r['miss']:.2f} % | "
+                    f"{r['E_ratio']:.3f} | {100 * r['cpu']:.0f} % | {r['agent_cpu_ms']:.2f} | "
+                    f"{'n/a' if up is None else f'{up:.2f}'} |"
+                )
+        mean = {t: float(np.mean([r["rate"] for r in rs])) for t, rs in rows.items()}
+        print(
+            f"rate picked, mean: {names[ROOT]} {mean[ROOT]:g} Hz, {rev} {mean[tree]:g} Hz (ratio {mean[ROOT] / mean[tree]:.2f})"
+        )
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
+
+
+def _dirty() -> bool:
+    r = subprocess.run(
+        ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+    )
+    return bool(r.stdout.strip())
 
 
 def process_ms(row: dict, rate_hz: float) -> float:
@@ -507,6 +556,9 @@ def main() -> int:
     p.add_argument("--skip", default="", help="comma list of sections to skip: floor,realtime,cost,scale")
     p.add_argument("--profile", action="store_true", help="also py-spy every process of a 100 Hz run")
     p.add_argument("--hog", action="store_true", help="a busy loop on one core through the realtime section")
+    p.add_argument(
+        "--against", metavar="REV", help="also run the realtime --rate auto swarm of commit REV beside this one's"
+    )
     a = p.parse_args()
     import signal
 
@@ -761,6 +813,8 @@ def main() -> int:
             )
         if not rust:
             print(f"raw rust: {NOT_BUILT}")
+    if a.against:
+        against(tmp, a.against, runs=1 if a.quick else 2)
     if a.profile:
         print(
             f"\n## Profile of a 100 Hz run (6 s: /proc per thread, py-spy --gil at 500 Hz), load {os.getloadavg()[0]:.1f}"

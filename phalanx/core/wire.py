@@ -214,9 +214,14 @@ class TelemetryMsg(Message):
     method: str
     y: list[float]
     yh: list[float]
-    e: list[float] | None = None
+    e: list[float] | None = Field(
+        None,
+        description="e_i at tick k, if the agent computes it: no built-in agent does (the dashboard and "
+        "report compute it from y, ŷ and the leader's state); a device in an agent's place may, and the "
+        "dashboard then shows its value",
+    )
     zeta: list[float]
-    zeta_error: float | None = None
+    zeta_error: float | None = Field(None, description="‖ζ_i − Σγ_k x_k‖ at tick k, if the agent computes it (as e)")
     xhat: list[float]
     ya_hat: list[float]
     eps_hat: list[float]
