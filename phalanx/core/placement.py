@@ -6,7 +6,7 @@ SVD and ``allclose`` on 5×5 matrices, a few hundred times per call), which made
 Dooren's initial transfer matrix, then the Yang–Tits sweeps over pairs of real poles in scipy's
 update order, with scipy's branches and its per-system convergence test — on a stack of systems
 of one shape at once, so a whole swarm costs a few dozen batched LAPACK calls. The result is the
-gain scipy returns, to rounding (tests/test_placement.py checks it against scipy).
+gain scipy returns, to rounding (tests/test_design.py checks it against scipy).
 
 Batched: distinct real poles (the design's defaults and most user choices). Anything else
 (complex or repeated poles, rank-deficient or square B) goes to scipy one system at a time.
@@ -17,7 +17,6 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.signal import place_poles
 
 _SQRT_EPS = float(np.sqrt(np.spacing(1)))
 
@@ -153,6 +152,10 @@ def place_batch(A: np.ndarray, B: np.ndarray, poles: np.ndarray, *, maxiter: int
 
 
 def _place_each(A: np.ndarray, B: np.ndarray, poles: np.ndarray, *, maxiter: int, rtol: float) -> np.ndarray:
+    # imported here, when needed: scipy.signal's imports take about 1 s, most of a process's
+    # start-up, and the batched path does without it
+    from scipy.signal import place_poles
+
     target = poles if np.any(np.asarray(poles).imag) else np.asarray(poles).real
     out = np.empty((A.shape[0], B.shape[2], A.shape[1]))
     with warnings.catch_warnings():
