@@ -907,10 +907,10 @@ def _write_json(
         "bad_messages": bad_t,
         "processes": {c.name: c.rc for c in p.children},
         "exit_code": rc,
-        # from starting the children to the first tick's telemetry (lockstep: the first tick; realtime:
-        # includes the epoch's wait and, at --rate auto, the probe)
         # lockstep: whether every process had every input of every tick (else what each went on without)
         **({"exact": not missed, "missed_inputs": missed} if missed is not None else {}),
+        # from starting the children to the first tick's telemetry (lockstep: the first tick; realtime:
+        # includes the epoch's wait and, at --rate auto, the probe)
         "startup_s": (collector.first["telemetry"] - p.t_start)
         if "telemetry" in collector.first and p.t_start
         else None,
