@@ -88,6 +88,17 @@ def schema(base: dict[str, Any], *, sc: Scenario) -> dict[str, Any]:
                 }
     for name in ("HTTPValidationError", "ValidationError"):
         comps.pop(name, None)
+    paths = base.get("paths", {})
+    stop = paths.get("/api/attacks/{attack_id}", {}).get("delete")
+    created = paths.get("/api/attacks", {}).get("post", {}).get("responses", {}).get("201")
+    if stop is not None and created is not None:  # a client (and schemathesis) can follow it
+        created["links"] = {
+            "StopAttack": {
+                "operationId": stop["operationId"],
+                "parameters": {"attack_id": "$response.body#/id"},
+                "description": "the attack just started, stopped by its id",
+            }
+        }
     attack = comps.get("AttackRequest")
     if attack is not None:
         attack["properties"]["signal"] = _signal_schema(p)
