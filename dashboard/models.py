@@ -176,7 +176,7 @@ def _replay_schema(schema: dict[str, Any]) -> None:
             (["pause", "resume", "status"], [], []),
             (["step"], ["n"], []),
             (["seek"], ["t"], ["t"]),
-            (["rate"], ["rate"], ["rate"]),
+            (["speed"], ["speed"], ["speed"]),
         ],
     )
     schema["examples"] = [{"op": "pause"}, {"op": "seek", "t": 2.5}]

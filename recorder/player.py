@@ -2,7 +2,7 @@
 publish them with their recorded timing (:mod:`recorder.replay` puts them on Zenoh).
 
 No Zenoh here: :class:`Player` calls ``publish(recorded topic, payload)``; its :meth:`Player.command`
-(pause, resume, step, seek, rate, status) is thread-safe, for the queryable and the keyboard.
+(pause, resume, step, seek, speed, status) is thread-safe, for the queryable and the keyboard.
 Messages of the window are read into memory up front (a time-window read is cheap, chunks are
 skipped), which gives random access for seek and the lowest lateness.
 
@@ -10,12 +10,12 @@ Control (the dashboard's REST maps onto it) — the Zenoh queryable ``phalanx/<r
 takes a JSON object and replies a :class:`~phalanx.core.wire.CommandReply` whose ``data`` is the state::
 
     {"op": "pause"} | {"op": "resume"} | {"op": "step", "n": 1} | {"op": "seek", "t": 2.5}
-    | {"op": "rate", "rate": 4.0} | {"op": "status"}        (rate: the speed factor, as --speed)
+    | {"op": "speed", "speed": 4.0} | {"op": "status"}      (the speed factor, as --speed)
 
 ``t`` is seconds from the first recorded data message, clamped to the window
 given by --start/--end; ``step`` publishes the next n messages while paused (and pauses if
 playing). In a terminal: space pause/resume, ``s`` or ``.`` step, ←/→ seek ∓/± 5 s,
-``+``/``-`` rate ×2/÷2, ``q`` quit.
+``+``/``-`` speed ×2/÷2, ``q`` quit.
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def load_timeline(
 @dataclass
 class PlayerState:
     paused: bool
-    rate: float  # math.inf = as fast as possible
+    speed: float  # math.inf = as fast as possible
     index: int = 0
     position_ns: int = 0
     published: int = 0
@@ -127,12 +127,12 @@ class Player:
     """The replay clock and cursor; :meth:`command` is thread-safe (queryable, keyboard)."""
 
     def __init__(
-        self, tl: Timeline, publish, *, rate: float, loop: bool, paused: bool, stop: threading.Event | None = None
+        self, tl: Timeline, publish, *, speed: float, loop: bool, paused: bool, stop: threading.Event | None = None
     ):
         self.tl = tl
         self.publish = publish  # publish(original_topic, payload)
         self.loop = loop
-        self.st = PlayerState(paused=paused, rate=rate, position_ns=tl.window_ns[0])
+        self.st = PlayerState(paused=paused, speed=speed, position_ns=tl.window_ns[0])
         self.cv = threading.Condition()
         self.cmds: deque[dict[str, Any]] = deque()
         self._step = 0
@@ -160,21 +160,21 @@ class Player:
         stats = {
             "position_s": s["position_s"],
             "duration_s": s["duration_s"],
-            "rate": s["rate"] or 0.0,
+            "speed": s["speed"] or 0.0,
             "paused": float(s["state"] == "paused"),
         }
         return wire.StatusMsg(role="replay", counters={"published": s["published"], "loops": s["loops"]}, stats=stats)
 
     def state(self) -> dict[str, Any]:
         st = self.st
-        rate = st.rate if math.isfinite(st.rate) else None
+        speed = st.speed if math.isfinite(st.speed) else None
         return {
             "state": "done" if st.done else ("paused" if st.paused else "playing"),
             "position_s": round(st.position_ns / NS, 6),
             "start_s": self.tl.window_ns[0] / NS,
             "end_s": self.tl.window_ns[1] / NS,
             "duration_s": self.tl.duration_s,
-            "rate": rate,
+            "speed": speed,
             "published": st.published,
             "total": len(self.tl),
             "index": st.index,
@@ -204,9 +204,9 @@ class Player:
             st.position_ns = pos
             st.done = False
             self._anchor()
-        elif op == "rate":
-            r = float(cmd["rate"])
-            st.rate = math.inf if r >= 1e9 else r
+        elif op == "speed":
+            r = float(cmd["speed"])
+            st.speed = math.inf if r >= 1e9 else r
             self._anchor()
 
     # ---- the loop ----
@@ -235,15 +235,15 @@ class Player:
                     continue
                 if st.paused:  # stepping: one message at a time
                     end, timed = st.index + 1, False
-                elif not math.isfinite(st.rate):
+                elif not math.isfinite(st.speed):
                     end, timed = min(n, st.index + 256), False
                 else:
                     timed = True
-                    rate, aw, ap = st.rate, self._anchor_wall, self._anchor_pos
-                    now_pos = ap + (time.perf_counter() - aw) * rate * NS
+                    speed, aw, ap = st.speed, self._anchor_wall, self._anchor_pos
+                    now_pos = ap + (time.perf_counter() - aw) * speed * NS
                     end = min(n, st.index + 1024, int(np.searchsorted(offs, now_pos, side="right")))
                     if end == st.index:  # nothing due yet: sleep, then spin the last 2 ms
-                        due = aw + (int(offs[st.index]) - ap) / NS / rate
+                        due = aw + (int(offs[st.index]) - ap) / NS / speed
                         delay = due - time.perf_counter()
                         if delay > 0.002:
                             cv.wait(min(delay - 0.0015, 0.1))
@@ -257,7 +257,7 @@ class Player:
             for i in range(begin, end):
                 pub(topics[i], payloads[i])
                 if timed:
-                    lat.append(int((time.perf_counter() - aw - (int(offs[i]) - ap) / NS / rate) * NS))
+                    lat.append(int((time.perf_counter() - aw - (int(offs[i]) - ap) / NS / speed) * NS))
                 counts[topics[i]] += 1
             st.published += end - begin
             with cv:
@@ -302,11 +302,11 @@ def keyboard(player: Player, quit_: threading.Event) -> None:
                 elif c in (b"s", b"."):
                     player.command({"op": "step", "n": 1})
                 elif c == b"+":
-                    rate = player.st.rate
-                    player.command({"op": "rate", "rate": 1e9 if not math.isfinite(rate) else rate * 2})
+                    speed = player.st.speed
+                    player.command({"op": "speed", "speed": 1e9 if not math.isfinite(speed) else speed * 2})
                 elif c == b"-":
-                    rate = player.st.rate
-                    player.command({"op": "rate", "rate": 1e3 if not math.isfinite(rate) else rate / 2})
+                    speed = player.st.speed
+                    player.command({"op": "speed", "speed": 1e3 if not math.isfinite(speed) else speed / 2})
                 elif c == b"q":
                     quit_.set()
     finally:

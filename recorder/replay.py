@@ -8,7 +8,7 @@ the past run as if live. The schedule is the recorded receive times (``log_time`
 lost; ``--rate``, its name before, is one line saying so). Liveliness changes are not replayed.
 
 Subscribes to nothing. Publishes ``phalanx/<replay run>/<kind>/...`` (the recorded keys),
-``status/replay/0`` (a :class:`~phalanx.core.wire.StatusMsg` every 0.5 s: position, duration, rate,
+``status/replay/0`` (a :class:`~phalanx.core.wire.StatusMsg` every 0.5 s: position, duration, speed,
 paused) and declares ``alive/replay/0``.
 
 Control: the queryable ``phalanx/<replay run>/ctl/replay`` takes a
@@ -85,7 +85,7 @@ class Replaying(ServiceRole):
         s = self.player.state()
         if self.bar is not None:
             self.bar.n = round(s["position_s"] - s["start_s"], 3)
-            self.bar.set_postfix_str(f"{s['state']} ×{s['rate'] or 'max'} {s['published']} msgs", refresh=True)
+            self.bar.set_postfix_str(f"{s['state']} ×{s['speed'] or 'max'} {s['published']} msgs", refresh=True)
         now = time.perf_counter()
         if now - self.last_status >= STATUS_EVERY_S:
             self.last_status = now
@@ -124,7 +124,7 @@ def run(cli_args: argparse.Namespace) -> int:
             def publish(topic: str, payload: bytes) -> None:
                 pubs[topic].put(payload)
 
-            player = Player(tl, publish, rate=args.speed_factor, loop=args.loop, paused=args.paused, stop=node.stop)
+            player = Player(tl, publish, speed=args.speed_factor, loop=args.loop, paused=args.paused, stop=node.stop)
             apply = lambda cmd: wire.CommandReply(ok=True, data=player.command(cmd))  # noqa: E731
             out.queryable(
                 wire.control_key(run_id, "replay"), command_handler(wire.ReplayCommand, apply, counters=node.counters)

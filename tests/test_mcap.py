@@ -289,7 +289,7 @@ def test_player_publishes_everything_in_order_as_fast_as_possible(recording):
     path, _ = recording
     tl = replay.load_timeline(path)
     out: list[tuple[str, bytes]] = []
-    p = replay.Player(tl, lambda t, b: out.append((t, b)), rate=math.inf, loop=False, paused=False)
+    p = replay.Player(tl, lambda t, b: out.append((t, b)), speed=math.inf, loop=False, paused=False)
     p.run()
     assert out == list(zip(tl.topics, tl.payloads, strict=True))
     assert p.state()["state"] == "done" and p.state()["published"] == len(tl)
@@ -299,7 +299,7 @@ def test_player_pause_step_seek_and_bad_commands(recording):
     path, _ = recording
     tl = replay.load_timeline(path)
     out: list[str] = []
-    p = replay.Player(tl, lambda t, b: out.append(t), rate=math.inf, loop=False, paused=True)
+    p = replay.Player(tl, lambda t, b: out.append(t), speed=math.inf, loop=False, paused=True)
     import threading
 
     th = threading.Thread(target=p.run, daemon=True)
@@ -311,6 +311,13 @@ def test_player_pause_step_seek_and_bad_commands(recording):
         th.join(0.01)
     assert out == tl.topics[:5]
     assert p.state()["state"] == "paused" and p.state()["index"] == 5
+    for speed, shown in ((4.0, 4.0), (1e9, None)):  # 1e9 and up: as fast as possible (--speed max)
+        p.command({"op": "speed", "speed": speed})
+        for _ in range(500):  # the player's loop applies it
+            if p.state()["speed"] == shown:
+                break
+            th.join(0.01)
+        assert p.state()["speed"] == shown and p.status_msg(p.state()).stats["speed"] == (shown or 0.0)
     p.command({"op": "seek", "t": 0.2})
     p.command({"op": "resume"})
     th.join(5)
@@ -318,10 +325,10 @@ def test_player_pause_step_seek_and_bad_commands(recording):
     first_after = int(np.searchsorted(tl.offsets_ns, 200_000_000))
     assert out[5:] == tl.topics[first_after:]
     for cmd, msg in (  # the one model of a replay command (wire.ReplayCommand) says what is wrong
-        ({"op": "jump"}, "op: Input should be 'pause', 'resume', 'step', 'seek', 'rate' or 'status'"),
+        ({"op": "jump"}, "op: Input should be 'pause', 'resume', 'step', 'seek', 'speed' or 'status'"),
         ({"op": "seek"}, "^t: required for op 'seek'$"),
         ({"op": "step", "n": 0}, "n: Input should be greater than or equal to 1"),
-        ({"op": "rate", "rate": -1}, "rate: Input should be greater than 0"),
+        ({"op": "speed", "speed": -1}, "speed: Input should be greater than 0"),
         ({"op": "seek", "t": 1.0, "n": 2}, "n: only for op 'step', not 'seek'"),
     ):
         with pytest.raises(replay.ReplayError, match=msg):
@@ -338,7 +345,7 @@ def test_player_loops(recording):
         if len(out) >= 3 * len(tl):
             p.stop.set()
 
-    p = replay.Player(tl, pub, rate=math.inf, loop=True, paused=False)
+    p = replay.Player(tl, pub, speed=math.inf, loop=True, paused=False)
     p.run()
     assert out[: 3 * len(tl)] == tl.topics * 3 and p.st.loops >= 2
 

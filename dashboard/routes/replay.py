@@ -1,4 +1,4 @@
-"""POST /api/replay: pause, resume, step, seek or re-rate a replay, through ctl/replay."""
+"""POST /api/replay: pause, resume, step, seek or change the speed of a replay, through ctl/replay."""
 
 from __future__ import annotations
 

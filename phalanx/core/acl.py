@@ -282,7 +282,7 @@ CHANNELS: tuple[Channel, ...] = (
         lambda r, role, i: wire.control_key(r, "replay"),
         writers=(("replay", ALL),),
         readers=(("dashboard", ALL), ("up", ALL), ("client", ALL)),
-        message="queryable: replay ops (pause, resume, step, seek, rate) → `CommandReply`",
+        message="queryable: replay ops (pause, resume, step, seek, speed) → `CommandReply`",
     ),
     Channel(
         "ctl/up",

@@ -576,18 +576,22 @@ class ReplayCommand(Message):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    op: Literal["pause", "resume", "step", "seek", "rate", "status"]
+    op: Literal["pause", "resume", "step", "seek", "speed", "status"]
     t: float | None = Field(None, ge=0, description="seek: seconds from the recording start")
     n: int | None = Field(None, ge=1, description="step: number of messages (default 1)")
-    rate: float | None = Field(None, gt=0, description="rate: playback speed factor")
+    speed: float | None = Field(
+        None,
+        gt=0,
+        description="speed: the playback speed factor, as --speed (1: the recorded pace; >= 1e9: as fast as possible)",
+    )
 
     @model_validator(mode="after")
     def _args(self) -> ReplayCommand:
         if self.op == "seek" and self.t is None:
             raise ValueError("t: required for op 'seek'")
-        if self.op == "rate" and self.rate is None:
-            raise ValueError("rate: required for op 'rate'")
-        for name, op in (("t", "seek"), ("n", "step"), ("rate", "rate")):
+        if self.op == "speed" and self.speed is None:
+            raise ValueError("speed: required for op 'speed'")
+        for name, op in (("t", "seek"), ("n", "step"), ("speed", "speed")):
             if getattr(self, name) is not None and self.op != op:
                 raise ValueError(f"{name}: only for op '{op}', not '{self.op}'")
         return self
