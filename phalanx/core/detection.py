@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.special import bdtrc
 
 from phalanx.core.components import ComponentError
 from phalanx.core.detector import Detector, DetectorStep, DetectorSystem, detector_class, detector_params
@@ -277,6 +276,8 @@ class Detection:
     def _delays(self, agent: int, p0: float | None) -> tuple[float | None, float | None]:
         """(first alarm, detection) delay after the start of each of the agent's attacks: the
         smallest over its windows (None: none)."""
+        from scipy.special import bdtrc  # here: a report's question, and ~0.1 s of every agent's start-up
+
         ticks = self._alarms(agent)
         ticks = ticks[ticks >= self.armed_tick]
         first: list[float] = []
